@@ -1,0 +1,1 @@
+"""TrackScope api layer."""

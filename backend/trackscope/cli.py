@@ -1,0 +1,62 @@
+"""Command line entry point ``trackscope``.
+
+Each subcommand lives in ``trackscope.commands.<module>`` and exposes
+``add_parser(subparsers)``; the parser it registers sets ``func`` via
+``set_defaults(func=...)``. The function returns an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: Subcommand modules, in the order they appear in ``--help``.
+COMMAND_MODULES = (
+    "simulate",
+    "analyze",
+    "validate",
+    "observability",
+    "bench",
+    "serve",
+    "worker",
+    "user",
+    "apikey",
+    "reanalyze",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the top-level parser with every available subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="trackscope",
+        description="Track geometry from in-service train accelerations and angular rates.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"trackscope.commands.{name}")
+        except ModuleNotFoundError as exc:
+            # A subcommand not written yet is simply absent; any other import error is a bug.
+            if exc.name != f"trackscope.commands.{name}":
+                raise
+            continue
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of the `trackscope` command line."""

@@ -1,0 +1,1 @@
+"""TrackScope ingest layer."""
