@@ -1,0 +1,99 @@
+"""Result records shared by the track maths, the pipeline and the service.
+
+Plain dataclasses with ``to_dict()`` so that they can be stored as JSON and served by the API.
+Distances are chainage (m) when the run is referenced to a line, otherwise distance travelled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Exceedance:
+    """One contiguous stretch where a quantity exceeds a tolerance level.
+
+    Attributes
+    ----------
+    channel : str
+        ``"vertical"`` or ``"lateral"``.
+    kind : str
+        What was compared, e.g. ``"versine_10m"``, ``"mco_62ft"``, ``"sd_200m"``.
+    level : str
+        Tolerance level name from the line's table (e.g. ``"maintenance"``).
+    threshold_mm : float
+        The level's limit (absolute value), mm.
+    start_m, end_m : float
+        First and last point over the limit, m.
+    peak_m : float
+        Position of the largest absolute value, m.
+    peak_mm : float
+        Signed value at ``peak_m``, mm.
+    """
+
+    channel: str
+    kind: str
+    level: str
+    threshold_mm: float
+    start_m: float
+    end_m: float
+    peak_m: float
+    peak_mm: float
+
+    @property
+    def length_m(self) -> float:
+        """Length of the exceeding stretch, m."""
+        return float(self.end_m - self.start_m)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["length_m"] = self.length_m
+        return d
+
+
+@dataclass
+class SectionResult:
+    """Condition of one station-to-station section for one analysed run.
+
+    Attributes
+    ----------
+    code : str
+        Section code, ``"<from>-<to>"`` in increasing chainage (e.g. ``"S1-S2"``).
+    start_m, end_m : float
+        Chainage range of the section, m (start < end).
+    covered_m : float
+        Length of the section for which the run delivered valid estimates, m.
+    sd_200m : list of dict
+        ``{"start_m", "end_m", "vertical_sd_mm", "lateral_sd_mm"}`` per 200 m segment.
+    fra_class : dict
+        ``{"vertical": int | None, "lateral": int | None}`` nearest FRA class over the band.
+    psd : dict
+        ``{"vertical": {...}, "lateral": {...}}`` as returned by ``track.psd.profile_psd``.
+    max_abs_versine_mm : dict
+        ``{"vertical": float | None, "lateral": float | None}``.
+    exceedances : list of Exceedance
+    scores : dict or None
+        Against a recording-car reference: ``{"vertical": {"rmsd_pct", "cc", "rmse_mm", "n"}, ...}``.
+    worst_level : str or None
+        Highest tolerance level exceeded in the section, or None.
+    """
+
+    code: str
+    from_station: str
+    to_station: str
+    start_m: float
+    end_m: float
+    covered_m: float = 0.0
+    sd_200m: list[dict[str, Any]] = field(default_factory=list)
+    fra_class: dict[str, int | None] = field(default_factory=dict)
+    psd: dict[str, Any] = field(default_factory=dict)
+    max_abs_versine_mm: dict[str, float | None] = field(default_factory=dict)
+    exceedances: list[Exceedance] = field(default_factory=list)
+    scores: dict[str, Any] | None = None
+    worst_level: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["exceedances"] = [e.to_dict() for e in self.exceedances]
+        return d
