@@ -1,0 +1,517 @@
+"""The one analysis function: run log -> chainage-referenced track geometry and section results.
+
+:func:`analyze_run` is called by the command line (``trackscope analyze``), the service's worker and the
+nightly re-analysis alike, so that a run gives the same result whichever way it was analysed.
+
+Data flow (one direction only)::
+
+    log v1 --ingest.prepare_run--> pieces (uniform 100 Hz, vehicle axes, speed, distance)
+          --ingest.line.place_run--> chainage per sample (when a line is given)
+          --ingest.curves.remove_curving--> lateral channel without the quasi-static curving response
+          --estimation.estimator.estimate_channel--> band-limited profiles on the 0.25 m distance grid
+          --track.*--> versines, PSD and FRA class, 200 m SD, exceedances, reference scores
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO, Callable
+
+import numpy as np
+import pandas as pd
+
+from trackscope import ALGORITHM_VERSION
+from trackscope.results import Exceedance, SectionResult
+
+#: Spec section 3: profile result columns, in order.
+PROFILE_COLUMNS = (
+    "distance_m",
+    "speed_kmh",
+    "vertical_mm",
+    "lateral_mm",
+    "vertical_versine_mm",
+    "lateral_versine_mm",
+)
+GRID_M = 0.25
+CHANNELS = ("vertical", "lateral")
+
+ProgressFn = Callable[[str, float], None]
+
+
+@dataclass(frozen=True)
+class AnalysisOptions:
+    """Options of one analysis; their values enter the nightly job's input hash.
+
+    Attributes
+    ----------
+    formulation : str
+        ``"a"`` (default), ``"b"`` or ``"conventional"``.
+    model : str
+        ``"4dof"`` (default) or ``"6dof"``.
+    band_m : tuple of float
+        Analysed wavelength band, m (spec default 6-60 m).
+    vehicle : str or dict or None
+        Overrides the metadata's vehicle (preset name or parameter object).
+    method : str
+        ``"fast"`` (steady-state filter and smoother) or ``"reference"`` (filterpy).
+    fs_hz : float
+        Uniform sample rate the log is resampled to, Hz.
+    """
+
+    formulation: str = "a"
+    model: str = "4dof"
+    band_m: tuple[float, float] = (6.0, 60.0)
+    vehicle: Any = None
+    method: str = "fast"
+    fs_hz: float = 100.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "formulation": self.formulation,
+            "model": self.model,
+            "band_m": list(self.band_m),
+            "vehicle": self.vehicle,
+            "method": self.method,
+            "fs_hz": self.fs_hz,
+        }
+
+
+@dataclass
+class AnalysisResult:
+    """Everything one analysis produces (see docs/ARCHITECTURE.md)."""
+
+    profile: pd.DataFrame
+    referenced: bool
+    sections: list[SectionResult] = field(default_factory=list)
+    exceedances: list[Exceedance] = field(default_factory=list)
+    psd: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    summary: dict[str, Any] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    def profile_csv(self) -> str:
+        """The profile in the spec's section-3 CSV format (empty cells where not analysed)."""
+        return profile_to_csv(self.profile)
+
+
+def profile_to_csv(profile: pd.DataFrame) -> str:
+    """Format a profile frame as the spec's section-3 CSV.
+
+    Parameters
+    ----------
+    profile : pandas.DataFrame
+        Columns :data:`PROFILE_COLUMNS`; NaN where the speed was too low to analyse.
+
+    Returns
+    -------
+    str
+        CSV text; NaN cells are written empty, never as zero.
+    """
+    buf = io.StringIO()
+    profile.loc[:, list(PROFILE_COLUMNS)].to_csv(
+        buf, index=False, na_rep="", float_format="%.3f", lineterminator="\n"
+    )
+    return buf.getvalue()
+
+
+class _Stopwatch:
+    def __init__(self, progress: ProgressFn | None):
+        self.timings: dict[str, float] = {}
+        self._progress = progress
+        self._stage: str | None = None
+        self._t0 = 0.0
+
+    def stage(self, name: str) -> None:
+        self._close()
+        self._stage, self._t0 = name, time.perf_counter()
+        self.report(0.0)
+
+    def report(self, fraction: float) -> None:
+        if self._progress is not None and self._stage is not None:
+            self._progress(self._stage, float(min(max(fraction, 0.0), 1.0)))
+
+    def _close(self) -> None:
+        if self._stage is not None:
+            self.timings[self._stage] = self.timings.get(self._stage, 0.0) + time.perf_counter() - self._t0
+            self.report(1.0)
+
+    def done(self) -> dict[str, float]:
+        self._close()
+        self._stage = None
+        return self.timings
+
+
+def analyze_run(
+    log: str | Path | bytes | BinaryIO,
+    metadata: dict[str, Any] | None = None,
+    *,
+    line: Any = None,
+    reference: Any = None,
+    options: AnalysisOptions | None = None,
+    progress: ProgressFn | None = None,
+) -> AnalysisResult:
+    """Analyse one run log into track geometry.
+
+    Parameters
+    ----------
+    log : path, bytes or binary file
+        Run log v1 (plain or gzip CSV).
+    metadata : dict, optional
+        Run metadata (spec section 2). When ``log`` is a path and ``metadata`` is None, the sidecar
+        ``.json`` with the same base name is read by the caller (see :func:`read_sidecar`).
+    line : trackscope.ingest.line.Line, optional
+        Line definition; when given the run is placed on its chainage and split into sections.
+    reference : trackscope.ingest.reference.Reference, optional
+        Track-recording-car reference of the same line, used for scores (and as curvature source).
+    options : AnalysisOptions, optional
+    progress : callable(stage, fraction), optional
+        Called with stages ``parse``, ``orient``, ``distance``, ``filter``, ``sections``.
+
+    Returns
+    -------
+    AnalysisResult
+
+    Raises
+    ------
+    trackscope.ingest.reader.LogError
+        The log is invalid (a one-line human-readable message).
+    """
+    from trackscope.estimation.estimator import EstimatorOptions, estimate_channel
+    from trackscope.estimation.params import load_vehicle
+    from trackscope.ingest.prepare import prepare_run
+
+    options = options or AnalysisOptions()
+    metadata = dict(metadata or {})
+    watch = _Stopwatch(progress)
+    warnings: list[str] = []
+
+    # parse, orient and distance are ingest's stages; it reports them through the same callback.
+    def ingest_progress(stage: str, fraction: float) -> None:
+        if stage != watch._stage:
+            watch.stage(stage)
+        watch.report(fraction)
+
+    watch.stage("parse")
+    prepared = prepare_run(log, metadata, fs_hz=options.fs_hz, progress=ingest_progress)
+    warnings.extend(prepared.warnings)
+
+    vehicle = load_vehicle(options.vehicle or metadata.get("vehicle") or "narrow-gauge-local")
+    sensor_meta = metadata.get("sensor") or {}
+    sensor_on = sensor_meta.get("on", "car_body")
+    sensor_x_m = sensor_meta.get("x_m")
+    direction = metadata.get("direction")
+    est_options = EstimatorOptions(
+        formulation=options.formulation,
+        model=options.model,
+        band_m=tuple(options.band_m),
+        method=options.method,
+    )
+
+    watch.stage("filter")
+    pieces_out = []
+    placements = []
+    n_pieces = len(prepared.pieces)
+    for i, piece in enumerate(prepared.pieces):
+        acc_lat = piece.acc_mps2[:, 0]
+        acc_vert = piece.acc_mps2[:, 2]
+        roll_rate = piece.gyro_rps[:, 0]
+        pitch_rate = piece.gyro_rps[:, 1]
+        yaw_rate = piece.gyro_rps[:, 2]
+        chainage = None
+        if line is not None:
+            from trackscope.ingest.line import place_run
+
+            placement = place_run(
+                piece.t_s,
+                piece.distance_m,
+                piece.lat_deg,
+                piece.lon_deg,
+                yaw_rate,
+                piece.speed_mps,
+                line,
+                direction,
+                from_station=metadata.get("from_station"),
+                to_station=metadata.get("to_station"),
+                reference_curvature=_reference_curvature(reference),
+            )
+            placements.append(placement)
+            warnings.extend(getattr(placement, "warnings", []) or [])
+            chainage = np.asarray(placement.chainage_m, dtype=float)
+            direction = placement.direction
+        from trackscope.ingest.curves import remove_curving
+
+        acc_lat, yaw_rate, curve_info = remove_curving(
+            acc_lat,
+            yaw_rate,
+            roll_rate,
+            piece.speed_mps,
+            chainage_m=chainage,
+            line=line,
+            direction=direction or "up",
+            vehicle=vehicle,
+            fs_hz=piece.fs_hz,
+        )
+        est = {}
+        for channel, acc, rate in (("vertical", acc_vert, pitch_rate), ("lateral", acc_lat, yaw_rate)):
+            est[channel] = estimate_channel(
+                channel,
+                piece.t_s,
+                acc,
+                rate,
+                piece.speed_mps,
+                piece.distance_m,
+                vehicle,
+                sensor_on=sensor_on,
+                sensor_x_m=sensor_x_m,
+                options=est_options,
+            )
+            watch.report((i + (0.5 if channel == "vertical" else 1.0)) / max(n_pieces, 1))
+        pieces_out.append((piece, est, chainage))
+
+    watch.stage("sections")
+    profile = _assemble_profile(pieces_out, referenced=line is not None, direction=direction)
+    referenced = line is not None and len(profile) > 0
+    result = AnalysisResult(profile=profile, referenced=referenced, warnings=warnings)
+    _add_versines(profile)
+    result.psd = _run_psd(profile, options.band_m)
+    tables = _tolerance_tables(line)
+    result.exceedances = _find_all_exceedances(profile, tables)
+    if referenced:
+        result.sections = _section_results(profile, line, reference, result.exceedances, options.band_m)
+    result.summary = {
+        "algorithm_version": ALGORITHM_VERSION,
+        "options": options.to_dict(),
+        "vehicle": vehicle.name,
+        "direction": direction,
+        "referenced": referenced,
+        "n_pieces": n_pieces,
+        "length_m": float(np.nansum(np.isfinite(profile["vertical_mm"].to_numpy())) * GRID_M),
+        "ingest": prepared.summary,
+        "placement": [_placement_summary(p) for p in placements],
+        "sd_200m_run": _run_sd(profile),
+    }
+    result.timings_s = watch.done()
+    result.summary["timings_s"] = result.timings_s
+    return result
+
+
+def read_sidecar(log_path: str | Path) -> dict[str, Any] | None:
+    """Read the metadata sidecar of a log file (same base name, ``.json``), if present.
+
+    ``run.csv.gz`` and ``run.csv`` both look for ``run.json``.
+    """
+    import json
+
+    p = Path(log_path)
+    base = p.name
+    for suffix in (".csv.gz", ".gz", ".csv"):
+        if base.endswith(suffix):
+            base = base[: -len(suffix)]
+            break
+    side = p.with_name(base + ".json")
+    if side.is_file():
+        return json.loads(side.read_text(encoding="utf-8"))
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# assembly helpers
+
+
+def _reference_curvature(reference: Any):
+    if reference is None:
+        return None
+    ch = getattr(reference, "channels", {}) or {}
+    if "curvature_1pm" in ch:
+        return (np.asarray(reference.chainage_m, float), np.asarray(ch["curvature_1pm"], float))
+    return None
+
+
+def _placement_summary(p: Any) -> dict[str, Any]:
+    out = {}
+    for key in ("direction", "offset_m", "scale", "residual_m", "method", "matched_stations"):
+        val = getattr(p, key, None)
+        if isinstance(val, (np.floating, np.integer)):
+            val = val.item()
+        out[key] = val
+    return out
+
+
+def _assemble_profile(pieces_out, *, referenced: bool, direction: str | None) -> pd.DataFrame:
+    """Put the per-piece channel estimates on one 0.25 m grid (chainage or travelled distance)."""
+    rows_pos, rows_speed, rows_v, rows_l = [], [], [], []
+    for piece, est, chainage in pieces_out:
+        ev, el = est["vertical"], est["lateral"]
+        pos = np.asarray(ev.distance_m, float)
+        lat = np.interp(pos, el.distance_m, el.profile_mm, left=np.nan, right=np.nan)
+        if referenced and chainage is not None:
+            # Map the sensor's travelled distance to chainage through the per-sample placement.
+            pos = np.interp(pos, piece.distance_m, chainage)
+            if direction == "down":
+                # Stored in the line's 'up' frame: lateral + is to the right looking towards increasing
+                # chainage, which is the left of a down train's running direction.
+                lat = -lat
+        rows_pos.append(pos)
+        rows_speed.append(np.asarray(ev.speed_mps, float) * 3.6)
+        rows_v.append(np.asarray(ev.profile_mm, float))
+        rows_l.append(lat)
+    if not rows_pos:
+        return pd.DataFrame({c: np.array([], float) for c in PROFILE_COLUMNS})
+    pos = np.concatenate(rows_pos)
+    order = np.argsort(pos, kind="stable")
+    pos, speed = pos[order], np.concatenate(rows_speed)[order]
+    vert, lat = np.concatenate(rows_v)[order], np.concatenate(rows_l)[order]
+    start = np.floor(pos[0] / GRID_M) * GRID_M
+    grid = start + GRID_M * np.arange(int(np.floor((pos[-1] - start) / GRID_M)) + 1)
+
+    def on_grid(values: np.ndarray) -> np.ndarray:
+        # Interpolate finite stretches only, so stops (NaN) stay empty rather than being bridged.
+        out = np.interp(grid, pos, np.where(np.isfinite(values), values, 0.0))
+        finite = np.interp(grid, pos, np.isfinite(values).astype(float)) > 0.999
+        gap = np.interp(grid, pos[1:], np.diff(pos), left=np.inf, right=np.inf)
+        out[~finite | (gap > 4 * GRID_M)] = np.nan
+        return out
+
+    frame = pd.DataFrame(
+        {
+            "distance_m": grid,
+            "speed_kmh": on_grid(speed),
+            "vertical_mm": on_grid(vert),
+            "lateral_mm": on_grid(lat),
+        }
+    )
+    return frame
+
+
+def _add_versines(profile: pd.DataFrame) -> None:
+    from trackscope.track.versine import versine
+
+    for ch in CHANNELS:
+        profile[f"{ch}_versine_mm"] = versine(profile[f"{ch}_mm"].to_numpy(), GRID_M, 10.0)
+
+
+def _run_psd(profile: pd.DataFrame, band_m) -> dict[str, Any]:
+    from trackscope.track.psd import profile_psd
+
+    out = {}
+    for ch in CHANNELS:
+        values = profile[f"{ch}_mm"].to_numpy()
+        if np.isfinite(values).sum() * GRID_M < 2 * band_m[1]:
+            out[ch] = None
+            continue
+        out[ch] = profile_psd(values, GRID_M, band_m=tuple(band_m), kind=ch)
+    return out
+
+
+def _run_sd(profile: pd.DataFrame) -> dict[str, Any]:
+    from trackscope.track.stats import segment_sd
+
+    out = {}
+    for ch in CHANNELS:
+        segs = segment_sd(profile["distance_m"].to_numpy(), profile[f"{ch}_mm"].to_numpy(), 200.0)
+        sds = [s["sd"] for s in segs if s.get("sd") is not None and np.isfinite(s["sd"])]
+        out[f"{ch}_max_sd_mm"] = float(max(sds)) if sds else None
+        out[f"{ch}_mean_sd_mm"] = float(np.mean(sds)) if sds else None
+    return out
+
+
+def _tolerance_tables(line: Any) -> list[Any]:
+    """The line's tolerance tables as ``ToleranceTable`` objects (none without a line)."""
+    if line is None:
+        return []
+    from trackscope.track.tolerances import ToleranceTable
+
+    raw = getattr(line, "tolerances", None) or []
+    if isinstance(raw, dict):
+        raw = raw.get("tables", [raw]) if "levels" in raw or "tables" in raw else list(raw.values())
+    tables = []
+    for t in raw:
+        tables.append(t if isinstance(t, ToleranceTable) else ToleranceTable.from_dict(t))
+    return tables
+
+
+def _find_all_exceedances(profile: pd.DataFrame, tables: list[Any]) -> list[Exceedance]:
+    from trackscope.track.tolerances import find_exceedances
+
+    found: list[Exceedance] = []
+    pos = profile["distance_m"].to_numpy()
+    for table in tables:
+        kinds = {lvl.kind for lvl in table.levels}
+        for ch in CHANNELS:
+            for kind in kinds:
+                if kind != "versine_10m":
+                    continue  # other kinds (e.g. sd_200m) are evaluated per section
+                found.extend(
+                    find_exceedances(pos, profile[f"{ch}_versine_mm"].to_numpy(), table, ch, kind)
+                )
+    found.sort(key=lambda e: (e.start_m, e.channel))
+    return found
+
+
+def _section_results(profile, line, reference, exceedances, band_m) -> list[SectionResult]:
+    from trackscope.track.psd import profile_psd
+    from trackscope.track.stats import segment_sd
+
+    pos = profile["distance_m"].to_numpy()
+    results = []
+    level_rank = _level_ranks(_tolerance_tables(line))
+    for code, from_code, to_code, start_m, end_m in line.sections():
+        mask = (pos >= start_m) & (pos < end_m)
+        if not mask.any():
+            continue
+        sec = SectionResult(code=code, from_station=from_code, to_station=to_code, start_m=start_m, end_m=end_m)
+        valid = mask & np.isfinite(profile["vertical_mm"].to_numpy())
+        sec.covered_m = float(valid.sum() * GRID_M)
+        if sec.covered_m == 0.0:
+            continue
+        seg_v = segment_sd(pos[mask], profile["vertical_mm"].to_numpy()[mask], 200.0, start_m=start_m)
+        seg_l = segment_sd(pos[mask], profile["lateral_mm"].to_numpy()[mask], 200.0, start_m=start_m)
+        sec.sd_200m = [
+            {
+                "start_m": sv["start_m"],
+                "end_m": sv["end_m"],
+                "vertical_sd_mm": _finite_or_none(sv["sd"]),
+                "lateral_sd_mm": _finite_or_none(sl["sd"]),
+            }
+            for sv, sl in zip(seg_v, seg_l)
+        ]
+        for ch in CHANNELS:
+            values = profile[f"{ch}_mm"].to_numpy()[mask]
+            vers = profile[f"{ch}_versine_mm"].to_numpy()[mask]
+            sec.max_abs_versine_mm[ch] = _finite_or_none(np.nanmax(np.abs(vers)) if np.isfinite(vers).any() else None)
+            if np.isfinite(values).sum() * GRID_M >= 2 * band_m[1]:
+                sec.psd[ch] = profile_psd(values, GRID_M, band_m=tuple(band_m), kind=ch)
+                sec.fra_class[ch] = sec.psd[ch].get("fra_class")
+            else:
+                sec.psd[ch] = None
+                sec.fra_class[ch] = None
+        sec.exceedances = [e for e in exceedances if start_m <= e.peak_m < end_m]
+        if sec.exceedances:
+            sec.worst_level = max(sec.exceedances, key=lambda e: level_rank.get(e.level, 0)).level
+        if reference is not None:
+            from trackscope.ingest.reference import score_against_reference
+
+            sec.scores = {
+                ch: score_against_reference(pos, profile[f"{ch}_mm"].to_numpy(), reference, ch, start_m, end_m)
+                for ch in CHANNELS
+            }
+        results.append(sec)
+    return results
+
+
+def _level_ranks(tables) -> dict[str, int]:
+    ranks: dict[str, int] = {}
+    for table in tables:
+        for i, lvl in enumerate(sorted(table.levels, key=lambda l: l.limit_mm)):
+            ranks[lvl.name] = max(ranks.get(lvl.name, 0), i + 1)
+    return ranks
+
+
+def _finite_or_none(x) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if np.isfinite(x) else None
