@@ -1,0 +1,562 @@
+"""Linear Kalman filter and fixed-interval Rauch-Tung-Striebel smoother.
+
+Two implementations of the same estimator are provided:
+
+``kalman_rts_reference``
+    The textbook recursion of dissertation Table 3.1 (time update, gain, measurement update) run
+    through :class:`filterpy.kalman.KalmanFilter`, followed by :func:`filterpy.kalman.rts_smoother`.
+    It stores every covariance (memory ``O(n nx^2)``) and runs a Python loop; it is the reference
+    the fast path is tested against.
+
+``kalman_rts_fast``
+    The exact time-varying filter over the first samples (until the Kalman gain has converged to its
+    steady-state value), then the steady-state gain ``K`` from the discrete algebraic Riccati
+    equation (:func:`scipy.linalg.solve_discrete_are`) applied by a compiled LTI recursion; the
+    smoother uses the exact time-varying RTS gains over that start-up segment and the constant
+    steady-state smoother gain elsewhere.  Memory is ``O(n nx)`` (states only) plus
+    ``O(N_transient nx^2)`` for the start-up gains, independent of the run length.
+
+Conventions (both implementations)
+----------------------------------
+Model ``x[k+1] = F x[k] + w[k]``, ``z[k] = H x[k] + v[k]`` with ``cov(w) = Q``, ``cov(v) = R``.
+``x0, P0`` are the *prior* mean and covariance of the first sample (``x_{0|-1}``, ``P_{0|-1}``):
+sample 0 is updated with ``z[0]`` before the first prediction.  ``x_filt[k] = x_{k|k}`` and
+``x_smooth[k] = x_{k|n-1}``.  The measurement update is the Joseph form (as in filterpy).
+
+The steady-state path needs a stabilising Riccati solution, i.e. every unobservable mode of
+``(F, H)`` must be stable.  Augmented track-input models have unobservable integrators (the profile
+and its slope); the estimator makes them slowly leaking (see ``estimator.py``) before calling
+``kalman_rts_fast``.  A :class:`SteadyStateError` is raised when no stabilising solution exists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+try:  # numba is optional: without it the same recursion runs in (slow) Python.
+    import numba
+
+    _HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only without numba
+    numba = None
+    _HAVE_NUMBA = False
+
+__all__ = [
+    "SteadyStateError",
+    "unobservable_subspace",
+    "SteadyState",
+    "steady_state",
+    "ReducedModel",
+    "reduce_model",
+    "kalman_rts_reference",
+    "kalman_rts_fast",
+]
+
+
+#: A closed-loop eigenvalue this close to the unit circle counts as not stabilising (an
+#: unobservable pure integrator comes out of the Riccati solver at 1 - 1e-16).
+_RADIUS_MARGIN = 1e-9
+
+
+class SteadyStateError(ValueError):
+    """The discrete Riccati equation has no stabilising solution for this model."""
+
+
+@dataclass(frozen=True)
+class SteadyState:
+    """Steady-state quantities of a time-invariant Kalman filter / RTS smoother.
+
+    Attributes
+    ----------
+    P_prior : ndarray (nx, nx)
+        Steady prior covariance ``P_{k|k-1}`` (solution of the filter DARE).
+    P_post : ndarray (nx, nx)
+        Steady posterior covariance ``P_{k|k} = (I - K H) P_prior``.
+    K : ndarray (nx, nz)
+        Steady Kalman gain.
+    C : ndarray (nx, nx)
+        Steady RTS smoother gain ``P_post F^T P_prior^{-1}``.
+    spectral_radius : float
+        Spectral radius of the closed-loop filter matrix ``(I - K H) F`` (< 1 when stabilising).
+    """
+
+    P_prior: np.ndarray
+    P_post: np.ndarray
+    K: np.ndarray
+    C: np.ndarray
+    spectral_radius: float
+
+
+def _as_2d_measurements(z: np.ndarray, nz: int) -> np.ndarray:
+    z = np.asarray(z, dtype=float)
+    if z.ndim == 1:
+        z = z[:, None]
+    if z.ndim != 2 or z.shape[1] != nz:
+        raise ValueError(f"z must have shape (n, {nz}); got {z.shape}")
+    if not np.all(np.isfinite(z)):
+        raise ValueError("z contains NaN or inf; split the record at gaps before filtering")
+    return z
+
+
+def _check_model(F, H, Q, R):
+    F = np.asarray(F, dtype=float)
+    H = np.asarray(H, dtype=float)
+    Q = np.asarray(Q, dtype=float)
+    R = np.atleast_2d(np.asarray(R, dtype=float))
+    nx = F.shape[0]
+    if F.shape != (nx, nx):
+        raise ValueError(f"F must be square; got {F.shape}")
+    if H.ndim != 2 or H.shape[1] != nx:
+        raise ValueError(f"H must have shape (nz, {nx}); got {H.shape}")
+    nz = H.shape[0]
+    if Q.shape[-2:] != (nx, nx):
+        raise ValueError(f"Q must have shape ({nx}, {nx}); got {Q.shape}")
+    if R.shape != (nz, nz):
+        raise ValueError(f"R must have shape ({nz}, {nz}); got {R.shape}")
+    return F, H, Q, R
+
+
+def steady_state(F, H, Q, R) -> SteadyState:
+    """Steady-state filter and smoother gains of a time-invariant model.
+
+    Parameters
+    ----------
+    F : array_like (nx, nx)
+        Discrete state transition matrix.
+    H : array_like (nz, nx)
+        Measurement matrix.
+    Q : array_like (nx, nx)
+        Process noise covariance per step.
+    R : array_like (nz, nz)
+        Measurement noise covariance.
+
+    Returns
+    -------
+    SteadyState
+
+    Raises
+    ------
+    SteadyStateError
+        If the Riccati equation has no stabilising solution (an unobservable mode of ``(F, H)``
+        on or outside the unit circle, e.g. a pure integrator of an unobservable profile state).
+    """
+    F, H, Q, R = _check_model(F, H, Q, R)
+    if Q.ndim != 2:
+        raise ValueError("steady_state needs a constant Q")
+    nx = F.shape[0]
+    if np.max(np.abs(np.linalg.eigvals(F))) < 1.0 - _RADIUS_MARGIN:
+        # Stable F (leaky augmented model): Newton from the open-loop stationary covariance
+        # (gain 0 is stabilising) converges monotonically and is robust where the QZ-based
+        # solve_discrete_are fails on badly scaled augmented models.
+        P = scipy.linalg.solve_discrete_lyapunov(F, Q)
+        P = _refine_riccati(F, H, Q, R, 0.5 * (P + P.T), iterations=60)
+    else:
+        try:
+            P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise SteadyStateError(f"no stabilising Riccati solution: {exc}") from exc
+    P = _refine_riccati(F, H, Q, R, 0.5 * (P + P.T))
+    S = H @ P @ H.T + R
+    K = scipy.linalg.solve(S, H @ P, assume_a="pos").T
+    IKH = np.eye(nx) - K @ H
+    radius = float(np.max(np.abs(np.linalg.eigvals(IKH @ F))))
+    if not np.all(np.isfinite(P)) or radius >= 1.0 - _RADIUS_MARGIN:
+        raise SteadyStateError(
+            f"Riccati solution is not stabilising (closed-loop spectral radius {radius:.6f})"
+        )
+    P_post = IKH @ P @ IKH.T + K @ R @ K.T
+    P_post = 0.5 * (P_post + P_post.T)
+    C = _smoother_gain(P_post, F, P)
+    return SteadyState(P_prior=P, P_post=P_post, K=K, C=C, spectral_radius=radius)
+
+
+def unobservable_subspace(F, H, *, rtol: float = 1e-9) -> np.ndarray:
+    """Orthonormal basis of the unobservable subspace of ``(F, H)``.
+
+    The largest ``F``-invariant subspace inside ``ker H``, found by the invariant-subspace
+    recursion ``N <- {x in N : (F - I) x in N}`` on a diagonally balanced copy of ``F - I``
+    (``F`` of a 100 Hz model is close to ``I``; ``F - I`` carries the dynamics and has the same
+    invariant subspaces).  Stable without forming powers of ``F``.
+
+    Parameters
+    ----------
+    F : array_like (nx, nx)
+    H : array_like (nz, nx)
+    rtol : float
+        Singular values below ``rtol`` times the matrix norm count as zero.
+
+    Returns
+    -------
+    ndarray (nx, nu)
+        Orthonormal columns (``nu = 0`` when the pair is observable).
+    """
+    F = np.asarray(F, dtype=float)
+    H = np.asarray(H, dtype=float)
+    nx = F.shape[0]
+    G = F - np.eye(nx)
+    # balance for the rank decisions; the result is mapped back and re-orthonormalised
+    _, (scale, _) = scipy.linalg.matrix_balance(G, permute=False, separate=True)
+    Gb = G * scale[None, :] / scale[:, None]
+    Hb = H * scale[None, :]
+    Hn = Hb / np.maximum(np.linalg.norm(Hb, axis=1, keepdims=True), 1e-300)
+    V = scipy.linalg.null_space(Hn, rcond=rtol)
+    g_norm = np.linalg.norm(Gb, 2)
+    for _ in range(nx):
+        if V.shape[1] == 0:
+            break
+        M = Gb @ V
+        M = M - V @ (V.T @ M)
+        if np.linalg.norm(M, 2) <= rtol * g_norm:
+            break
+        u, sv, vt = np.linalg.svd(M, full_matrices=True)
+        keep = np.sum(sv > rtol * g_norm)
+        V = V @ vt[keep:].T
+    if V.shape[1] == 0:
+        return np.zeros((nx, 0))
+    N = V * scale[:, None]  # back to original coordinates
+    q, _ = np.linalg.qr(N)
+    return q
+
+
+def _refine_riccati(F, H, Q, R, P, iterations: int = 4) -> np.ndarray:
+    """Newton (Hewer) refinement of a DARE solution.
+
+    Augmented track models mix states of very different size (profile variance ~1e4 m^2 in a leaky
+    model, body angles ~1e-8 rad^2), which costs ``solve_discrete_are`` several digits.  Each Newton
+    step solves the Stein equation ``P = A P A^T + Q + L R L^T`` of the closed loop
+    ``A = F - L H`` with the predictor gain ``L = F P H^T (H P H^T + R)^{-1}``; it converges
+    quadratically from a stabilising start.
+    """
+    for _ in range(iterations):
+        S = H @ P @ H.T + R
+        L = scipy.linalg.solve(S, H @ P @ F.T, assume_a="pos").T
+        A = F - L @ H
+        if np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
+            break
+        P_new = scipy.linalg.solve_discrete_lyapunov(A, Q + L @ R @ L.T)
+        P_new = 0.5 * (P_new + P_new.T)
+        change = np.max(np.abs(P_new - P)) / max(np.max(np.abs(P_new)), 1e-300)
+        P = P_new
+        if change < 1e-14:
+            break
+    return P
+
+
+def _smoother_gain(P_post: np.ndarray, F: np.ndarray, P_prior_next: np.ndarray) -> np.ndarray:
+    """RTS gain ``P_post F^T P_prior_next^{-1}`` via a symmetric solve (no explicit inverse)."""
+    try:
+        return scipy.linalg.solve(P_prior_next, F @ P_post, assume_a="pos").T
+    except (np.linalg.LinAlgError, ValueError):
+        return scipy.linalg.solve(P_prior_next, F @ P_post).T
+
+
+def kalman_rts_reference(F, H, Q, R, z, x0, P0) -> tuple[np.ndarray, np.ndarray]:
+    """Kalman filter + fixed-interval RTS smoother with filterpy (reference implementation).
+
+    Parameters
+    ----------
+    F : array_like (nx, nx)
+        Discrete state transition matrix.
+    H : array_like (nz, nx)
+        Measurement matrix.
+    Q : array_like (nx, nx) or (n, nx, nx)
+        Process noise covariance of the step ``k -> k+1`` (constant, or one per sample).
+    R : array_like (nz, nz)
+        Measurement noise covariance.
+    z : array_like (n, nz) or (n,)
+        Measurements, finite.
+    x0 : array_like (nx,)
+        Prior mean of sample 0.
+    P0 : array_like (nx, nx)
+        Prior covariance of sample 0.
+
+    Returns
+    -------
+    x_filt : ndarray (n, nx)
+        Filtered states ``x_{k|k}``.
+    x_smooth : ndarray (n, nx)
+        RTS-smoothed states ``x_{k|n-1}``.
+
+    Notes
+    -----
+    Memory is ``O(n nx^2)`` (filterpy's smoother needs every covariance); use it on short records.
+    """
+    from filterpy.kalman import KalmanFilter, rts_smoother
+
+    F, H, Q, R = _check_model(F, H, Q, R)
+    nx, nz = F.shape[0], H.shape[0]
+    z = _as_2d_measurements(z, nz)
+    n = z.shape[0]
+    Qs = Q if Q.ndim == 3 else np.broadcast_to(Q, (n, nx, nx))
+    if Qs.shape[0] != n:
+        raise ValueError("a per-sample Q must have one matrix per sample")
+
+    kf = KalmanFilter(dim_x=nx, dim_z=nz)
+    kf.F = F.copy()
+    kf.H = H.copy()
+    kf.R = R.copy()
+    kf.x = np.asarray(x0, dtype=float).reshape(nx, 1).copy()
+    kf.P = np.asarray(P0, dtype=float).copy()
+    xs = np.empty((n, nx))
+    Ps = np.empty((n, nx, nx))
+    for k in range(n):
+        if k > 0:
+            kf.predict(Q=Qs[k - 1])
+        kf.update(z[k].reshape(nz, 1))
+        xs[k] = kf.x[:, 0]
+        Ps[k] = kf.P
+    Fs = np.broadcast_to(F, (n, nx, nx))
+    x_smooth, _, _, _ = rts_smoother(xs, Ps, Fs, Qs)
+    return xs, np.asarray(x_smooth)
+
+
+# --------------------------------------------------------------------------------------------
+# compiled recursions
+# --------------------------------------------------------------------------------------------
+def _forward_lti_py(Af, K, z, x_prev, out, start):
+    for k in range(start, z.shape[0]):
+        x_prev = Af @ x_prev + K @ z[k]
+        out[k] = x_prev
+
+
+def _backward_lti_py(B, C, xf, xs_next, out, stop, lo):
+    # out[k] = B xf[k] + C out[k+1]  for k = stop-1 ... lo (out[stop] already set)
+    for k in range(stop - 1, lo - 1, -1):
+        xs_next = B @ xf[k] + C @ xs_next
+        out[k] = xs_next
+
+
+if _HAVE_NUMBA:
+
+    @numba.njit(cache=True, fastmath=False)
+    def _forward_lti_nb(Af, K, z, x_prev, out, start):  # pragma: no cover - compiled
+        nx = Af.shape[0]
+        nz = K.shape[1]
+        x = x_prev.copy()
+        y = np.empty(nx)
+        for k in range(start, z.shape[0]):
+            for i in range(nx):
+                acc = 0.0
+                for j in range(nx):
+                    acc += Af[i, j] * x[j]
+                for j in range(nz):
+                    acc += K[i, j] * z[k, j]
+                y[i] = acc
+            for i in range(nx):
+                x[i] = y[i]
+                out[k, i] = y[i]
+
+    @numba.njit(cache=True, fastmath=False)
+    def _backward_lti_nb(B, C, xf, xs_next, out, stop, lo):  # pragma: no cover - compiled
+        nx = B.shape[0]
+        x = xs_next.copy()
+        y = np.empty(nx)
+        for k in range(stop - 1, lo - 1, -1):
+            for i in range(nx):
+                acc = 0.0
+                for j in range(nx):
+                    acc += B[i, j] * xf[k, j] + C[i, j] * x[j]
+                y[i] = acc
+            for i in range(nx):
+                x[i] = y[i]
+                out[k, i] = y[i]
+
+    _forward_lti = _forward_lti_nb
+    _backward_lti = _backward_lti_nb
+else:  # pragma: no cover
+    _forward_lti = _forward_lti_py
+    _backward_lti = _backward_lti_py
+
+
+@dataclass(frozen=True)
+class ReducedModel:
+    """Observable part of a model, for the fast path.
+
+    ``x_o = V^T x`` with ``V`` an orthonormal basis of the orthogonal complement of the
+    unobservable subspace.  Because that subspace is ``F``-invariant and lies in ``ker H``, the
+    observable coordinates evolve on their own: ``x_o[k+1] = F_o x_o[k] + V^T w``, ``z = H_o x_o``.
+    Their Kalman estimate is therefore *identical* to the corresponding projection of the full
+    filter's estimate, whatever happens in the unobservable directions.
+    """
+
+    V: np.ndarray            # (nx, no)
+    F: np.ndarray            # (no, no)
+    H: np.ndarray            # (nz, no)
+    Q: np.ndarray            # (no, no)
+    R: np.ndarray            # (nz, nz)
+    steady: SteadyState
+    n_unobservable: int
+
+
+def reduce_model(F, H, Q, R, *, rtol: float = 1e-9) -> ReducedModel:
+    """Split off the unobservable subspace and solve the steady state of the observable part.
+
+    Parameters
+    ----------
+    F, H, Q, R : array_like
+        Discrete model as in :func:`kalman_rts_reference` (constant ``Q``).
+    rtol : float
+        Rank tolerance of :func:`unobservable_subspace`.
+
+    Returns
+    -------
+    ReducedModel
+    """
+    F, H, Q, R = _check_model(F, H, Q, R)
+    nx = F.shape[0]
+    N = unobservable_subspace(F, H, rtol=rtol)
+    if N.shape[1] == 0:
+        V = np.eye(nx)
+    else:
+        V = scipy.linalg.null_space(N.T)
+    Fo = V.T @ F @ V
+    Ho = H @ V
+    Qo = V.T @ Q @ V
+    Qo = 0.5 * (Qo + Qo.T)
+    ss = steady_state(Fo, Ho, Qo, R)
+    return ReducedModel(V=V, F=Fo, H=Ho, Q=Qo, R=R, steady=ss, n_unobservable=N.shape[1])
+
+
+def kalman_rts_fast(
+    F,
+    H,
+    Q,
+    R,
+    z,
+    x0,
+    P0,
+    *,
+    transient_steps: int = 20000,
+    gain_rtol: float = 1e-9,
+    reduced: ReducedModel | None = None,
+    return_info: bool = False,
+):
+    """Kalman filter + RTS smoother: exact start-up, then steady-state gains (fast path).
+
+    Parameters
+    ----------
+    F, H, Q, R, z, x0, P0
+        As :func:`kalman_rts_reference`; ``Q`` must be constant ``(nx, nx)``.
+    transient_steps : int, optional
+        Largest number of start-up samples run with the exact time-varying filter. The switch to
+        the steady gain happens earlier, as soon as the time-varying gain agrees with the steady
+        gain to ``gain_rtol`` (relative, max-norm).  Memory for the start-up is
+        ``transient_steps * no^2`` floats at most.
+    gain_rtol : float, optional
+        Relative gain agreement at which the recursion switches to the steady-state gain.
+    reduced : ReducedModel, optional
+        Precomputed :func:`reduce_model` of the same ``F, H, Q, R`` (saves the Riccati solve when
+        several records share a model).
+    return_info : bool, optional
+        Also return a dict with ``n_transient``, ``gain_mismatch`` (relative gain difference at the
+        switch), ``spectral_radius``, ``n_unobservable`` and ``compiled``.
+
+    Returns
+    -------
+    x_filt : ndarray (n, nx)
+    x_smooth : ndarray (n, nx)
+        Estimates projected on the observable subspace: ``c @ x`` equals the reference filter's
+        ``c @ x`` for every observable functional ``c`` (``c`` orthogonal to the unobservable
+        subspace, e.g. the profile's second derivative in Approach (a)).  The unobservable
+        components (the absolute profile level and slope, which no acceleration/rate measurement
+        determines) are returned as zero.
+    info : dict, only when ``return_info``
+
+    Raises
+    ------
+    SteadyStateError
+        If the observable part has no stabilising steady-state solution.
+
+    Notes
+    -----
+    The unobservable subspace is split off first (:func:`reduce_model`): a pure integrator of an
+    unobservable profile state has no stabilising Riccati solution, and removing it changes no
+    observable estimate.  After the start-up segment the filter recursion is the LTI system
+    ``x_{k|k} = (I - K H) F x_{k-1|k-1} + K z_k`` and the smoother is
+    ``x_{k|n} = (I - C F) x_{k|k} + C x_{k+1|n}``; both run as compiled loops (numba).
+    """
+    F, H, Q, R = _check_model(F, H, Q, R)
+    if Q.ndim != 2:
+        raise ValueError("kalman_rts_fast needs a constant Q (split the record by speed class)")
+    nz = H.shape[0]
+    z = _as_2d_measurements(z, nz)
+    rm = reduced if reduced is not None else reduce_model(F, H, Q, R)
+    V = rm.V
+    xo0 = V.T @ np.asarray(x0, dtype=float)
+    Po0 = V.T @ np.asarray(P0, dtype=float) @ V
+    xf_o, xs_o, info = _fast_observable(
+        rm.F, rm.H, rm.Q, rm.R, z, xo0, 0.5 * (Po0 + Po0.T), rm.steady, transient_steps, gain_rtol
+    )
+    x_filt = xf_o @ V.T
+    x_smooth = xs_o @ V.T
+    if return_info:
+        info["n_unobservable"] = rm.n_unobservable
+        return x_filt, x_smooth, info
+    return x_filt, x_smooth
+
+
+def _fast_observable(F, H, Q, R, z, x0, P0, ss, transient_steps, gain_rtol):
+    nx = F.shape[0]
+    n = z.shape[0]
+    I = np.eye(nx)
+
+    # --- exact time-varying start-up; keep the RTS gains of that segment only ----------------
+    cap = max(1, min(int(transient_steps), n))
+    C_tv = np.empty((cap, nx, nx))
+    x_filt = np.empty((n, nx))
+    x = np.asarray(x0, dtype=float).copy()
+    P = np.asarray(P0, dtype=float).copy()
+    K_ss_norm = np.max(np.abs(ss.K))
+    n_tv = cap
+    mismatch = np.nan
+    Kk = None
+    for k in range(cap):
+        if k > 0:
+            x = F @ x
+            P_prior = F @ P @ F.T + Q
+            # RTS gain of step k-1 uses P_post[k-1] and P_prior[k]
+            C_tv[k - 1] = _smoother_gain(P, F, P_prior)
+            P = P_prior
+        S = H @ P @ H.T + R
+        Kk = scipy.linalg.solve(S, H @ P, assume_a="pos").T
+        x = x + Kk @ (z[k] - H @ x)
+        IKH = I - Kk @ H
+        P = IKH @ P @ IKH.T + Kk @ R @ Kk.T
+        P = 0.5 * (P + P.T)
+        x_filt[k] = x
+        mismatch = float(np.max(np.abs(Kk - ss.K)) / K_ss_norm)
+        if mismatch <= gain_rtol:
+            n_tv = k + 1
+            break
+    # gain of the step from the last time-varying sample to the first steady one
+    if n_tv < n:
+        P_prior = F @ P @ F.T + Q
+        C_tv[n_tv - 1] = _smoother_gain(P, F, P_prior)
+
+    # --- steady-state filter --------------------------------------------------------------------
+    if n_tv < n:
+        Af = np.ascontiguousarray((I - ss.K @ H) @ F)
+        _forward_lti(Af, np.ascontiguousarray(ss.K), z, x_filt[n_tv - 1].copy(), x_filt, n_tv)
+
+    # --- smoother: steady part backwards from the end, then the time-varying start -----------
+    x_smooth = np.empty_like(x_filt)
+    x_smooth[n - 1] = x_filt[n - 1]
+    if n - 1 > n_tv:
+        # samples n-2 ... n_tv use the constant smoother gain
+        B = np.ascontiguousarray(I - ss.C @ F)
+        _backward_lti(B, np.ascontiguousarray(ss.C), x_filt, x_smooth[n - 1].copy(), x_smooth,
+                      n - 1, n_tv)
+    # start-up samples n_tv-1 ... 0 use the exact time-varying smoother gains
+    for k in range(min(n_tv, n - 1) - 1, -1, -1):
+        Ck = C_tv[k]
+        x_smooth[k] = x_filt[k] + Ck @ (x_smooth[k + 1] - F @ x_filt[k])
+    info = {
+        "n_transient": int(n_tv),
+        "gain_mismatch": mismatch,
+        "spectral_radius": ss.spectral_radius,
+        "compiled": _HAVE_NUMBA,
+    }
+    return x_filt, x_smooth, info
