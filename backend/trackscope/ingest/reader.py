@@ -852,3 +852,45 @@ def load_and_validate(
     report = validate_log(raw, metadata)
     report.raise_for_errors()
     return raw, report
+
+
+# --------------------------------------------------------------------------- metadata files
+
+
+def sidecar_path(log_path: str | os.PathLike) -> str:
+    """The JSON sidecar a log may have: same base name, ``.json`` (``run.csv.gz`` -> ``run.json``)."""
+    p = os.fspath(log_path)
+    base = p
+    for ext in (".gz", ".csv", ".txt", ".log"):
+        if base.lower().endswith(ext):
+            base = base[: -len(ext)]
+    return base + ".json"
+
+
+def read_metadata(path: str | os.PathLike) -> dict:
+    """Load a metadata JSON file (log-format-v1 section 2).
+
+    Raises
+    ------
+    LogError
+        Unreadable file, invalid JSON (with its line), or not a JSON object.
+    """
+    import json
+
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_LINE_BYTES * 16 + 1)
+    except OSError as exc:
+        raise LogError(f"cannot open metadata {os.fspath(path)}: {exc.strerror or exc}") from None
+    if len(data) > MAX_LINE_BYTES * 16:
+        raise LogError(f"metadata {os.path.basename(os.fspath(path))} is larger than 1 MiB")
+    try:
+        meta = json.loads(data.decode("utf-8-sig"))
+    except UnicodeDecodeError:
+        raise LogError(f"metadata {os.path.basename(os.fspath(path))} is not UTF-8 text") from None
+    except json.JSONDecodeError as exc:
+        raise LogError(f"metadata {os.path.basename(os.fspath(path))}: invalid JSON at line {exc.lineno}, "
+                       f"column {exc.colno}: {exc.msg}") from None
+    if not isinstance(meta, dict):
+        raise LogError(f"metadata {os.path.basename(os.fspath(path))} must be a JSON object")
+    return meta

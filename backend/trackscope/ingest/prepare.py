@@ -1,0 +1,340 @@
+"""From a log file to analysis-ready pieces: the one ingest entry the pipeline uses.
+
+``prepare_run`` reads and validates the log (raising :class:`LogError` on the first
+error), drops repeated timestamps, splits the run at time gaps of at least
+:data:`~trackscope.ingest.reader.GAP_SPLIT_S`, resamples every piece onto a uniform
+grid (linear interpolation after an anti-alias low-pass when the log is faster
+than the grid), estimates the device orientation, rotates to vehicle axes and
+fuses the GNSS speed with the longitudinal acceleration into speed and distance.
+
+Distance across a gap: the gap carries no sensor data and is never filled in the
+pieces; the Kalman smoother in :mod:`~trackscope.ingest.kinematics` carries the
+distance across it from the GNSS speeds on both sides (a placement, with a larger
+uncertainty), so ``distance_m`` is continuous across pieces.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any, BinaryIO, Callable
+
+import numpy as np
+from scipy import signal
+
+from trackscope.ingest.kinematics import Kinematics, fuse_speed_distance, speed_from_positions
+from trackscope.ingest.orientation import Orientation, estimate_orientation, to_vehicle_axes
+from trackscope.ingest.reader import (
+    ACC_COLUMNS,
+    G0_MPS2,
+    GYRO_COLUMNS,
+    MAX_SPEED_MPS,
+    LogError,
+    RawLog,
+    ValidationReport,
+    load_and_validate,
+    split_at_gaps,
+)
+
+#: Pieces shorter than this are dropped (too short to analyse), s.
+MIN_PIECE_S = 2.0
+#: Positions are interpolated between fixes at most this far apart, s.
+MAX_FIX_INTERP_S = 10.0
+#: Quiet (stationary) 1-s block: per-axis std of the vehicle-axis acceleration, m/s^2.
+STATIONARY_STD_MPS2 = 0.01 * G0_MPS2
+
+ProgressFn = Callable[[str, float], None]
+
+
+@dataclass
+class Piece:
+    """One continuous, uniformly sampled stretch of a run.
+
+    Attributes
+    ----------
+    t_s : numpy.ndarray, shape (n,)
+        Time since the log's first sample, s (uniform step ``1 / fs_hz``).
+    fs_hz : float
+        Sample rate, Hz.
+    acc_mps2 : numpy.ndarray, shape (n, 3)
+        Kinematic acceleration in vehicle axes ``[lateral (right +), longitudinal
+        (forward +), vertical (up +)]``, m/s^2.
+    gyro_rps : numpy.ndarray, shape (n, 3)
+        ``[roll (right side down +), pitch (nose up +), yaw (nose right +)]``, rad/s.
+    speed_mps : numpy.ndarray, shape (n,)
+        Fused speed, m/s (finite, >= 0).
+    distance_m : numpy.ndarray, shape (n,)
+        Distance travelled by the sensor since the log's first sample, m
+        (non-decreasing, continuous across pieces).
+    distance_sigma_m : numpy.ndarray, shape (n,)
+        Standard deviation of ``distance_m``, m.
+    moving : numpy.ndarray of bool, shape (n,)
+        Train moving (speed >= 0.5 m/s) and speed trustworthy.
+    lat_deg, lon_deg : numpy.ndarray, shape (n,)
+        GNSS position interpolated between fixes at most 10 s apart; NaN elsewhere.
+    speed_sigma_mps : numpy.ndarray, shape (n,)
+        Standard deviation of ``speed_mps``, m/s.
+    speed_valid : numpy.ndarray of bool, shape (n,)
+        False deep inside GNSS outages longer than 60 s.
+    line_first, line_last : int
+        Log lines of the first and last raw sample in the piece.
+    """
+
+    t_s: np.ndarray
+    fs_hz: float
+    acc_mps2: np.ndarray
+    gyro_rps: np.ndarray
+    speed_mps: np.ndarray
+    distance_m: np.ndarray
+    distance_sigma_m: np.ndarray
+    moving: np.ndarray
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    speed_sigma_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    speed_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    line_first: int = 0
+    line_last: int = 0
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return int(self.t_s.size)
+
+    @property
+    def duration_s(self) -> float:
+        """Time covered, s."""
+        return float(self.t_s[-1] - self.t_s[0]) if self.t_s.size else 0.0
+
+
+@dataclass
+class PreparedRun:
+    """A validated, oriented run split into pieces.
+
+    Attributes
+    ----------
+    pieces : list of Piece
+    orientation : Orientation
+    report : ValidationReport
+    warnings : list of str
+        Validation, orientation and speed-fusion warnings, in that order.
+    summary : dict
+        JSON-able figures (tilt, sample rates, distance and its uncertainty, stops,
+        GNSS outages, timings).
+    kinematics : Kinematics or None
+        The fused speed/distance over all pieces (concatenated).
+    """
+
+    pieces: list[Piece]
+    orientation: Orientation
+    report: ValidationReport
+    warnings: list[str] = field(default_factory=list)
+    summary: dict[str, Any] = field(default_factory=dict)
+    kinematics: Kinematics | None = None
+
+
+def _resample(t: np.ndarray, x: np.ndarray, t_grid: np.ndarray, fs_in: float, fs_out: float) -> np.ndarray:
+    """Columns of ``x`` (n, k) sampled at ``t`` -> ``t_grid``; anti-alias low-pass if downsampling."""
+    x = np.asarray(x, dtype=np.float64)
+    if fs_in > 1.2 * fs_out:
+        sos = signal.butter(6, 0.45 * fs_out, fs=fs_in, output="sos")
+        if x.shape[0] > 3 * 6 * 2 + 1:
+            x = signal.sosfiltfilt(sos, x, axis=0)
+    return np.column_stack([np.interp(t_grid, t, x[:, j]) for j in range(x.shape[1])])
+
+
+def _interp_positions(t_grid: np.ndarray, t_fix: np.ndarray, lat: np.ndarray, lon: np.ndarray):
+    lat_i = np.full(t_grid.size, np.nan)
+    lon_i = np.full(t_grid.size, np.nan)
+    if t_fix.size == 0:
+        return lat_i, lon_i
+    if t_fix.size == 1:
+        near = np.abs(t_grid - t_fix[0]) <= 0.5
+        lat_i[near], lon_i[near] = lat[0], lon[0]
+        return lat_i, lon_i
+    j = np.searchsorted(t_fix, t_grid)
+    inside = (j > 0) & (j < t_fix.size)
+    jj = np.clip(j, 1, t_fix.size - 1)
+    span = t_fix[jj] - t_fix[jj - 1]
+    ok = inside & (span <= MAX_FIX_INTERP_S)
+    ok |= np.isin(t_grid, t_fix)
+    lat_i[ok] = np.interp(t_grid[ok], t_fix, lat)
+    lon_i[ok] = np.interp(t_grid[ok], t_fix, lon)
+    return lat_i, lon_i
+
+
+def _stationary(acc_mps2: np.ndarray, bounds: list[tuple[int, int]], fs_hz: float) -> np.ndarray:
+    """Samples in quiet 1-s blocks (every axis std below :data:`STATIONARY_STD_MPS2`)."""
+    out = np.zeros(acc_mps2.shape[0], dtype=bool)
+    block = max(int(round(fs_hz)), 1)
+    for a, b in bounds:
+        nb = (b - a) // block
+        if nb == 0:
+            continue
+        std = acc_mps2[a: a + nb * block].reshape(nb, block, 3).std(axis=1).max(axis=1)
+        out[a: a + nb * block] = np.repeat(std < STATIONARY_STD_MPS2, block)
+    return out
+
+
+def prepare_run(
+    source: str | os.PathLike | bytes | BinaryIO,
+    metadata: dict | None = None,
+    *,
+    fs_hz: float = 100.0,
+    name: str | None = None,
+    progress: ProgressFn | None = None,
+) -> PreparedRun:
+    """Read, validate, orient and fuse a log into analysis-ready pieces.
+
+    Parameters
+    ----------
+    source : str, os.PathLike, bytes or binary file-like
+        The log (log v1, plain or gzip); a ``str`` is a path.
+    metadata : dict, optional
+        Metadata (log-format-v1 section 2); ``sensor.axes`` and
+        ``sensor.acc_convention`` are used here.
+    fs_hz : float
+        Sample rate of the output grid, Hz (50-1000).
+    name : str, optional
+        Name used in messages.
+    progress : callable(stage, fraction), optional
+        Called with stages ``"parse"``, ``"orient"``, ``"distance"`` and fractions 0..1.
+
+    Returns
+    -------
+    PreparedRun
+
+    Raises
+    ------
+    LogError
+        The first validation error, or no piece long enough to analyse.
+    """
+    timings: dict[str, float] = {}
+    t_start = time.perf_counter()
+
+    def tell(stage: str, frac: float) -> None:
+        if progress is not None:
+            progress(stage, frac)
+
+    if not 50.0 <= float(fs_hz) <= 1000.0:
+        raise ValueError(f"fs_hz {fs_hz} outside 50-1000 Hz")
+    tell("parse", 0.0)
+    raw, report = load_and_validate(source, metadata, name=name)
+    timings["parse"] = time.perf_counter() - t_start
+    tell("parse", 1.0)
+    warnings = list(report.warnings)
+
+    tell("orient", 0.0)
+    t0 = time.perf_counter()
+    df = raw.frame
+    t_all = df["t_s"].to_numpy()
+    keep = np.concatenate([[True], np.diff(t_all) > 0])  # repeated timestamps: keep the first
+    t_raw = t_all[keep]
+    line_no = raw.line_no[keep]
+    acc_raw = df[list(ACC_COLUMNS)].to_numpy()[keep]
+    gyro_raw = df[list(GYRO_COLUMNS)].to_numpy()[keep]
+    lat_raw, lon_raw, spd_raw = (df[c].to_numpy()[keep] for c in ("lat_deg", "lon_deg", "speed_mps"))
+    fs_in = float(report.facts["fs_hz"])
+
+    # Pieces on a uniform grid.
+    grids, acc_parts, gyro_parts, lines = [], [], [], []
+    dropped = []
+    for a, b in split_at_gaps(t_raw):
+        if t_raw[b - 1] - t_raw[a] < MIN_PIECE_S:
+            dropped.append((int(line_no[a]), float(t_raw[b - 1] - t_raw[a])))
+            continue
+        n_out = int(np.floor((t_raw[b - 1] - t_raw[a]) * fs_hz + 1e-9)) + 1
+        tg = t_raw[a] + np.arange(n_out) / fs_hz
+        grids.append(tg)
+        acc_parts.append(_resample(t_raw[a:b], acc_raw[a:b], tg, fs_in, fs_hz))
+        gyro_parts.append(_resample(t_raw[a:b], gyro_raw[a:b], tg, fs_in, fs_hz))
+        lines.append((int(line_no[a]), int(line_no[b - 1])))
+    if dropped:
+        msgs = ", ".join(f"line {ln_} ({d:.1f} s)" for ln_, d in dropped[:3])
+        more = f" and {len(dropped) - 3} more" if len(dropped) > 3 else ""
+        warnings.append(f"{len(dropped)} piece(s) shorter than {MIN_PIECE_S:.0f} s between gaps are "
+                        f"not analysed: {msgs}{more}")
+    if not grids:
+        raise LogError(f"no stretch of at least {MIN_PIECE_S:.0f} s without a time gap: nothing to analyse")
+    sizes = [g.size for g in grids]
+    bounds = list(zip(np.cumsum([0] + sizes[:-1]).tolist(), np.cumsum(sizes).tolist()))
+    t = np.concatenate(grids)
+    acc_g = np.concatenate(acc_parts)
+    gyro = np.concatenate(gyro_parts)
+
+    # GNSS speed measurements.
+    pos_fix = np.isfinite(lat_raw) & np.isfinite(lon_raw)
+    t_pos, lat_f, lon_f = t_raw[pos_fix], lat_raw[pos_fix], lon_raw[pos_fix]
+    source_kind = report.facts.get("speed_source") or "speed_mps"
+    if source_kind == "positions":
+        g_t, g_v, g_sigma = speed_from_positions(t_pos, lat_f, lon_f)
+    else:
+        ok = np.isfinite(spd_raw) & (spd_raw >= 0) & (spd_raw <= MAX_SPEED_MPS)
+        g_t, g_v = t_raw[ok], spd_raw[ok]
+        g_sigma = np.full(g_t.size, 0.2)
+    # Preliminary per-sample speed (nearest fix within 2 s) for the stopped periods.
+    speed_hint = np.full(t.size, np.nan)
+    if g_t.size:
+        j = np.clip(np.searchsorted(g_t, t), 0, g_t.size - 1)
+        jm = np.clip(j - 1, 0, g_t.size - 1)
+        jn = np.where(np.abs(g_t[jm] - t) < np.abs(g_t[j] - t), jm, j)
+        near = np.abs(g_t[jn] - t) <= 2.0
+        speed_hint[near] = g_v[jn[near]]
+    sensor = (metadata or {}).get("sensor") if isinstance(metadata, dict) else None
+    orientation = estimate_orientation(acc_g, gyro, fs_hz, sensor, speed_hint)
+    warnings.extend(orientation.warnings)
+    acc_v, gyro_v = to_vehicle_axes(acc_g, gyro, orientation)
+    timings["orient"] = time.perf_counter() - t0
+    tell("orient", 1.0)
+
+    tell("distance", 0.0)
+    t0 = time.perf_counter()
+    stationary = _stationary(acc_v, bounds, fs_hz)
+    kin = fuse_speed_distance(t, acc_v[:, 1], g_t, g_v, gnss_sigma_mps=g_sigma, stationary=stationary)
+    warnings.extend(kin.warnings)
+    lat_i, lon_i = _interp_positions(t, t_pos, lat_f, lon_f)
+    timings["distance"] = time.perf_counter() - t0
+    tell("distance", 1.0)
+
+    pieces = []
+    for (a, b), (l0, l1) in zip(bounds, lines):
+        pieces.append(Piece(
+            t_s=t[a:b], fs_hz=float(fs_hz), acc_mps2=acc_v[a:b], gyro_rps=gyro_v[a:b],
+            speed_mps=kin.speed_mps[a:b], distance_m=kin.distance_m[a:b],
+            distance_sigma_m=kin.distance_sigma_m[a:b], moving=kin.moving[a:b],
+            lat_deg=lat_i[a:b], lon_deg=lon_i[a:b], speed_sigma_mps=kin.speed_sigma_mps[a:b],
+            speed_valid=kin.speed_valid[a:b], line_first=l0, line_last=l1,
+        ))
+    timings["total"] = time.perf_counter() - t_start
+    total_m = float(kin.distance_m[-1])
+    summary = {
+        "source_name": raw.source_name,
+        "fs_in_hz": fs_in,
+        "fs_hz": float(fs_hz),
+        "n_rows": raw.n_rows,
+        "duration_s": report.facts.get("duration_s"),
+        "n_pieces": len(pieces),
+        "pieces": [{"t0_s": float(p.t_s[0]), "t1_s": float(p.t_s[-1]), "line_first": p.line_first,
+                    "line_last": p.line_last, "distance0_m": float(p.distance_m[0]),
+                    "distance1_m": float(p.distance_m[-1])} for p in pieces],
+        "orientation": orientation.to_dict(),
+        "speed_source": source_kind,
+        "n_fix": report.facts.get("n_fix"),
+        "distance_total_m": round(total_m, 3),
+        "distance_sigma_end_m": round(float(kin.distance_sigma_m[-1]), 3),
+        "distance_sigma_max_m": round(float(kin.distance_sigma_m.max()), 3),
+        "distance_sigma_per_km_m": round(float(kin.distance_sigma_m[-1]) / max(total_m / 1000.0, 1e-9), 3)
+        if total_m > 0 else None,
+        "max_speed_mps": round(float(kin.speed_mps.max()), 3),
+        "moving_fraction": round(float(kin.moving.mean()), 4),
+        "stops": [{"t0_s": a, "t1_s": b} for a, b in kin.stops],
+        "gnss_outages": [{"t0_s": a, "t1_s": b} for a, b in kin.outages],
+        "acc_bias_mps2": {"mean": round(float(kin.bias_mps2.mean()), 4),
+                          "max_abs": round(float(np.abs(kin.bias_mps2).max()), 4)},
+        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+    }
+    return PreparedRun(pieces=pieces, orientation=orientation, report=report, warnings=warnings,
+                       summary=summary, kinematics=kin)
+
+
+__all__ = ["Piece", "PreparedRun", "prepare_run", "RawLog", "LogError"]
