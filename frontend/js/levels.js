@@ -82,56 +82,28 @@ export function statusChip(status, stage) {
 }
 
 /**
- * Flatten a line's tolerance table into [{channel, kind, level, threshold_mm}].
- * Accepts the shapes the line definition may use:
- *  - a list of {channel, kind|quantity, level, threshold_mm|limit_mm}
- *  - {kind: {channel: {level: mm}}} or {kind: {level: mm}} (both channels)
- *  - {levels: [...], ...} wrappers
- * @returns {Array<{channel:string, kind:string, level:string, threshold_mm:number}>}
+ * Read a line's tolerance table (the JSON form of trackscope.track.tolerances.ToleranceTable:
+ * {name, source, illustrative, level_order, notes, levels: [{name, limit_mm, kind, channel,
+ * speed_band_kmh, applies_to}]}).
+ * @returns {{flat: Array<{channel, kind, level, threshold_mm, speed_band_kmh, applies_to}>,
+ *            order: string[], illustrative: boolean, name: string, source: string, notes: string}}
  */
-export function flattenTolerances(tol) {
-  const out = [];
-  const push = (channel, kind, level, mmValue) => {
-    const v = Number(mmValue);
-    if (!Number.isFinite(v)) return;
-    for (const ch of channel ? [channel] : ['vertical', 'lateral']) {
-      out.push({ channel: ch, kind: kind || 'versine_10m', level: String(level), threshold_mm: Math.abs(v) });
-    }
-  };
-  const walk = (node, kind, channel) => {
-    if (node === null || node === undefined) return;
-    if (Array.isArray(node)) {
-      for (const item of node) {
-        if (item && typeof item === 'object' && ('level' in item || 'name' in item)) {
-          const thr = item.threshold_mm ?? item.limit_mm ?? item.mm ?? item.value ?? item.threshold;
-          if (thr !== undefined && typeof thr !== 'object') {
-            push(item.channel ?? channel, item.kind ?? item.quantity ?? kind, item.level ?? item.name, thr);
-          } else {
-            walk(item.limits ?? item.thresholds ?? item, item.kind ?? kind, item.channel ?? channel);
-          }
-        } else if (item && typeof item === 'object') {
-          walk(item, item.kind ?? kind, item.channel ?? channel);
-        }
-      }
-      return;
-    }
-    if (typeof node !== 'object') return;
-    for (const [key, value] of Object.entries(node)) {
-      if (key === 'vertical' || key === 'lateral') walk(value, kind, key);
-      else if (typeof value === 'number') push(channel, kind, key, value);
-      else if (value && typeof value === 'object') {
-        const isKind = /versine|mco|chord|sd|profile|level|alignment/i.test(key) && !(key in SYNONYMS);
-        walk(value, isKind ? key : kind, channel);
-      }
-    }
-  };
-  walk(tol, null, null);
+export function parseTolerances(tol) {
+  const out = { flat: [], order: [], illustrative: false, name: '', source: '', notes: '' };
+  if (!tol || typeof tol !== 'object' || !Array.isArray(tol.levels)) return out;
+  for (const row of tol.levels) {
+    const v = Number(row && row.limit_mm);
+    if (!row || !Number.isFinite(v)) continue;
+    out.flat.push({
+      channel: String(row.channel), kind: String(row.kind), level: String(row.name), threshold_mm: Math.abs(v),
+      speed_band_kmh: row.speed_band_kmh || null, applies_to: row.applies_to || 'any',
+    });
+  }
+  out.order = Array.isArray(tol.level_order) && tol.level_order.length
+    ? tol.level_order.map(String) : [...new Set(out.flat.map((t) => t.level))];
+  out.illustrative = !!tol.illustrative;
+  out.name = String(tol.name || '');
+  out.source = String(tol.source || '');
+  out.notes = String(tol.notes || '');
   return out;
-}
-
-/** Level names from least to most severe, from a flattened tolerance list (by threshold). */
-export function levelOrder(flat) {
-  const best = new Map();
-  for (const t of flat) best.set(t.level, Math.min(best.get(t.level) ?? Infinity, t.threshold_mm));
-  return [...best.entries()].sort((a, b) => a[1] - b[1]).map(([name]) => name);
 }

@@ -4,7 +4,7 @@
 import { api } from './api.js';
 import { el, table, emptyRow, errorBox } from './dom.js';
 import { chainage, length, num, date } from './format.js';
-import { chip, flattenTolerances, levelOrder, COLORS, CONDITIONS } from './levels.js';
+import { chip, parseTolerances, COLORS, CONDITIONS } from './levels.js';
 import { startPage } from './layout.js';
 import { renderStrip } from './plots.js';
 
@@ -63,7 +63,7 @@ async function lineCard(line) {
       api(`/api/v1/lines/${encodeURIComponent(line.code)}`),
       api(`/api/v1/lines/${encodeURIComponent(line.code)}/exceedances`),
     ]);
-    order = levelOrder(flattenTolerances(detail && detail.tolerances));
+    order = parseTolerances(detail && detail.tolerances).order;
     exceedances = Array.isArray(exc) ? exc : (exc && exc.items) || [];
   } catch (err) {
     card.appendChild(errorBox('Exceedances of this line could not be loaded.', err.message));

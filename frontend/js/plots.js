@@ -22,6 +22,8 @@ const RUN_FILL = 'rgba(31,95,168,0.18)';
 const LAT_COLOR = '#6a3fa0';
 const LAT_FILL = 'rgba(106,63,160,0.18)';
 export const REF_COLOR = '#e8710a';
+// The reference is drawn first (under the run), slightly wider, so that both stay visible where they agree.
+const REF_STYLE = { name: 'reference (recording car)', colour: REF_COLOR, fill: 'rgba(232,113,10,0.15)', legendgroup: 'ref', role: 'reference', width: 2.2, opacity: 0.75 };
 const SPEED_COLOR = '#3d7f5c';
 const FONT = { family: 'system-ui, -apple-system, Segoe UI, Roboto, DejaVu Sans, sans-serif', size: 11, color: '#1d2330' };
 
@@ -106,7 +108,8 @@ function channelTraces(resp, channel, o) {
     });
   }
   traces.push({
-    x, y: ch.value, yaxis: o.yaxis, type: 'scattergl', mode: 'lines', line: { width: 1.3, color: o.colour, dash: o.dash || 'solid' },
+    x, y: ch.value, yaxis: o.yaxis, type: 'scattergl', mode: 'lines', line: { width: o.width || 1.3, color: o.colour, dash: o.dash || 'solid' },
+    opacity: o.opacity || 1,
     name: o.name, legendgroup: o.legendgroup, showlegend: o.showlegend !== false, text,
     hovertemplate: `%{text}<br>${o.quantity} %{y:.2f} mm<extra>${o.name}</extra>`,
     meta: { role: o.role || 'run', channel },
@@ -270,7 +273,8 @@ export class ChainageViewer {
   }
 
   thresholdsFor(channel) {
-    let list = this.tolerances.filter((t) => t.channel === channel && isVersineKind(t.kind));
+    const dedupe = (rows) => [...new Map(rows.map((t) => [`${t.level}|${t.threshold_mm}`, t])).values()];
+    let list = dedupe(this.tolerances.filter((t) => t.channel === channel && isVersineKind(t.kind)));
     if (!list.length) {
       // No usable table: fall back to the levels the exceedances were judged against.
       const seen = new Map();
@@ -286,11 +290,11 @@ export class ChainageViewer {
     const { ver, refVer } = this.data;
     const exc = this.exceedances.filter((e) => isVersineKind(e.kind));
     const traces = [
+      ...(refVer ? channelTraces(refVer, 'vertical', { yaxis: 'y', ...REF_STYLE, quantity: 'reference versine' }) : []),
       ...channelTraces(ver, 'vertical', { yaxis: 'y', name: 'vertical versine', colour: RUN_COLOR, fill: RUN_FILL, legendgroup: 'v', quantity: 'vertical versine' }),
-      ...(refVer ? channelTraces(refVer, 'vertical', { yaxis: 'y', name: 'reference (recording car)', colour: REF_COLOR, fill: 'rgba(232,113,10,0.15)', legendgroup: 'ref', quantity: 'reference versine', role: 'reference' }) : []),
       exceedanceTrace(exc, 'vertical', 'y', this.order),
+      ...(refVer ? channelTraces(refVer, 'lateral', { yaxis: 'y2', ...REF_STYLE, quantity: 'reference versine', showlegend: false }) : []),
       ...channelTraces(ver, 'lateral', { yaxis: 'y2', name: 'lateral versine', colour: LAT_COLOR, fill: LAT_FILL, legendgroup: 'l', quantity: 'lateral versine' }),
-      ...(refVer ? channelTraces(refVer, 'lateral', { yaxis: 'y2', name: 'reference (recording car)', colour: REF_COLOR, fill: 'rgba(232,113,10,0.15)', legendgroup: 'ref', quantity: 'reference versine', showlegend: false, role: 'reference' }) : []),
       exceedanceTrace(exc, 'lateral', 'y2', this.order),
     ];
     const [x0, x1] = this.extent;
@@ -309,10 +313,10 @@ export class ChainageViewer {
   drawProfile(lo, hi) {
     const { pro, refPro } = this.data;
     const traces = [
+      ...(refPro ? channelTraces(refPro, 'vertical', { yaxis: 'y', ...REF_STYLE, quantity: 'reference' }) : []),
       ...channelTraces(pro, 'vertical', { yaxis: 'y', name: 'vertical profile', colour: RUN_COLOR, fill: RUN_FILL, legendgroup: 'v', quantity: 'vertical' }),
-      ...(refPro ? channelTraces(refPro, 'vertical', { yaxis: 'y', name: 'reference (recording car)', colour: REF_COLOR, fill: 'rgba(232,113,10,0.15)', legendgroup: 'ref', quantity: 'reference', role: 'reference' }) : []),
+      ...(refPro ? channelTraces(refPro, 'lateral', { yaxis: 'y2', ...REF_STYLE, quantity: 'reference', showlegend: false }) : []),
       ...channelTraces(pro, 'lateral', { yaxis: 'y2', name: 'lateral profile', colour: LAT_COLOR, fill: LAT_FILL, legendgroup: 'l', quantity: 'lateral' }),
-      ...(refPro ? channelTraces(refPro, 'lateral', { yaxis: 'y2', name: 'reference (recording car)', colour: REF_COLOR, fill: 'rgba(232,113,10,0.15)', legendgroup: 'ref', quantity: 'reference', showlegend: false, role: 'reference' }) : []),
     ];
     if (Array.isArray(pro.speed_kmh)) {
       traces.push({
@@ -369,7 +373,7 @@ export function renderPsd(node, psd) {
       });
       // Label each class curve at its low-frequency end.
       const y0 = curves[cls].find((v) => v !== null && v > 0);
-      if (y0) annotations.push({ xref: xa, yref: ya, x: Math.log10(f[0]), y: Math.log10(y0), text: cls, showarrow: false, xanchor: 'right', font: { size: 9, color: '#7a828f' } });
+      if (y0) annotations.push({ xref: xa, yref: ya, x: Math.log10(f[0]), y: Math.log10(y0), text: cls, showarrow: false, xanchor: 'left', yanchor: 'bottom', font: { size: 9, color: '#7a828f' } });
     }
     traces.push({
       x: f, y: d.psd, xaxis: xa, yaxis: ya, type: 'scatter', mode: 'lines', line: { color: col, width: 2.2 },
@@ -381,13 +385,16 @@ export function renderPsd(node, psd) {
     annotations.push({ xref: 'paper', yref: 'paper', x: xDomainMid, y: 1.0, yanchor: 'bottom', showarrow: false,
       text: `<b>${ch[0].toUpperCase()}${ch.slice(1)}</b> – assigned ${cls}`, font: { size: 12 } });
   }
-  const axis = (domain, title) => ({ type: 'log', domain, title: { text: title, font: { size: 11 } }, gridcolor: '#eceef1', exponentformat: 'power' });
+  const axis = (domain, title) => ({ type: 'log', domain, title: { text: title, font: { size: 11 } }, gridcolor: '#eceef1', exponentformat: 'power', dtick: 1 });
+  // Frequency ticks labelled with their wavelength too: engineers think in metres.
+  const fTicks = [1 / 100, 1 / 60, 1 / 40, 1 / 25, 1 / 15, 1 / 10, 1 / 6, 1 / 4, 1 / 2];
+  const xTicks = { tickmode: 'array', tickvals: fTicks, ticktext: fTicks.map((v) => `${v.toPrecision(2)}<br>(${Math.round(1 / v)} m)`) };
   const layout = baseLayout({
     showlegend: false,
-    margin: { l: 62, r: 14, t: 30, b: 44 },
-    xaxis: { ...axis([0, 0.45], 'spatial frequency (cycle/m)'), anchor: 'y' },
+    margin: { l: 62, r: 14, t: 30, b: 58 },
+    xaxis: { ...axis([0, 0.45], 'spatial frequency (cycle/m), wavelength'), ...xTicks, anchor: 'y' },
     yaxis: { ...axis([0, 1], `PSD (${unit})`), anchor: 'x' },
-    xaxis2: { ...axis([0.55, 1], 'spatial frequency (cycle/m)'), anchor: 'y2' },
+    xaxis2: { ...axis([0.55, 1], 'spatial frequency (cycle/m), wavelength'), ...xTicks, anchor: 'y2' },
     yaxis2: { ...axis([0, 1], ''), anchor: 'x2' },
     annotations,
   });

@@ -5,10 +5,10 @@
 import { api, hasRole } from './api.js';
 import { el, replace, errorBox } from './dom.js';
 import { dateTime, km, num } from './format.js';
-import { flattenTolerances, levelOrder, statusChip } from './levels.js';
+import { parseTolerances, statusChip } from './levels.js';
 import { startPage } from './layout.js';
 import { ChainageViewer, renderPsd } from './plots.js';
-import { exceedanceTable, exportLinks, facts, runProgress, runSectionsTable } from './widgets.js';
+import { exceedanceTable, exportLinks, facts, runProgress, runSectionsTable, toleranceNote } from './widgets.js';
 
 const POLL_MS = 1000;
 
@@ -71,7 +71,8 @@ startPage('runs', async (user, main) => {
     replace(head,
       el('div', {},
         el('div', { class: 'muted' }, el('a', { href: '/runs' }, 'Runs'), ' / ', `#${run.id}`),
-        el('h1', {}, el('span', { class: 'mono' }, run.filename || `run ${run.id}`), ' ', statusChip(run.status, run.stage))),
+        el('h1', {}, `Run #${run.id} `, statusChip(run.status, run.stage)),
+        el('div', { class: 'mono', id: 'run-filename' }, run.filename || '')),
       el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id, null) : null, reanalyze));
     const warnings = run.warnings || [];
     replace(progressBox,
@@ -99,11 +100,12 @@ startPage('runs', async (user, main) => {
       api(`/api/v1/runs/${encodeURIComponent(id)}/exceedances`),
       api(`/api/v1/runs/${encodeURIComponent(id)}/psd`),
     ]);
-    let flatTol = [];
+    let tol = parseTolerances(null);
     if (run.line) {
-      try { flatTol = flattenTolerances((await api(`/api/v1/lines/${encodeURIComponent(run.line)}`)).tolerances); } catch { /* line deleted */ }
+      try { tol = parseTolerances((await api(`/api/v1/lines/${encodeURIComponent(run.line)}`)).tolerances); } catch { /* line deleted */ }
     }
-    const order = levelOrder(flatTol);
+    const flatTol = tol.flat;
+    const order = tol.order;
     const versineEl = el('div', { class: 'plot plot-versine', id: 'versine-plot' });
     const profileEl = el('div', { class: 'plot plot-profile', id: 'profile-plot' });
     const psdEl = el('div', { class: 'plot plot-psd', id: 'psd-plot' });
@@ -113,7 +115,8 @@ startPage('runs', async (user, main) => {
       summary ? el('section', { class: 'panel' }, el('h2', {}, 'Run summary'), summary) : null,
       el('section', { class: 'panel' }, el('h2', {}, 'Sections'), runSectionsTable(sections || [], run.line, order)),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine (whole run)'),
-        el('span', { class: 'plot-note' }, 'drag to zoom along chainage, double-click to reset; ◆ exceedance peaks')), versineEl, status),
+        el('span', { class: 'plot-note' }, 'drag to zoom along chainage, double-click to reset; ◆ exceedance peaks'),
+        toleranceNote(tol)), versineEl, status),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Exceedances'),
         el('span', { class: 'muted' }, `${(exceedances || []).length} in this run`)),
       exceedanceTable(exceedances || [], order, (e) => {

@@ -5,10 +5,10 @@
 import { api } from './api.js';
 import { el, byId, replace, errorBox } from './dom.js';
 import { chainage, length, dateTime } from './format.js';
-import { flattenTolerances, levelOrder } from './levels.js';
+import { parseTolerances } from './levels.js';
 import { startPage } from './layout.js';
 import { ChainageViewer, renderPsd, renderHistory, REF_COLOR } from './plots.js';
-import { exceedanceTable, scoresTable, sectionFacts, exportLinks } from './widgets.js';
+import { exceedanceTable, scoresTable, sectionFacts, exportLinks, toleranceNote } from './widgets.js';
 
 function parsePath() {
   const m = location.pathname.match(/^\/lines\/([^/]+)\/sections\/([^/]+)\/?$/);
@@ -33,8 +33,9 @@ startPage('lines', async (user, main) => {
   const base = `/api/v1/lines/${encodeURIComponent(lineCode)}`;
   const [data, line] = await Promise.all([api(`${base}/sections/${encodeURIComponent(sectionCode)}`), api(base)]);
   const sec = data.section;
-  const flatTol = flattenTolerances(line && line.tolerances);
-  const order = levelOrder(flatTol);
+  const tol = parseTolerances(line && line.tolerances);
+  const flatTol = tol.flat;
+  const order = tol.order;
   const history = data.history || [];
   document.title = `${sec.from_station} → ${sec.to_station} · ${lineCode} · TrackScope`;
 
@@ -92,6 +93,7 @@ startPage('lines', async (user, main) => {
       el('section', { class: 'panel' },
         el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine'),
           el('span', { class: 'plot-note' }, 'drag to zoom along chainage, double-click to reset; tolerance bands shaded; ◆ exceedance peaks'),
+          toleranceNote(tol),
           reference.available ? el('span', { class: 'legend-inline' }, el('span', { class: 'swatch', style: { background: REF_COLOR } }), 'recording-car reference') : null),
         versineEl, status),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Exceedances'),

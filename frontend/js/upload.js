@@ -74,7 +74,7 @@ startPage('upload', async (user, main) => {
   // ---- metadata
   const vehicleSel = el('select', {}, el('option', { value: '' }, 'default of the service'), options(vehicleOptions(vehicles)));
   const sensorOn = el('select', {}, options([['car_body', 'car body'], ['front_bogie', 'front bogie']], 'car_body'));
-  const sensorX = el('input', { type: 'number', step: '0.1', placeholder: 'preset default (above the front bogie)' });
+  const sensorX = el('input', { type: 'number', step: '0.1', placeholder: 'preset default' });
   const accConv = el('select', {}, options([['', 'infer from gravity'], ['ios', 'iOS (−specific force)'], ['android', 'Android (+specific force)']], ''));
   const lineSel = el('select', {}, el('option', { value: '' }, 'not on a line'), lineList.map((l) => el('option', { value: l.code }, l.name ? `${l.code} · ${l.name}` : l.code)));
   const dirSel = el('select', {}, options([['', '–'], ['up', 'up (increasing chainage)'], ['down', 'down (decreasing chainage)']], ''));
@@ -113,7 +113,7 @@ startPage('upload', async (user, main) => {
     el('fieldset', {}, el('legend', {}, 'Vehicle and sensor'), el('div', { class: 'form-grid' },
       field('meta-vehicle', 'Vehicle preset', vehicleSel),
       field('meta-sensor-on', 'Sensor on', sensorOn),
-      field('meta-sensor-x', 'Sensor position x (m)', sensorX, 'forward of the car-body centre'),
+      field('meta-sensor-x', 'Sensor position x (m)', sensorX, 'forward of the car-body centre; default: above the front bogie'),
       field('meta-acc-convention', 'Accelerometer convention', accConv))),
     el('fieldset', {}, el('legend', {}, 'Route'), el('div', { class: 'form-grid' },
       field('meta-line', 'Line', lineSel),

@@ -137,3 +137,11 @@ export function runProgress(run) {
 }
 
 export { statusChip, dateTime, kmh };
+
+/** One line naming the line's tolerance table; illustrative (demo) tables are flagged as such. */
+export function toleranceNote(tol) {
+  if (!tol || !tol.flat.length) return el('span', { class: 'plot-note tolerance-note' }, 'no tolerance table for this line');
+  return el('span', { class: 'plot-note tolerance-note', title: [tol.source, tol.notes].filter(Boolean).join('\n') },
+    `tolerances: ${tol.name || 'line table'}`,
+    tol.illustrative ? el('strong', { class: 'illustrative', style: { color: '#b71c1c' } }, ' · ILLUSTRATIVE values, not a standard') : null);
+}
