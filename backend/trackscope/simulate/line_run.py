@@ -1,0 +1,394 @@
+"""Whole-line run simulator: a train running a line's timetable over a fixed "true track".
+
+Builds on :mod:`trackscope.simulate` (the irregularity responses of the vehicle models and the
+log writer) and adds what a real line has and a straight test track has not:
+
+* a speed profile with speed limits, acceleration / braking and station stops
+  (:func:`speed_profile`);
+* the quasi-static curving response (:func:`quasi_static_curving`): centripetal acceleration
+  against the cant's share of gravity, the curving yaw rate, the car body's roll with the cant
+  and the suspension, the roll rate in transitions, and the gravity and yaw-rate components the
+  rolled body's sensor sees;
+* GNSS fixes along the line's polyline with noise and outages;
+* one fixed true track per line (:func:`true_track`) so that runs on different days see the same
+  irregularity, with a per-day degradation of chosen stretches and built-in defects.
+
+The line is used through its methods only (``curvature_at``, ``cant_at``, ``speed_limit_at``,
+``position_at``, ``stations`` ...), so this module does not import the ingest layer (the layer
+order is estimation -> track -> simulate -> ingest).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+from scipy import signal
+
+__all__ = [
+    "G_MPS2",
+    "CurvingVehicle",
+    "speed_profile",
+    "quasi_static_curving",
+    "Defect",
+    "true_track",
+    "simulate_line_run",
+]
+
+G_MPS2 = 9.80665
+
+
+@dataclass(frozen=True)
+class CurvingVehicle:
+    """The few vehicle figures the quasi-static curving response needs.
+
+    Attributes
+    ----------
+    half_base_m : float
+        Half the distance between the bogie centres, m (the body's yaw follows the track heading
+        averaged over ``2 * half_base_m``).
+    roll_coefficient : float
+        Body roll relative to the track plane per unit cant deficiency (EN 14363 "s"), –:
+        the body rolls outward by ``s * a_nc / g`` rad for a track-plane lateral acceleration ``a_nc``.
+    roll_frequency_hz, roll_damping_ratio : float
+        Natural frequency and damping of the body's suspension roll (the suspension part of the
+        roll follows the quasi-static value through this second-order lag).
+    """
+
+    half_base_m: float = 6.95
+    roll_coefficient: float = 0.25
+    roll_frequency_hz: float = 0.9
+    roll_damping_ratio: float = 0.3
+
+    @classmethod
+    def from_vehicle(cls, vehicle: Any = None, **overrides) -> "CurvingVehicle":
+        """From a :class:`trackscope.estimation.params.VehicleParams` (or None for defaults)."""
+        kw: dict[str, Any] = {}
+        if vehicle is not None:
+            hb = getattr(vehicle, "half_car_body_base_m", None)
+            if hb:
+                kw["half_base_m"] = float(hb)
+            for k in ("roll_coefficient", "roll_frequency_hz", "roll_damping_ratio"):
+                if getattr(vehicle, k, None) is not None:
+                    kw[k] = float(getattr(vehicle, k))
+        kw.update(overrides)
+        return cls(**kw)
+
+
+# ----------------------------------------------------------------------------------------------
+# speed profile
+# ----------------------------------------------------------------------------------------------
+def speed_profile(
+    line,
+    direction: str = "up",
+    from_station: str | None = None,
+    to_station: str | None = None,
+    *,
+    fs_hz: float = 100.0,
+    cruise_kmh: float | None = None,
+    accel_mps2: float = 0.6,
+    decel_mps2: float = 0.7,
+    dwell_s: float = 30.0,
+    stops: bool | Sequence[str] = True,
+    start_dwell_s: float = 20.0,
+    end_dwell_s: float = 10.0,
+    speed_variation: float = 0.04,
+    seed=None,
+):
+    """Time history of a run from one station to another obeying speed limits and stopping.
+
+    Parameters
+    ----------
+    line : Line
+        The line (``stations``, ``speed_limit_at``).
+    direction : {"up", "down"}
+        ``"up"`` runs towards increasing chainage.
+    from_station, to_station : str, optional
+        Default: the first and the last station in running order.
+    fs_hz : float
+        Sample rate of the returned history, Hz.
+    cruise_kmh : float, optional
+        Driver's target speed, km/h (default: the line's speed limits).
+    accel_mps2, decel_mps2 : float
+        Traction acceleration and service braking, m/s^2.
+    dwell_s : float
+        Standing time at intermediate stops, s.
+    stops : bool or list of str
+        Stop at every intermediate station (True), at none (False), or at the codes listed.
+    start_dwell_s, end_dwell_s : float
+        Standing time before departure / after arrival, s.
+    speed_variation : float
+        Relative amplitude of a slow random variation of the driver's speed below the limits.
+    seed : int or numpy.random.Generator, optional
+
+    Returns
+    -------
+    t_s : ndarray, shape (n,)
+        Time, s, from 0 at ``fs_hz``.
+    chainage_m : ndarray, shape (n,)
+        True chainage of the sensor's track point, m.
+    speed_mps : ndarray, shape (n,)
+        True speed, m/s (>= 0).
+    """
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    st = list(line.stations) if direction == "up" else list(line.stations)[::-1]
+    codes = [s.code for s in st]
+    i0 = codes.index(from_station) if from_station else 0
+    i1 = codes.index(to_station) if to_station else len(st) - 1
+    if i1 <= i0:
+        raise ValueError(f"{to_station} does not follow {from_station} in the {direction} direction")
+    st = st[i0 : i1 + 1]
+    sign = 1.0 if direction == "up" else -1.0
+    c0 = st[0].chainage_m
+    length = abs(st[-1].chainage_m - c0)
+    ds = 0.25
+    s = np.arange(0.0, length + ds / 2, ds)
+    c = c0 + sign * s
+    vlim = line.speed_limit_at(c) / 3.6
+    if cruise_kmh is not None:
+        vlim = np.minimum(vlim, cruise_kmh / 3.6)
+    # slow random driver variation below the limit (wavelength ~ 1-3 km)
+    if speed_variation > 0:
+        n_w = 6
+        k = rng.uniform(1 / 3000.0, 1 / 800.0, n_w)
+        ph = rng.uniform(0, 2 * np.pi, n_w)
+        wobble = np.sum(np.sin(2 * np.pi * np.outer(s, k) + ph), axis=1) / math.sqrt(n_w / 2)
+        vlim = vlim * (1.0 - speed_variation * (1.0 + 0.5 * np.clip(wobble, -2, 2)) / 2.0)
+    stop_codes = set()
+    if stops is True:
+        stop_codes = {x.code for x in st[1:-1]}
+    elif stops:
+        stop_codes = set(stops)
+    stop_idx = sorted({int(round(abs(x.chainage_m - c0) / ds)) for x in st[1:-1] if x.code in stop_codes})
+    v = vlim.copy()
+    v[0] = v[-1] = 0.0
+    for i in stop_idx:
+        v[i] = 0.0
+    # forward (traction) and backward (braking) passes
+    for i in range(1, len(s)):
+        v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2 * accel_mps2 * ds))
+    for i in range(len(s) - 2, -1, -1):
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2 * decel_mps2 * ds))
+    vm = 0.5 * (v[1:] + v[:-1])
+    dt = ds / np.maximum(vm, 1e-3)
+    t_of_s = np.concatenate([[0.0], np.cumsum(dt)]) + start_dwell_s
+    # insert dwell times: knots (t, s) with a pause at every stop
+    tk = [0.0]
+    sk = [0.0]
+    shift = 0.0
+    last = 0
+    for i in stop_idx + [len(s) - 1]:
+        tk.extend((t_of_s[last : i + 1] + shift).tolist())
+        sk.extend(s[last : i + 1].tolist())
+        if i != len(s) - 1:
+            shift += dwell_s
+            tk.append(t_of_s[i] + shift)
+            sk.append(s[i])
+        last = i + 1
+    tk.append(tk[-1] + end_dwell_s)
+    sk.append(s[-1])
+    tk = np.asarray(tk)
+    sk = np.asarray(sk)
+    t = np.arange(0.0, tk[-1], 1.0 / fs_hz)
+    # monotone interpolation of distance in time (piecewise linear between 0.25 m knots)
+    keep = np.concatenate([[True], np.diff(tk) > 0])
+    s_t = np.interp(t, tk[keep], sk[keep])
+    speed = np.gradient(s_t, t)
+    speed = np.maximum(signal.savgol_filter(speed, 51, 2), 0.0) if len(speed) > 51 else np.maximum(speed, 0)
+    speed[np.gradient(s_t) == 0] = 0.0
+    return t, c0 + sign * s_t, speed
+
+
+# ----------------------------------------------------------------------------------------------
+# quasi-static curving
+# ----------------------------------------------------------------------------------------------
+def _box_mean(values: np.ndarray, step_m: float, half_m: float) -> np.ndarray:
+    n = int(round(half_m / step_m))
+    if n <= 0:
+        return values
+    k = np.ones(2 * n + 1) / (2 * n + 1)
+    padded = np.pad(values, n, mode="edge")
+    return np.convolve(padded, k, mode="valid")
+
+
+def quasi_static_curving(
+    t_s,
+    chainage_m,
+    speed_mps,
+    line,
+    direction: str = "up",
+    *,
+    sensor_x_m: float = 0.0,
+    vehicle: CurvingVehicle | None = None,
+    roll_coefficient: float | None = None,
+    dynamic_roll: bool = False,
+    cant_scale: float = 1.0,
+) -> dict[str, np.ndarray]:
+    """Quasi-static curving response of the car body at the sensor, in the running frame.
+
+    Vehicle frame: lateral + to the right of the running direction, vertical + up, yaw rate
+    nose-right +, pitch rate nose-up +, roll + = right side down. The body's centre is
+    ``sensor_x_m`` behind the sensor; its yaw follows the design heading averaged over the bogie
+    base; it rolls with the cant (cant angle ``φc = asin(cant / rail-centre distance)``) and
+    outward in its suspension (``φs = -s a_nc / g``, ``a_nc = v²κ cos φc - g sin φc``), so
+    ``φ = φc + φs``. With ``r = v κ̄`` (curving yaw rate) the sensor fixed to the rolled body reads
+
+    * lateral acc (gravity removed as for a level body):  ``v²κ̄ cos φ - g sin φ + x ṙ``
+    * vertical acc:  ``v²κ̄ sin φ + g (cos φ - 1)``
+    * yaw rate ``r cos φ``, pitch rate ``r sin φ``, roll rate ``φ̇``.
+
+    Parameters
+    ----------
+    t_s, chainage_m, speed_mps : array_like, shape (n,)
+        Time (s), sensor chainage (m) and speed (m/s) per sample.
+    line : Line
+    direction : {"up", "down"}
+    sensor_x_m : float
+        Sensor position forward of the body centre, m.
+    vehicle : CurvingVehicle, optional
+    roll_coefficient : float, optional
+        Overrides ``vehicle.roll_coefficient``.
+    dynamic_roll : bool
+        Pass the suspension roll through the body's roll mode (second-order lag) instead of
+        taking it quasi-statically; the simulator uses True.
+    cant_scale : float
+        Factor on the design cant (1 = as designed).
+
+    Returns
+    -------
+    dict of ndarray, shape (n,)
+        ``acc_lateral_mps2, acc_vertical_mps2, yaw_rate_rps, pitch_rate_rps, roll_rate_rps,
+        roll_rad, cant_angle_rad, curvature_1pm`` (body-seen curvature, running frame),
+        ``lateral_specific_force_mps2`` (the kinematic part ``v²κ̄ cos φ + x ṙ`` without gravity),
+        ``gravity_lateral_mps2`` (``-g sin φ``) and ``gravity_vertical_mps2`` (``g (cos φ - 1)``).
+    """
+    veh = vehicle or CurvingVehicle()
+    s_coef = veh.roll_coefficient if roll_coefficient is None else float(roll_coefficient)
+    t = np.asarray(t_s, dtype=float)
+    c = np.asarray(chainage_m, dtype=float)
+    v = np.asarray(speed_mps, dtype=float)
+    sign = 1.0 if direction == "up" else -1.0
+    cb = c - sign * sensor_x_m  # body centre
+    lo, hi = float(np.nanmin(cb)) - veh.half_base_m - 5, float(np.nanmax(cb)) + veh.half_base_m + 5
+    step = 0.25
+    g_c = np.arange(lo, hi + step, step)
+    k_grid = _box_mean(line.curvature_at(g_c), step, veh.half_base_m)
+    kappa = sign * np.interp(cb, g_c, k_grid)
+    rcd = float(getattr(line, "rail_centre_distance_m", None) or 1.132)
+    cant = sign * cant_scale * np.interp(cb, g_c, line.cant_at(g_c))
+    phi_c = np.arcsin(np.clip(cant / rcd, -1, 1))
+    a_nc = v**2 * kappa * np.cos(phi_c) - G_MPS2 * np.sin(phi_c)
+    phi_s = -s_coef * a_nc / G_MPS2
+    if dynamic_roll and len(t) > 10:
+        fs = 1.0 / float(np.median(np.diff(t)))
+        wn = 2 * np.pi * veh.roll_frequency_hz
+        b, a = signal.bilinear([wn**2], [1.0, 2 * veh.roll_damping_ratio * wn, wn**2], fs=fs)
+        zi = signal.lfilter_zi(b, a) * phi_s[0]
+        phi_s, _ = signal.lfilter(b, a, phi_s, zi=zi)
+    phi = phi_c + phi_s
+    r = v * kappa
+    r_dot = np.gradient(r, t) if len(t) > 1 else np.zeros_like(r)
+    phi_dot = np.gradient(phi, t) if len(t) > 1 else np.zeros_like(phi)
+    kin_lat = v**2 * kappa * np.cos(phi) + sensor_x_m * r_dot
+    g_lat = -G_MPS2 * np.sin(phi)
+    g_vert = G_MPS2 * (np.cos(phi) - 1.0)
+    return {
+        "acc_lateral_mps2": kin_lat + g_lat,
+        "acc_vertical_mps2": v**2 * kappa * np.sin(phi) + g_vert,
+        "yaw_rate_rps": r * np.cos(phi),
+        "pitch_rate_rps": r * np.sin(phi),
+        "roll_rate_rps": phi_dot,
+        "roll_rad": phi,
+        "cant_angle_rad": phi_c,
+        "curvature_1pm": kappa,
+        "lateral_specific_force_mps2": kin_lat,
+        "gravity_lateral_mps2": g_lat,
+        "gravity_vertical_mps2": g_vert,
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# the true track of a line
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Defect:
+    """A local defect built into the true track (up frame).
+
+    Attributes
+    ----------
+    kind : {"dip", "kink", "degradation"}
+        ``dip``: vertical cosine-shaped depression; ``kink``: lateral cosine-shaped offset;
+        ``degradation``: the irregularity between ``start_m`` and ``end_m`` grows by
+        ``growth_per_day`` (relative) per day.
+    start_m, end_m : float
+        Extent, m (a dip / kink is centred between them, its length is ``end_m - start_m``).
+    amplitude_mm : float
+        Depth (dip, positive = down) or offset (kink, + = right looking up) on day 0, mm.
+    growth_per_day : float
+        Relative growth per day (all kinds).
+    """
+
+    kind: str
+    start_m: float
+    end_m: float
+    amplitude_mm: float = 0.0
+    growth_per_day: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "start_m": self.start_m, "end_m": self.end_m,
+                "amplitude_mm": self.amplitude_mm, "growth_per_day": self.growth_per_day}
+
+
+def true_track(
+    line,
+    *,
+    day: float = 0.0,
+    seed: int = 20261201,
+    fra_class: int = 5,
+    defects: Sequence[Defect] = (),
+    grid_m: float = 0.25,
+    margin_m: float = 400.0,
+) -> dict[str, np.ndarray]:
+    """The line's fixed "true track" irregularity on a chainage grid, for a given day.
+
+    The random part depends only on ``seed`` (not on the run), so every run over the line sees
+    the same track; ``day`` only scales the degrading stretches and grows the defects.
+
+    Returns
+    -------
+    dict
+        ``chainage_m`` (k,), ``vertical_m`` (k,) (+ = rail higher) and ``lateral_m`` (k,)
+        (+ = right looking towards increasing chainage), covering the line plus ``margin_m``
+        on both sides (the vehicle's wheels are ahead of and behind the sensor).
+    """
+    from trackscope.track.generator import generate_profile
+
+    c0 = line.stations[0].chainage_m - margin_m
+    length = line.stations[-1].chainage_m - line.stations[0].chainage_m + 2 * margin_m
+    _, vert = generate_profile(length, grid_m=grid_m, fra_class=fra_class, kind="vertical", seed=seed)
+    _, lat = generate_profile(length, grid_m=grid_m, fra_class=fra_class, kind="lateral", seed=seed + 1)
+    ch = c0 + grid_m * np.arange(len(vert))
+    vert = vert.copy()
+    lat = lat.copy()
+    for dfc in defects:
+        grow = 1.0 + dfc.growth_per_day * day
+        if dfc.kind == "degradation":
+            w = np.clip(np.minimum(ch - dfc.start_m, dfc.end_m - ch) / 100.0, 0.0, 1.0)  # 100 m ramps
+            vert *= 1.0 + (grow - 1.0) * w
+            lat *= 1.0 + (grow - 1.0) * w
+        elif dfc.kind in ("dip", "kink"):
+            mid, half = 0.5 * (dfc.start_m + dfc.end_m), 0.5 * (dfc.end_m - dfc.start_m)
+            shape = np.where(np.abs(ch - mid) < half, 0.5 * (1 + np.cos(np.pi * (ch - mid) / half)), 0.0)
+            if dfc.kind == "dip":
+                vert -= grow * dfc.amplitude_mm * 1e-3 * shape
+            else:
+                lat += grow * dfc.amplitude_mm * 1e-3 * shape
+        else:
+            raise ValueError(f"unknown defect kind {dfc.kind!r}")
+    return {"chainage_m": ch, "vertical_m": vert, "lateral_m": lat}
+
+
+def simulate_line_run(*args, **kwargs):  # placeholder until the simulate API is available
+    raise NotImplementedError
