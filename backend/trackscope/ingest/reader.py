@@ -367,8 +367,11 @@ def _locate_bad_cell(body: bytes, names: list[str], usecols: list[int], first_li
     return "a cell could not be read as a number"
 
 
-def _check_field_counts(body: bytes, n_fields: int, first_line: int) -> None:
-    """Every non-blank line must have as many fields as the header (the last line may be cut short)."""
+def _check_field_counts(body: bytes, n_fields: int, first_line: int) -> bool:
+    """Every non-blank line must have as many fields as the header; True when the last line is cut short.
+
+    A last line without a line end and with too few fields is a file cut while it was written.
+    """
     arr = np.frombuffer(body, dtype=np.uint8)
     nl = np.flatnonzero(arr == 10)
     ends = nl if (nl.size and nl[-1] == arr.size - 1) else np.concatenate([nl, [arr.size]])
@@ -377,7 +380,7 @@ def _check_field_counts(body: bytes, n_fields: int, first_line: int) -> None:
     lengths = np.diff(np.concatenate([[-1], ends])) - 1
     bad = (per_line != n_fields - 1) & (lengths > 2)  # blank lines ("", "\r") are allowed
     if not bad.any():
-        return
+        return False
     idx = np.flatnonzero(bad)
     last_cut = idx[-1] == len(ends) - 1 and ends[-1] == arr.size and per_line[idx[-1]] < n_fields - 1
     if last_cut:
@@ -385,6 +388,7 @@ def _check_field_counts(body: bytes, n_fields: int, first_line: int) -> None:
     if idx.size:
         i = int(idx[0])
         raise LogError(f"line {first_line + i} has {int(per_line[i]) + 1} fields; the header has {n_fields}")
+    return bool(last_cut)
 
 
 def _unique_names(names: list[str]) -> list[str]:
@@ -401,7 +405,7 @@ def _parse_body(body: bytes, names: list[str], first_line: int) -> tuple[pd.Data
     usecols = [i for i, n in enumerate(names) if n in KNOWN_COLUMNS]
     if not body.strip():
         raise LogError(f"no data rows after the header (line {first_line - 1})")
-    _check_field_counts(body, len(names), first_line)
+    last_cut = _check_field_counts(body, len(names), first_line)
     try:
         df = pd.read_csv(
             io.BytesIO(body), header=None, names=all_names, usecols=usecols,
@@ -417,9 +421,17 @@ def _parse_body(body: bytes, names: list[str], first_line: int) -> tuple[pd.Data
             ) from None
         raise LogError(f"the data cannot be parsed as CSV: {msg.splitlines()[-1][:200]}") from None
     except (ValueError, TypeError, OverflowError):
-        raise LogError(_locate_bad_cell(body, names, usecols, first_line)) from None
-    except UnicodeDecodeError:  # pragma: no cover - subclass of ValueError, kept for clarity
-        raise LogError("the data is not UTF-8 text") from None
+        # Slow path, only for a failed file: say which line/column is wrong.
+        try:
+            body.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            line = first_line + body.count(b"\n", 0, exc.start)
+            raise LogError(f"line {line} is not UTF-8 text (binary data?)") from None
+        try:
+            message = _locate_bad_cell(body, names, usecols, first_line)
+        except (ValueError, TypeError, pd.errors.ParserError):
+            message = "a cell could not be read as a number"
+        raise LogError(message) from None
     line_no = first_line + np.arange(len(df), dtype=np.int64)
     # Blank lines come out as all-NaN rows: drop them (their line numbers go with them).
     known = df.to_numpy(dtype=np.float64, copy=False)
@@ -430,12 +442,10 @@ def _parse_body(body: bytes, names: list[str], first_line: int) -> tuple[pd.Data
     if len(df) == 0:
         raise LogError(f"no data rows after the header (line {first_line - 1})")
     # A file cut in the middle of its last line: drop that one row, say so.
-    if not body.rstrip(b" \t").endswith((b"\n", b"\r")):
-        last = df.iloc[-1][list(REQUIRED_COLUMNS)].to_numpy(dtype=np.float64)
-        if np.isnan(last).any() and len(df) > 1:
-            df = df.iloc[:-1]
-            line_no = line_no[:-1]
-            warnings.append(f"the last line ({int(line_no[-1]) + 1}) is incomplete and was ignored")
+    if last_cut and len(df) > 1:
+        warnings.append(f"the last line ({int(line_no[-1])}) is incomplete and was ignored")
+        df = df.iloc[:-1]
+        line_no = line_no[:-1]
     for c in OPTIONAL_COLUMNS:
         if c not in df.columns:
             df[c] = np.nan

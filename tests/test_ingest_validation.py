@@ -1,0 +1,217 @@
+"""The bad-input corpus: every file gives its clear error or warning; tolerable defects still analyse."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bad_logs.make_corpus import CASES, G0, build_corpus, log_bytes, synthetic_frame, true_distance_m
+from trackscope.ingest.prepare import prepare_run
+from trackscope.ingest.reader import LogError, load_and_validate, read_log, validate_log
+
+COMMITTED = Path(__file__).parent / "bad_logs" / "files"
+
+
+def _verdict(source) -> tuple[str, str]:
+    try:
+        rep = validate_log(read_log(source))
+    except LogError as exc:
+        return "error", str(exc)
+    if rep.errors:
+        return "error", rep.errors[0]
+    return ("warning" if rep.warnings else "ok"), " | ".join(rep.warnings)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    return {p.name: (p, kind, frag) for p, kind, frag in build_corpus(tmp_path_factory.mktemp("bad"))}
+
+
+@pytest.mark.parametrize("name", [c[0] for c in CASES])
+def test_corpus_file_gives_its_message(corpus, name):
+    path, kind, fragment = corpus[name]
+    got_kind, message = _verdict(path)
+    assert got_kind == kind, message
+    assert fragment in message
+    if kind == "error":
+        assert "\n" not in message and len(message) < 300
+        with pytest.raises(LogError):
+            load_and_validate(path)
+
+
+def test_committed_files_are_tiny_and_rejected():
+    files = sorted(COMMITTED.iterdir())
+    assert files and sum(p.stat().st_size for p in files) < 200 * 1024
+    expected = {
+        "header_only.csv": "no data rows after the header (line 2)",
+        "semicolons.csv": "separated by semicolons",
+        "truncated.csv.gz": "the gzip data is truncated",
+        "mps2.csv": "values look like m/s², not g",
+    }
+    for p in files:
+        kind, message = _verdict(p)
+        assert kind == "error" and expected[p.name] in message, (p.name, message)
+
+
+def test_error_messages_for_metadata():
+    data = log_bytes(synthetic_frame(duration_s=20.0))
+    raw = read_log(data)
+    cases = [
+        ({"sensor": {"axes": {"lateral": "+x", "longitudinal": "+x", "vertical": "+z"}}},
+         "device axis x is used twice"),
+        ({"sensor": {"axes": {"lateral": "-x", "longitudinal": "+y", "vertical": "+z"}}},
+         "mirror image, not a proper rotation"),
+        ({"sensor": {"axes": {"lateral": "+x", "longitudinal": "+y"}}}, "direction vertical missing"),
+        ({"sensor": {"axes": {"lateral": "+x", "longitudinal": "+y", "vertical": "up"}}},
+         "is not one of +x, -x"),
+        ({"sensor": {"axes": {"lateral": "+x", "longitudinal": "-z", "vertical": "+y"}}},
+         "° away from the vertical axis +y given by sensor.axes"),
+        ({"sensor": {"acc_convention": "android"}}, "sensor.acc_convention 'android' contradicts the data"),
+        ({"sensor": {"acc_convention": "windows"}}, "is not ios or android"),
+        ({"sensor": {"on": "roof"}}, "sensor.on: 'roof' is not car_body or front_bogie"),
+        ("not a dict", "metadata must be a JSON object"),
+    ]
+    for meta, fragment in cases:
+        rep = validate_log(raw, meta)
+        assert rep.errors and fragment in rep.errors[0], (meta, rep.errors)
+    ok = validate_log(raw, {"sensor": {"acc_convention": "ios", "axes": {"lateral": "+x",
+                                        "longitudinal": "+y", "vertical": "+z"}}})
+    assert ok.ok and ok.facts["acc_convention"] == "ios" and not ok.facts["acc_convention_inferred"]
+
+
+def test_no_data_after_partial_parse_is_passed_on(corpus):
+    # Any rejected file raises from prepare_run too: nothing half-parsed goes on.
+    for name, (path, kind, _) in corpus.items():
+        if kind == "error":
+            with pytest.raises(LogError):
+                prepare_run(path)
+
+
+# ---------------------------------------------------------------- tolerable defects still analyse
+
+
+def _distance_error(frame, prepared) -> float:
+    truth = true_distance_m(frame)
+    t_truth = frame["time_s"].to_numpy() - frame["time_s"].iloc[0]
+    worst = 0.0
+    for p in prepared.pieces:
+        worst = max(worst, float(np.max(np.abs(p.distance_m - np.interp(p.t_s, t_truth, truth)))))
+    return worst
+
+
+def _check_analysable(frame, data, *, metadata=None, expect_warning=None, max_err_m=3.0):
+    prepared = prepare_run(data, metadata)
+    if expect_warning:
+        assert any(expect_warning in w for w in prepared.warnings), prepared.warnings
+    err = _distance_error(frame, prepared)
+    assert err < max_err_m, err
+    o = prepared.orientation
+    assert abs(o.tilt_roll_deg - 2.0) < 0.3 and abs(o.tilt_pitch_deg + 3.0) < 0.3
+    for p in prepared.pieces:
+        assert np.all(np.isfinite(p.acc_mps2)) and np.all(np.isfinite(p.speed_mps))
+        assert np.all(np.diff(p.t_s) > 0) and np.allclose(np.diff(p.t_s), 1 / p.fs_hz)
+    return prepared
+
+
+@pytest.fixture(scope="module")
+def frame():
+    return synthetic_frame(duration_s=90.0)
+
+
+def test_clean_log_analyses(frame):
+    prepared = _check_analysable(frame, log_bytes(frame), max_err_m=1.5)
+    assert not prepared.warnings
+    assert len(prepared.pieces) == 1
+
+
+def test_gzip_crlf_bom_comments_reordered(frame):
+    cols = list(reversed(frame.columns))
+    data = log_bytes(frame, columns=cols, newline="\r\n", bom=True, gz=True, comments={"device": "p7"})
+    _check_analysable(frame, data, max_err_m=1.5)
+
+
+def test_jitter_is_resampled(frame):
+    jittered = synthetic_frame(duration_s=90.0, jitter_s=0.003)
+    prepared = _check_analysable(jittered, log_bytes(jittered), max_err_m=1.5)
+    assert prepared.pieces[0].fs_hz == 100.0
+
+
+def test_one_duplicated_timestamp(frame):
+    f = frame.copy()
+    f.loc[4000, "time_s"] = f.loc[3999, "time_s"]
+    _check_analysable(frame, log_bytes(f), expect_warning="time_s repeats on 1 line(s)")
+
+
+def test_gap_splits_into_pieces_with_continuous_distance(frame):
+    f = frame.copy()
+    f = f.drop(index=range(4000, 4200)).reset_index(drop=True)  # 2 s without samples
+    prepared = prepare_run(log_bytes(f))
+    assert len(prepared.pieces) == 2
+    assert any("time gap of 2.0 s" in w for w in prepared.warnings)
+    a, b = prepared.pieces
+    assert b.t_s[0] - a.t_s[-1] == pytest.approx(2.01, abs=0.011)  # no invented samples
+    truth = true_distance_m(frame)
+    t_truth = frame["time_s"].to_numpy() - frame["time_s"].iloc[0]
+    for p in prepared.pieces:
+        assert np.max(np.abs(p.distance_m - np.interp(p.t_s, t_truth, truth))) < 2.5
+    assert b.distance_sigma_m[0] > a.distance_sigma_m[-1]  # the bridge costs certainty
+
+
+def test_short_gnss_outage(frame):
+    f = frame.copy()
+    rel = f["time_s"] - f["time_s"].iloc[0]
+    f.loc[f["speed_mps"].notna() & rel.between(30, 70), ["lat_deg", "lon_deg", "speed_mps"]] = np.nan
+    prepared = _check_analysable(frame, log_bytes(f), expect_warning="GNSS outage of 42.0 s",
+                                 max_err_m=6.0)
+    sig = prepared.pieces[0].distance_sigma_m
+    t = prepared.pieces[0].t_s
+    assert sig[np.searchsorted(t, 50)] > 2 * sig[np.searchsorted(t, 25)]  # uncertainty grows inside
+
+
+def test_clipped_sensor_warns_but_analyses(frame):
+    f = frame.copy()
+    f.loc[f["acc_z_g"] < -1.05, "acc_z_g"] = -1.05
+    _check_analysable(frame, log_bytes(f), expect_warning="acc_z_g looks clipped")
+
+
+def test_android_standing_phone_with_axes():
+    # Phone standing in a holder: top edge up (+y vertical), screen facing back (-z forward).
+    flat = synthetic_frame(duration_s=60.0, convention="android", roll_deg=0.0, pitch_deg=0.0)
+    f = flat.copy()
+    # vehicle (lat, lon, vert) = (x, -z, y) of the device -> device x = lat, y = vert, z = -lon.
+    f["acc_x_g"], f["acc_y_g"], f["acc_z_g"] = flat["acc_x_g"], flat["acc_z_g"], -flat["acc_y_g"]
+    meta = {"sensor": {"axes": {"lateral": "+x", "longitudinal": "-z", "vertical": "+y"}}}
+    prepared = prepare_run(log_bytes(f), meta)
+    assert prepared.orientation.convention == "android" and prepared.orientation.tilt_deg < 0.3
+    assert _distance_error(flat, prepared) < 1.5
+    # Without the axes, gravity is along device y: a clear error.
+    with pytest.raises(LogError, match="gravity is 90° away from the vertical axis"):
+        prepare_run(log_bytes(f))
+
+
+def test_200hz_log_resampled_to_100hz():
+    f = synthetic_frame(duration_s=40.0, fs_hz=200.0)
+    prepared = _check_analysable(f, log_bytes(f), max_err_m=1.5)
+    p = prepared.pieces[0]
+    assert p.fs_hz == 100.0 and abs(p.t_s.size - 40 * 100) <= 1
+    assert prepared.summary["fs_in_hz"] == pytest.approx(200.0)
+
+
+def test_speed_from_positions_when_speed_is_broken():
+    f = synthetic_frame(duration_s=90.0)
+    f["speed_mps"] = np.where(f["speed_mps"].notna(), 0.0, np.nan)
+    prepared = prepare_run(log_bytes(f))
+    assert prepared.summary["speed_source"] == "positions"
+    assert _distance_error(f, prepared) < 15.0
+
+
+def test_gravity_in_mps2_not_mistaken_for_g_when_in_g():
+    # A genuine log in g with strong vibration is not flagged as m/s^2.
+    f = synthetic_frame(duration_s=30.0)
+    f["acc_z_g"] = f["acc_z_g"] + 0.3 * np.sin(np.arange(len(f)) * 0.7)
+    rep = validate_log(read_log(log_bytes(f)))
+    assert rep.ok, rep.errors
+    assert abs(rep.facts["gravity_g"] - 1.0) < 0.1
+    assert G0 > 9.8
