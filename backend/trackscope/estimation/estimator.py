@@ -1,0 +1,598 @@
+"""Profile estimation of one channel: measurements in time -> band-limited profile in distance.
+
+Approach (a) (dissertation sections 2.3.1 and 3.2): the vehicle model is augmented with the profile
+``r``, its slope ``r'`` and its second derivative ``r''`` (a random walk) per input; a Kalman filter
+followed by a fixed-interval Rauch-Tung-Striebel smoother estimates ``r''`` (observable from
+accelerometers and gyros) in time; ``r''`` is integrated twice with drift control, resampled from
+time to the distance grid of the track point each input was on, the front and rear inputs are
+combined, and the result is band-limited with the spec's defined filter
+(:func:`trackscope.track.filters.bandpass_distance`).
+
+Tuning (docs/estimation-filter.md has the derivations and the measured effect of each choice)
+----------------------------------------------------------------------------------------------
+``S`` (the regulariser, eq. 3.9): continuous density ``q`` of the white jerk ``r''' = w`` that drives
+the ``r''`` random walk, derived from the FRA PSD of the chosen class at the running speed (a
+random walk has a flat jerk spectrum; ``q`` is the geometric mean over the analysed band of
+``pi * omega^6 * G(omega / v) / v``), times ``options.regulariser``.  It grows with ``v^5`` so it is
+recomputed per speed class.
+``R``: sensor noise variances (``accel_noise_mps2``, ``rate_noise_rps``), or, when not given,
+estimated from the high-frequency floor of each measured signal (median Welch level between 70 %
+and 95 % of Nyquist, where the car-body response to the track is negligible).
+``Q`` (model error): a small white acceleration on every mechanical DOF,
+``options.model_error`` times the accelerometer noise variance per second.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Mapping
+
+import numpy as np
+import scipy.signal
+
+from trackscope.estimation import kalman
+from trackscope.estimation.models import build_model
+from trackscope.estimation.params import VehicleParams
+from trackscope.estimation.statespace import (
+    Sensor,
+    build_state_space,
+    discrete_process_noise,
+    discretize,
+)
+
+__all__ = [
+    "EstimatorOptions",
+    "ChannelEstimate",
+    "estimate_channel",
+    "jerk_density",
+    "noise_floor",
+]
+
+CHANNELS = ("vertical", "lateral")
+FORMULATIONS = ("a", "b", "conventional")
+MODELS = ("4dof", "6dof")
+METHODS = ("fast", "reference")
+
+
+@dataclass(frozen=True)
+class EstimatorOptions:
+    """Options of :func:`estimate_channel` (defaults are the documented analysis defaults).
+
+    Attributes
+    ----------
+    formulation : str
+        ``"a"`` (Approach (a), default), ``"b"`` (Approach (b): first-derivative state vector fed
+        with differentiated measurements) or ``"conventional"`` (ASKF, ``r`` and ``r'`` random
+        walks; the profile is integrated from the estimated ``r'``).
+    model : str
+        ``"4dof"`` (car body bounce/pitch or sway/yaw + two bogies, one averaged input per bogie)
+        or ``"6dof"`` (adds bogie pitch/yaw; one input per axle).
+    band_m : (float, float)
+        Output wavelength band, m (spec default 6-60 m).
+    grid_m : float
+        Distance grid, m.
+    accel_noise_mps2, rate_noise_rps : float or None
+        Standard deviation of the accelerometer / gyro noise (white, per sample).  ``None``:
+        estimated from each signal's high-frequency floor (:func:`noise_floor`).
+    track_class : int
+        FRA class (4 worst .. 6) whose PSD sets the prior strength ``S`` of ``r''``.
+    psd_convention : str
+        ``"dissertation"`` (Table 3.2) or ``"fra-standard"`` for ``track_class``.
+    regulariser : float
+        Multiplier on the FRA-derived ``S`` (1 = use the PSD as is).
+    model_error : float
+        Mechanical process noise: white acceleration density on every DOF equal to
+        ``model_error * accel_noise_variance`` per second (absorbs model error such as the bogie
+        pitch a 4DOF model lacks).
+    method : str
+        ``"fast"`` (steady-state filter + smoother, :func:`kalman.kalman_rts_fast`) or
+        ``"reference"`` (filterpy, :func:`kalman.kalman_rts_reference`; memory ``O(n nx^2)``).
+    min_speed_mps : float
+        Below this speed the estimate is NaN (stops, creeping); stretches between such samples are
+        analysed separately.
+    min_piece_s : float
+        Moving stretches shorter than this are not analysed (NaN).
+    speed_class_ratio : float
+        A moving stretch whose speed varies by more than this ratio is split into speed classes,
+        each with its own ``S`` (and steady-state gains).
+    drift_highpass_m : float
+        Drift control: wavelength of the zero-phase 2nd-order high-pass applied in time (at the
+        stretch's median speed) before and after each integration; far above the band's long end.
+    combine_axles : bool
+        Average the front-input estimate with the rear-input estimate shifted by the input
+        spacing (both describe the same track point).
+    wheelbase_deconvolution : bool
+        4DOF only: the averaged bogie input is ``(r(x + l_t) + r(x - l_t)) / 2``; undo that
+        moving average inside the band (``1 / cos(2 pi l_t / lambda)``, regularised) so the output
+        is the point profile under the sensor rather than the bogie mean.
+    transient_steps : int
+        Start-up samples of the exact time-varying filter in the fast path (upper bound).
+    b_measurement : str
+        Formulation ``"b"``: ``"states"`` (default; the raw accelerations and rates are components
+        of the derivative state vector) or ``"derivative"`` (eq. 2.11 read literally: the
+        measurements are differentiated in time, jerk and angular acceleration, which amplifies
+        the sensor noise by ``1 / (sqrt(2) dt)``).
+    """
+
+    formulation: str = "a"
+    model: str = "4dof"
+    band_m: tuple[float, float] = (6.0, 60.0)
+    grid_m: float = 0.25
+    accel_noise_mps2: float | None = None
+    rate_noise_rps: float | None = None
+    track_class: int = 4
+    psd_convention: str = "dissertation"
+    regulariser: float = 1.0
+    model_error: float = 1e-3
+    method: str = "fast"
+    min_speed_mps: float = 3.0
+    min_piece_s: float = 10.0
+    speed_class_ratio: float = 1.25
+    drift_highpass_m: float = 300.0
+    combine_axles: bool = True
+    wheelbase_deconvolution: bool = True
+    transient_steps: int = 20000
+    b_measurement: str = "states"
+
+    def __post_init__(self) -> None:
+        if self.formulation not in FORMULATIONS:
+            raise ValueError(f"formulation must be one of {FORMULATIONS}, got {self.formulation!r}")
+        if self.model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        short, long = sorted(self.band_m)
+        if not (0 < short < long):
+            raise ValueError(f"band_m must be two positive wavelengths, got {self.band_m!r}")
+        if self.drift_highpass_m <= long:
+            raise ValueError("drift_highpass_m must be longer than the band's long wavelength")
+        if not (self.regulariser > 0 and self.grid_m > 0 and self.min_speed_mps > 0):
+            raise ValueError("regulariser, grid_m and min_speed_mps must be > 0")
+
+
+@dataclass
+class ChannelEstimate:
+    """Result of :func:`estimate_channel`.
+
+    Attributes
+    ----------
+    distance_m : ndarray (k,)
+        Grid of the sensor's travelled distance, m (multiples of ``grid_m``).
+    profile_mm : ndarray (k,)
+        Band-limited irregularity of the track point that was below the sensor when the sensor's
+        distance was ``distance_m`` (the lever between the sensor and each model input is taken
+        out), mm; NaN where the speed was too low or the stretch too short.
+    speed_mps : ndarray (k,)
+        Speed at that point, m/s (NaN outside the measured range).
+    diagnostics : dict
+        JSON-able details: noise levels used, ``S`` per speed class, per-piece filter info,
+        profile of each input separately (``inputs_mm``, arrays) and timings.
+    """
+
+    distance_m: np.ndarray
+    profile_mm: np.ndarray
+    speed_mps: np.ndarray
+    diagnostics: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------
+# tuning helpers
+# --------------------------------------------------------------------------------------------
+def jerk_density(speed_mps: float, band_m=(6.0, 60.0), fra_class: int = 4, kind: str = "vertical",
+                 convention: str = "dissertation") -> float:
+    """Density ``q`` of the white jerk ``r''' = w`` that matches an FRA PSD over a band.
+
+    A random walk ``r''`` has a flat jerk spectrum: its one-sided PSD per rad/s is ``q / pi`` for
+    ``E[w(t) w(s)] = q delta(t - s)``.  The FRA profile seen at speed ``v`` has the jerk PSD
+    ``omega^6 G(omega / v) / v`` (``G`` one-sided per rad/m).  The two are matched in the geometric
+    mean over the band (``omega = 2 pi v / lambda``), i.e. in log-average.
+
+    Parameters
+    ----------
+    speed_mps : float
+        Running speed, m/s (> 0).
+    band_m : (float, float)
+        Wavelength band, m.
+    fra_class : int
+    kind : {"vertical", "lateral"}
+    convention : {"dissertation", "fra-standard"}
+
+    Returns
+    -------
+    float
+        ``q`` in (m/s^3)^2 / Hz (i.e. m^2 s^-5); scales as ``v^5`` where ``G ~ Omega^-4``.
+    """
+    from trackscope.track.psd import fra_psd
+
+    v = float(speed_mps)
+    if not v > 0:
+        raise ValueError("speed_mps must be > 0")
+    short, long = sorted(band_m)
+    om = np.geomspace(2 * math.pi * v / long, 2 * math.pi * v / short, 200)
+    g_t = np.asarray(fra_psd(om / v, fra_class, kind, convention), dtype=float) / v
+    return float(math.pi * np.exp(np.mean(np.log(om**6 * g_t))))
+
+
+def noise_floor(signal_values, fs_hz: float, band_fraction=(0.7, 0.95)) -> float:
+    """Standard deviation of white noise estimated from a signal's high-frequency floor.
+
+    Parameters
+    ----------
+    signal_values : array_like (n,)
+    fs_hz : float
+        Sample rate, Hz.
+    band_fraction : (float, float)
+        Part of the Nyquist band whose median Welch level is taken as the white floor.
+
+    Returns
+    -------
+    float
+        Noise standard deviation per sample, in the signal's unit.
+    """
+    x = np.asarray(signal_values, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size < 64:
+        return float(np.std(x)) if x.size else math.nan
+    f, p = scipy.signal.welch(x - np.mean(x), fs=fs_hz, nperseg=min(1024, x.size))
+    nyq = fs_hz / 2
+    m = (f >= band_fraction[0] * nyq) & (f <= band_fraction[1] * nyq)
+    level = float(np.median(p[m]))  # one-sided PSD, unit^2/Hz
+    return math.sqrt(level * nyq)
+
+
+# --------------------------------------------------------------------------------------------
+# main entry point
+# --------------------------------------------------------------------------------------------
+def _moving_pieces(speed_mps, min_speed, min_len):
+    moving = np.isfinite(speed_mps) & (speed_mps >= min_speed)
+    padded = np.concatenate(([False], moving, [False]))
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    return [(int(a), int(b)) for a, b in zip(edges[0::2], edges[1::2]) if b - a >= min_len]
+
+
+def _speed_classes(speed, ratio, min_len):
+    """Split a moving stretch into runs of roughly constant speed (log-speed bins of ``ratio``)."""
+    n = speed.size
+    if np.max(speed) / np.min(speed) <= ratio:
+        return [(0, n)]
+    code = np.floor(np.log(speed) / math.log(ratio)).astype(int)
+    cuts = [0]
+    for i in range(1, n):
+        if code[i] != code[cuts[-1]] and i - cuts[-1] >= min_len:
+            cuts.append(i)
+    cuts.append(n)
+    return [(cuts[i], cuts[i + 1]) for i in range(len(cuts) - 1)]
+
+
+def _sensors_for(channel, model_name, mech, sensor_on, sensor_x_m, acc, rate, extra):
+    """Sensor list and measurement columns for the chosen model."""
+    sensors, columns = [], []
+    lc = mech.params.half_car_body_base_m if mech.params is not None else 0.0
+    body = sensor_on
+    if body not in ("car_body", "front_bogie", "rear_bogie"):
+        raise ValueError(f"sensor_on must be car_body, front_bogie or rear_bogie, got {sensor_on!r}")
+    if body == "car_body":
+        x_body = lc if sensor_x_m is None else float(sensor_x_m)
+    else:
+        # sensor_x_m is forward of the car-body centre (spec); on a bogie it is relative to its centre
+        centre = lc if body == "front_bogie" else -lc
+        x_body = 0.0 if sensor_x_m is None else float(sensor_x_m) - centre
+    if acc is not None:
+        sensors.append(Sensor("acc", body, x_m=x_body))
+        columns.append(np.asarray(acc, dtype=float))
+    if rate is not None:
+        if "rotation" in mech.body_index[body]:
+            sensors.append(Sensor("rate", body))
+            columns.append(np.asarray(rate, dtype=float))
+    noise = [None] * len(sensors)
+    for label, values in (extra or {}).items():
+        s = label if isinstance(label, Sensor) else Sensor.parse(label)
+        sigma = None
+        if isinstance(values, tuple):
+            values, sigma = values
+        sensors.append(s)
+        columns.append(np.asarray(values, dtype=float))
+        noise.append(sigma)
+    if not sensors:
+        raise ValueError("no measurement given")
+    # position of the reference point (sensor) forward of the car-body centre
+    if body == "car_body":
+        x_ref = x_body
+    else:
+        x_ref = (lc if body == "front_bogie" else -lc) + x_body
+    return sensors, columns, x_ref, noise
+
+
+def _highpass_sos(fc_hz, fs_hz):
+    return scipy.signal.butter(2, fc_hz, btype="highpass", fs=fs_hz, output="sos")
+
+
+def _integrate(values, dt, sos, times):
+    """Integrate ``times`` times with a zero-phase high-pass before and after each integration."""
+    y = scipy.signal.sosfiltfilt(sos, values)
+    for _ in range(times):
+        y = np.concatenate(([0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * dt)))
+        y = scipy.signal.sosfiltfilt(sos, y)
+    return y
+
+
+def _deconvolve_wheelbase(values, grid_m, half_wheelbase_m, band_m, eps=0.15):
+    """Undo the two-axle moving average ``(r(x+l) + r(x-l)) / 2`` inside the band (FFT, padded)."""
+    out = np.full_like(values, np.nan)
+    from trackscope.track.filters import finite_runs
+
+    for a, b in finite_runs(values):
+        seg = values[a:b]
+        n = seg.size
+        pad = min(n - 1, int(round(max(band_m) / grid_m)))
+        ext = np.concatenate((seg[pad:0:-1], seg, seg[-2:-pad - 2:-1])) if pad > 0 else seg
+        m = 1 << int(math.ceil(math.log2(ext.size * 2)))
+        spec = np.fft.rfft(ext, m)
+        f_cpm = np.fft.rfftfreq(m, grid_m)
+        c = np.cos(2 * math.pi * f_cpm * half_wheelbase_m)
+        inv = c / (c * c + eps * eps)
+        # outside the band the output is band-passed away anyway; keep the gain bounded there
+        inv[f_cpm > 1.0 / min(band_m) * 1.25] = 0.0
+        y = np.fft.irfft(spec * inv, m)[: ext.size]
+        out[a:b] = y[pad:pad + n]
+    return out
+
+
+def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, vehicle: VehicleParams,
+                     sensor_on="car_body", sensor_x_m=None, options: EstimatorOptions | None = None,
+                     extra_measurements: Mapping | None = None) -> ChannelEstimate:
+    """Estimate the band-limited vertical or lateral profile from one run piece.
+
+    Parameters
+    ----------
+    channel : {"vertical", "lateral"}
+    t_s : array_like (n,)
+        Sample times, s, uniform.
+    acc_mps2 : array_like (n,) or None
+        Kinematic acceleration of the sensor in vehicle axes, m/s^2 (vertical up + / lateral
+        right +).  ``None``: not used (measurement sets without it).
+    rate_rps : array_like (n,) or None
+        Pitch rate (nose-up +) or yaw rate (nose-right +) of the sensor's body, rad/s.
+    speed_mps : array_like (n,)
+        Speed, m/s.
+    distance_m : array_like (n,)
+        Distance travelled by the sensor, m (non-decreasing).
+    vehicle : VehicleParams
+    sensor_on : str
+        Body carrying the sensor: ``"car_body"`` (default), ``"front_bogie"`` or ``"rear_bogie"``.
+    sensor_x_m : float or None
+        Sensor position forward of the car-body centre, m (default ``l_c``: above the front bogie).
+    options : EstimatorOptions, optional
+    extra_measurements : mapping, optional
+        Further sensors for multi-sensor sets: ``{Sensor or "body:kind@x": values (n,)}`` (e.g.
+        ``{"front_bogie:acc": a, "front_bogie:rate": w}``), same time base.  A value may be a
+        tuple ``(values, noise_std)`` to give that sensor's own noise level (otherwise the
+        options' level of its kind, or its high-frequency floor).
+
+    Returns
+    -------
+    ChannelEstimate
+    """
+    import time
+
+    opts = options or EstimatorOptions()
+    if channel not in CHANNELS:
+        raise ValueError(f"channel must be one of {CHANNELS}, got {channel!r}")
+    t = np.asarray(t_s, dtype=float)
+    v_all = np.asarray(speed_mps, dtype=float)
+    d_all = np.asarray(distance_m, dtype=float)
+    n = t.size
+    if n < 2 or v_all.shape != (n,) or d_all.shape != (n,):
+        raise ValueError("t_s, speed_mps and distance_m must be 1-D arrays of the same length >= 2")
+    dt = float(np.median(np.diff(t)))
+    if not dt > 0 or np.max(np.abs(np.diff(t) - dt)) > 1e-3 * dt:
+        raise ValueError("t_s must be a uniform, increasing time grid")
+    fs = 1.0 / dt
+
+    mech = build_model(vehicle, f"{opts.model}-{channel}")
+    sensors, columns, x_ref, extra_noise = _sensors_for(channel, opts.model, mech, sensor_on, sensor_x_m,
+                                           acc_mps2, rate_rps, extra_measurements)
+    for c in columns:
+        if c.shape != (n,):
+            raise ValueError("every measurement must have the shape of t_s")
+    ss = build_state_space(mech, opts.formulation, sensors, b_measurement=opts.b_measurement)
+    differentiate = opts.formulation == "b" and opts.b_measurement == "derivative"
+    F, _ = discretize(ss, dt)
+    nx = ss.n_states
+    p = mech.ninputs
+    ndof = mech.ndof
+
+    # --- R: sensor noise ---------------------------------------------------------------------
+    moving_all = np.isfinite(v_all) & (v_all >= opts.min_speed_mps)
+    sig = []
+    for s, c, own in zip(sensors, columns, extra_noise):
+        given = own if own is not None else (opts.accel_noise_mps2 if s.kind == "acc" else opts.rate_noise_rps)
+        if given is not None:
+            sig.append(float(given))
+        else:
+            use = c[moving_all] if np.count_nonzero(moving_all) > 256 else c
+            floor = 1e-4 if s.kind == "acc" else 1e-6  # never trust a sensor beyond this
+            sig.append(max(noise_floor(use, fs), floor))
+    sig = np.asarray(sig)
+    if differentiate:
+        # measurements are the time derivatives (central differences): var = sigma^2 / (2 dt^2)
+        sig_meas = sig / (math.sqrt(2.0) * dt)
+    else:
+        sig_meas = sig
+    R = np.diag(sig_meas**2)
+    acc_noise_var = float(np.max(sig[[s.kind == "acc" for s in sensors]] ** 2)) if any(
+        s.kind == "acc" for s in sensors) else float(np.max(sig**2))
+
+    # --- which profile derivative to integrate ---------------------------------------------------
+    method = opts.method
+    if opts.formulation == "conventional":
+        # the conventional ASKF estimates the profile state r itself (eq. 3.3-3.6); r and r' are
+        # unobservable from accelerations and rates, so only the full time-varying filter gives
+        # an estimate (the fast path drops unobservable directions): use the reference filter
+        order, idx = 0, ss.input_state_indices(0)
+        if method == "fast":
+            if n > 200_000:
+                raise ValueError("formulation 'conventional' needs method='reference'; the run is too "
+                                 "long for it (its profile state is unobservable)")
+            method = "reference"
+    else:
+        order, idx = 2, ss.input_state_indices(2)
+
+    # --- the profile positions ------------------------------------------------------------------
+    offsets = np.asarray(mech.input_offsets_m, dtype=float)
+    levers = offsets - x_ref  # input i is levers[i] ahead of the sensor
+    grid = opts.grid_m
+    d_fin = d_all[np.isfinite(d_all)]
+    g0 = math.floor(np.min(d_fin) / grid) * grid
+    g1 = math.ceil(np.max(d_fin) / grid) * grid
+    grid_d = g0 + grid * np.arange(int(round((g1 - g0) / grid)) + 1)
+    per_input = np.full((p, grid_d.size), np.nan)
+
+    diag = {
+        "formulation": opts.formulation,
+        "model": mech.name,
+        "method": method,
+        "sensors": [s.label for s in sensors],
+        "noise_std": {s.label: float(x) for s, x in zip(sensors, sig)},
+        "noise_source": "options" if (opts.accel_noise_mps2 is not None or opts.rate_noise_rps is not None)
+        else "high-frequency floor",
+        "input_names": list(mech.input_names),
+        "input_levers_m": levers.tolist(),
+        "pieces": [],
+        "timings_s": {},
+    }
+    t_filter = 0.0
+    min_len = max(int(opts.min_piece_s * fs), 64)
+    pieces = _moving_pieces(v_all, opts.min_speed_mps, min_len)
+    Y_all = np.column_stack(columns)
+    if differentiate:
+        Y_all = np.gradient(Y_all, dt, axis=0)
+
+    for a, b in pieces:
+        v = v_all[a:b]
+        d = d_all[a:b]
+        Y = Y_all[a:b]
+        if not np.all(np.isfinite(Y)):
+            raise ValueError("measurements contain NaN inside a moving stretch")
+        v_med = float(np.median(v))
+        classes = _speed_classes(v, opts.speed_class_ratio, max(min_len // 2, 32))
+        xs = np.empty((b - a, nx))
+        x_prev, P_prev = np.zeros(nx), None
+        piece_info = {"start_s": float(t[a]), "stop_s": float(t[b - 1]), "speed_classes": []}
+        t0 = time.perf_counter()
+        # Speed classes of one stretch are filtered one after the other; the smoother of a class
+        # ends at its last sample (a short seam; classes are >= min_piece_s / 2 long).
+        for ca, cb in classes:
+            vc = float(np.median(v[ca:cb]))
+            q = opts.regulariser * jerk_density(vc, opts.band_m, opts.track_class, channel, opts.psd_convention)
+            if opts.formulation != "conventional":
+                # the white jerk drives the r'' random walk of every input
+                Q = discrete_process_noise(ss, dt, np.full(ss.B_w.shape[1], q))
+            else:
+                # r and r' are independent random walks: r' walk from the jerk-matched density is
+                # far too weak for r; give r the walk of a profile slope at this speed instead
+                Q = discrete_process_noise(ss, dt, _conventional_density(ss, q, vc, opts, channel))
+            # model error on the mechanical accelerations
+            qm = opts.model_error * acc_noise_var
+            vel_rows = np.arange(ndof, 2 * ndof)
+            Qm = np.zeros((nx, nx))
+            Qm[vel_rows, vel_rows] = qm * dt
+            Q = Q + Qm
+            rm = kalman.reduce_model(F, ss.H, Q, R)
+            V = rm.V
+            N = kalman.unobservable_subspace(F, ss.H) if rm.n_unobservable else np.zeros((nx, 0))
+            # prior: the steady state of the observable part (no start-up transient), a broad
+            # prior in the unobservable directions (irrelevant to every observable estimate)
+            P0 = V @ rm.steady.P_prior @ V.T + (0.1**2) * (N @ N.T)
+            x0 = x_prev if P_prev is not None else np.zeros(nx)
+            z = Y[ca:cb]
+            if method == "fast":
+                _, xs_c, info = kalman.kalman_rts_fast(F, ss.H, Q, R, z, x0, P0, reduced=rm,
+                                                       transient_steps=opts.transient_steps,
+                                                       return_info=True)
+            else:
+                _, xs_c = kalman.kalman_rts_reference(F, ss.H, Q, R, z, x0, P0)
+                info = {"n_unobservable": rm.n_unobservable}
+            xs[ca:cb] = xs_c
+            x_prev, P_prev = (V @ (V.T @ xs_c[-1])), P0
+            piece_info["speed_classes"].append({
+                "start_s": float(t[a + ca]), "speed_mps": vc, "jerk_density_m2ps5": q,
+                "n_unobservable": int(info.get("n_unobservable", 0)),
+                "n_transient": int(info.get("n_transient", 0)),
+            })
+        t_filter += time.perf_counter() - t0
+
+        # --- double integration with drift control, per input -------------------------------
+        sos = _highpass_sos(v_med / opts.drift_highpass_m, fs)
+        for i in range(p):
+            r_i = _integrate(xs[:, idx[i]], dt, sos, order)
+            pos = d + levers[i]
+            order_ok = np.all(np.diff(pos) >= 0)
+            if not order_ok:
+                keep = np.concatenate(([True], np.diff(pos) > 0))
+                pos, r_i = pos[keep], r_i[keep]
+            gd, gv = _resample(pos, r_i, grid_d, grid)
+            sel = np.isfinite(gv)
+            tgt = np.searchsorted(grid_d, gd[sel] - 1e-9 * grid)
+            per_input[i, tgt] = gv[sel]
+        diag["pieces"].append(piece_info)
+
+    # --- combine inputs, undo the wheelbase average, band-limit ------------------------------
+    t0 = time.perf_counter()
+    combined = _combine(per_input, mech, opts)
+    if opts.model == "4dof" and opts.wheelbase_deconvolution:
+        combined = _deconvolve_wheelbase(combined, grid, vehicle.half_wheelbase_m, opts.band_m)
+    from trackscope.track.filters import bandpass_distance
+
+    profile = bandpass_distance(combined, grid, opts.band_m)
+    inputs_bp = [bandpass_distance(per_input[i], grid, opts.band_m) for i in range(p)]
+    diag["timings_s"] = {"filter": t_filter, "post": time.perf_counter() - t0}
+    diag["inputs_mm"] = {name: arr * 1e3 for name, arr in zip(mech.input_names, inputs_bp)}
+
+    # speed on the grid (sensor distance); NaN where not moving
+    _, speed_grid = _resample(d_all, np.where(moving_all, v_all, np.nan), grid_d, grid)
+    return ChannelEstimate(distance_m=grid_d, profile_mm=profile * 1e3, speed_mps=speed_grid,
+                           diagnostics=diag)
+
+
+def _conventional_density(ss, q_jerk, v, opts, channel):
+    """Conventional ASKF: ``r`` and ``r'`` are independent random walks (eq. 3.4).
+
+    Their densities are matched to the FRA PSD the same way as the jerk: a random walk ``u`` has a
+    flat ``u'`` spectrum, so ``q_r = mean(pi omega^2 G_t)`` and ``q_r' = mean(pi omega^4 G_t)``.
+    """
+    from trackscope.track.psd import fra_psd
+
+    short, long = sorted(opts.band_m)
+    om = np.geomspace(2 * math.pi * v / long, 2 * math.pi * v / short, 200)
+    g_t = np.asarray(fra_psd(om / v, opts.track_class, channel, opts.psd_convention), dtype=float) / v
+    q_r = math.pi * math.exp(np.mean(np.log(om**2 * g_t)))
+    q_dr = math.pi * math.exp(np.mean(np.log(om**4 * g_t)))
+    p = ss.model.ninputs
+    return opts.regulariser * np.concatenate((np.full(p, q_r), np.full(p, q_dr)))
+
+
+def _resample(pos, values, grid_d, grid):
+    from trackscope.track.filters import resample_to_grid
+
+    lo = math.ceil((pos[0] - grid_d[0]) / grid - 1e-9) * grid + grid_d[0]
+    hi = math.floor((pos[-1] - grid_d[0]) / grid + 1e-9) * grid + grid_d[0]
+    if hi < lo:
+        return np.zeros(0), np.zeros(0)
+    return resample_to_grid(pos, values, grid, start_m=lo, end_m=hi)
+
+
+def _combine(per_input, mech, opts):
+    """Front and rear bogie/axle estimates of the same track point -> one profile.
+
+    4DOF inputs are (front bogie, rear bogie); 6DOF inputs (1a, 1b, 2a, 2b) — every input is
+    already placed at its own track point, so all of them describe the same profile.
+    """
+    if not opts.combine_axles:
+        return per_input[0]
+    ok = np.isfinite(per_input)
+    count = ok.sum(axis=0)
+    total = np.where(ok, per_input, 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
