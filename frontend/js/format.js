@@ -98,3 +98,9 @@ export function chainageTicks(lo, hi, target = 8) {
   for (let v = Math.ceil(lo / step) * step; v <= hi + 1e-9; v += step) tickvals.push(Math.round(v * 10) / 10);
   return { tickvals, ticktext: tickvals.map((v) => chainage(v, decimals)) };
 }
+
+/** code -> display name lookup from a line's stations [{code, name}] (falls back to the code). */
+export function stationNamer(stations) {
+  const names = new Map((stations || []).filter((s) => s && typeof s === 'object').map((s) => [s.code, s.name || s.code]));
+  return (code) => (code === null || code === undefined ? '?' : names.get(code) || String(code));
+}

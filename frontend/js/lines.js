@@ -3,7 +3,7 @@
 
 import { api } from './api.js';
 import { el, table, emptyRow, errorBox } from './dom.js';
-import { chainage, length, num, date } from './format.js';
+import { chainage, length, num, date, stationNamer } from './format.js';
 import { chip, parseTolerances, COLORS, CONDITIONS } from './levels.js';
 import { startPage } from './layout.js';
 import { renderStrip } from './plots.js';
@@ -21,6 +21,7 @@ function legend() {
 }
 
 function sectionsTable(line, order) {
+  const name = stationNamer(line.stations);
   const cols = [
     { label: 'Section' }, { label: 'Chainage (km+m)', num: true }, { label: 'Length', num: true }, { label: 'Condition' },
     { label: 'SD 200 m max V / L (mm)', num: true, title: 'largest 200 m standard deviation, vertical / lateral' },
@@ -34,7 +35,7 @@ function sectionsTable(line, order) {
     const fra = (L && L.fra_class) || {};
     const mv = (L && L.max_abs_versine_mm) || {};
     t.tbody.appendChild(el('tr', { dataset: { section: s.code } },
-      el('td', {}, el('a', { href: sectionHref(line, s) }, `${s.from_station} → ${s.to_station}`),
+      el('td', {}, el('a', { href: sectionHref(line, s) }, `${name(s.from_station)} → ${name(s.to_station)}`),
         el('div', { class: 'muted mono' }, s.code)),
       el('td', { class: 'num' }, `${chainage(s.start_m)} – ${chainage(s.end_m)}`),
       el('td', { class: 'num' }, length(s.end_m - s.start_m)),

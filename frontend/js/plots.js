@@ -455,6 +455,8 @@ export function renderHistory(node, history, order, onPick) {
  */
 export function renderStrip(node, line, exceedances, order, onPick) {
   const sections = line.sections || [];
+  const names = new Map((line.stations || []).map((s) => [s.code, s.name || s.code]));
+  const stationName = (code) => names.get(code) || code;
   const lo = sections.length ? Math.min(...sections.map((s) => s.start_m)) : 0;
   const hi = sections.length ? Math.max(...sections.map((s) => s.end_m)) : (line.length_m || 1000);
   const shapes = sections.map((s) => ({
@@ -465,15 +467,15 @@ export function renderStrip(node, line, exceedances, order, onPick) {
   const stationX = [];
   const stationText = [];
   for (const s of sections) {
-    if (!stationX.includes(s.start_m)) { stationX.push(s.start_m); stationText.push(s.from_station); }
-    if (!stationX.includes(s.end_m)) { stationX.push(s.end_m); stationText.push(s.to_station); }
+    if (!stationX.includes(s.start_m)) { stationX.push(s.start_m); stationText.push(stationName(s.from_station)); }
+    if (!stationX.includes(s.end_m)) { stationX.push(s.end_m); stationText.push(stationName(s.to_station)); }
   }
   const traces = [
     {
       // Invisible hover targets over each section's bar.
       x: sections.map((s) => (s.start_m + s.end_m) / 2), y: sections.map(() => 0.5), type: 'scatter', mode: 'markers',
       marker: { size: 1, opacity: 0 }, name: 'sections', showlegend: false,
-      text: sections.map((s) => `${s.code}: ${chainage(s.start_m)} – ${chainage(s.end_m)}<br>`
+      text: sections.map((s) => `${stationName(s.from_station)} → ${stationName(s.to_station)} (${s.code}): ${chainage(s.start_m)} – ${chainage(s.end_m)}<br>`
         + (s.latest ? `worst level: ${s.latest.worst_level || 'ok'}` : 'no analysed run')),
       hovertemplate: '%{text}<extra></extra>',
     },

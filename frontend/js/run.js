@@ -4,7 +4,7 @@
 
 import { api, hasRole } from './api.js';
 import { el, replace, errorBox } from './dom.js';
-import { dateTime, km, num } from './format.js';
+import { dateTime, km, num, stationNamer } from './format.js';
 import { parseTolerances, statusChip } from './levels.js';
 import { startPage } from './layout.js';
 import { ChainageViewer, renderPsd } from './plots.js';
@@ -73,7 +73,7 @@ startPage('runs', async (user, main) => {
         el('div', { class: 'muted' }, el('a', { href: '/runs' }, 'Runs'), ' / ', `#${run.id}`),
         el('h1', {}, `Run #${run.id} `, statusChip(run.status, run.stage)),
         el('div', { class: 'mono', id: 'run-filename' }, run.filename || '')),
-      el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id, null) : null, reanalyze));
+      el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id) : null, reanalyze));
     const warnings = run.warnings || [];
     replace(progressBox,
       el('section', { class: 'panel' }, metaFacts(run)),
@@ -101,8 +101,13 @@ startPage('runs', async (user, main) => {
       api(`/api/v1/runs/${encodeURIComponent(id)}/psd`),
     ]);
     let tol = parseTolerances(null);
+    let stationName = stationNamer(null);
     if (run.line) {
-      try { tol = parseTolerances((await api(`/api/v1/lines/${encodeURIComponent(run.line)}`)).tolerances); } catch { /* line deleted */ }
+      try {
+        const line = await api(`/api/v1/lines/${encodeURIComponent(run.line)}`);
+        tol = parseTolerances(line.tolerances);
+        stationName = stationNamer(line.stations);
+      } catch { /* the line was removed */ }
     }
     const flatTol = tol.flat;
     const order = tol.order;
@@ -113,7 +118,7 @@ startPage('runs', async (user, main) => {
     const summary = summaryFacts(run.summary);
     replace(body,
       summary ? el('section', { class: 'panel' }, el('h2', {}, 'Run summary'), summary) : null,
-      el('section', { class: 'panel' }, el('h2', {}, 'Sections'), runSectionsTable(sections || [], run.line, order)),
+      el('section', { class: 'panel' }, el('h2', {}, 'Sections'), runSectionsTable(sections || [], run.line, order, stationName)),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine (whole run)'),
         el('span', { class: 'plot-note' }, 'drag to zoom along chainage, double-click to reset; ◆ exceedance peaks'),
         toleranceNote(tol)), versineEl, status),

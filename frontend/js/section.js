@@ -4,11 +4,11 @@
 
 import { api } from './api.js';
 import { el, byId, replace, errorBox } from './dom.js';
-import { chainage, length, dateTime } from './format.js';
+import { chainage, length, dateTime, stationNamer } from './format.js';
 import { parseTolerances } from './levels.js';
 import { startPage } from './layout.js';
 import { ChainageViewer, renderPsd, renderHistory, REF_COLOR } from './plots.js';
-import { exceedanceTable, scoresTable, sectionFacts, exportLinks, toleranceNote } from './widgets.js';
+import { exceedanceTable, scoresTable, sectionFacts, sectionExports, toleranceNote } from './widgets.js';
 
 function parsePath() {
   const m = location.pathname.match(/^\/lines\/([^/]+)\/sections\/([^/]+)\/?$/);
@@ -37,7 +37,9 @@ startPage('lines', async (user, main) => {
   const flatTol = tol.flat;
   const order = tol.order;
   const history = data.history || [];
-  document.title = `${sec.from_station} → ${sec.to_station} · ${lineCode} · TrackScope`;
+  const stationName = stationNamer(line && line.stations);
+  const title = `${stationName(sec.from_station)} → ${stationName(sec.to_station)}`;
+  document.title = `${title} · ${lineCode} · TrackScope`;
 
   const runSel = el('select', { id: 'run-select' });
   const sortedHistory = [...history].sort((a, b) => String(b.run_started_at).localeCompare(String(a.run_started_at)));
@@ -51,7 +53,7 @@ startPage('lines', async (user, main) => {
     el('div', { class: 'page-head' },
       el('div', {},
         el('div', { class: 'muted' }, el('a', { href: '/' }, 'Lines'), ' / ', `${lineCode}${line && line.name ? ` · ${line.name}` : ''}`),
-        el('h1', { id: 'section-title' }, `${sec.from_station} → ${sec.to_station}`),
+        el('h1', { id: 'section-title' }, title),
         el('div', { class: 'muted' }, `Section ${sec.code} · ${chainage(sec.start_m)} – ${chainage(sec.end_m)} · ${length(sec.end_m - sec.start_m)}`)),
       el('div', { class: 'actions' }, sortedHistory.length ? el('div', {}, el('label', { for: 'run-select' }, 'Run shown'), runSel) : null)),
     el('div', { id: 'section-body' }));
@@ -74,6 +76,7 @@ startPage('lines', async (user, main) => {
     }
     const run = await api(`/api/v1/runs/${encodeURIComponent(runId)}`);
     const exceedances = result.exceedances || [];
+    const fetchRun = (kind, params) => api(`/api/v1/runs/${encodeURIComponent(runId)}/profile`, { params: { ...params, kind } });
     const extent = [sec.start_m, sec.end_m];
 
     const versineEl = el('div', { class: 'plot plot-versine', id: 'versine-plot' });
@@ -88,7 +91,7 @@ startPage('lines', async (user, main) => {
         el('div', { class: 'panel-head' }, el('h2', {}, 'Condition'),
           el('span', { class: 'muted' }, 'run ', el('a', { href: `/runs/${encodeURIComponent(runId)}` }, `#${runId}`),
             ` · recorded ${dateTime(run.started_at)}`, run.vehicle ? ` · ${run.vehicle}` : '', run.direction ? ` · ${run.direction}` : ''),
-          exportLinks(runId, extent)),
+          sectionExports(runId, sec, exceedances, fetchRun)),
         sectionFacts(result, order)),
       el('section', { class: 'panel' },
         el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine'),
@@ -112,8 +115,7 @@ startPage('lines', async (user, main) => {
         el('span', { class: 'plot-note', id: 'psd-note' }, psdNote(result.psd))), psdEl));
 
     const viewer = new ChainageViewer({
-      versineEl, profileEl, statusEl: status, extent, tolerances: flatTol, order, exceedances,
-      fetchRun: (kind, params) => api(`/api/v1/runs/${encodeURIComponent(runId)}/profile`, { params: { ...params, kind } }),
+      versineEl, profileEl, statusEl: status, extent, tolerances: flatTol, order, exceedances, fetchRun,
       fetchRef: reference.available ? (kind, params) => api(`${base}/reference/profile`, { params: { ...params, kind } }) : null,
     });
     await viewer.load();

@@ -85,16 +85,12 @@ startPage('upload', async (user, main) => {
   const train = el('input', { type: 'text', placeholder: 'e.g. EMU-1203' });
   const fillStations = () => {
     const line = lineList.find((l) => l.code === lineSel.value);
-    const codes = [];
+    const stations = ((line && line.stations) || []).map((st) => (typeof st === 'string' ? { code: st, name: st } : st));
     for (const s of (line && line.sections) || []) {
-      if (!codes.includes(s.from_station)) codes.push(s.from_station);
-      if (!codes.includes(s.to_station)) codes.push(s.to_station);
+      for (const c of [s.from_station, s.to_station]) if (!stations.some((st) => st.code === c)) stations.push({ code: c, name: c });
     }
-    for (const st of (line && line.stations) || []) {
-      const c = typeof st === 'string' ? st : st.code;
-      if (c && !codes.includes(c)) codes.push(c);
-    }
-    for (const sel of [fromSel, toSel]) replace(sel, el('option', { value: '' }, '–'), codes.map((c) => el('option', { value: c }, c)));
+    const label = (st) => (st.name && st.name !== st.code ? `${st.code} · ${st.name}` : st.code);
+    for (const sel of [fromSel, toSel]) replace(sel, el('option', { value: '' }, '–'), stations.map((st) => el('option', { value: st.code }, label(st))));
   };
   lineSel.addEventListener('change', fillStations);
   fillStations();
@@ -126,7 +122,7 @@ startPage('upload', async (user, main) => {
       field('meta-train', 'Train', train))),
     submit);
 
-  main.appendChild(el('div', { class: 'panel' }, form, result, transfer, analysis));
+  main.appendChild(el('div', { class: 'panel' }, form, transfer, analysis, result));
 
   function metadata() {
     const m = {};
@@ -194,7 +190,7 @@ startPage('upload', async (user, main) => {
       }
       await watch(body.id);
     } catch (err) {
-      setBar(transferBar, 'transfer-label', 1, 'rejected', 'failed');
+      setBar(transferBar, 'transfer-label', 1, err.status === 0 ? 'transfer failed' : `refused by the service (HTTP ${err.status})`, 'failed');
       const title = err.status === 422 ? 'The file was rejected.'
         : err.status === 413 ? 'The file is too large.'
           : err.status === 403 ? 'Not allowed.' : 'Upload failed.';

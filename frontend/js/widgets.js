@@ -3,7 +3,6 @@
 import { el, table, emptyRow } from './dom.js';
 import { chainage, mm, length, num, dateTime, kmh } from './format.js';
 import { chip, statusChip, statusLabel, severity } from './levels.js';
-import { withParams } from './api.js';
 
 /** A definition list of key facts: [[label, value|Node], ...]; empty values are skipped. */
 export function facts(pairs, id) {
@@ -93,7 +92,7 @@ export function sectionFacts(result, order) {
 }
 
 /** Per-section table of one run (links to the section pages when the run is on a line). */
-export function runSectionsTable(sections, lineCode, order) {
+export function runSectionsTable(sections, lineCode, order, stationName = (c) => c) {
   const t = table([{ label: 'Section' }, { label: 'Chainage (km+m)', num: true }, { label: 'Condition' },
     { label: 'SD 200 m max V / L (mm)', num: true }, { label: 'FRA class V / L', num: true },
     { label: 'Max |versine| V / L (mm)', num: true }, { label: 'Exceedances', num: true }, { label: 'Covered', num: true }],
@@ -103,7 +102,7 @@ export function runSectionsTable(sections, lineCode, order) {
     const sd = sdMax(s);
     const fra = s.fra_class || {};
     const mv = s.max_abs_versine_mm || {};
-    const name = `${s.from_station} → ${s.to_station}`;
+    const name = `${stationName(s.from_station)} → ${stationName(s.to_station)}`;
     t.tbody.appendChild(el('tr', {},
       el('td', {}, lineCode ? el('a', { href: `/lines/${encodeURIComponent(lineCode)}/sections/${encodeURIComponent(s.code)}` }, name) : name),
       el('td', { class: 'num' }, `${chainage(s.start_m)} – ${chainage(s.end_m)}`),
@@ -117,13 +116,12 @@ export function runSectionsTable(sections, lineCode, order) {
   return t.wrap;
 }
 
-/** Download links for a run (optionally restricted to a chainage window). */
-export function exportLinks(runId, range) {
-  const p = range ? { from_m: range[0].toFixed(2), to_m: range[1].toFixed(2) } : null;
+/** Download links of a whole run (CSV files made by the service). */
+export function exportLinks(runId) {
   const base = `/api/v1/runs/${encodeURIComponent(runId)}`;
   return el('div', { class: 'actions', id: 'exports' },
-    el('a', { class: 'button', id: 'export-profile', href: withParams(`${base}/profile.csv`, p), download: '' }, 'Profile CSV'),
-    el('a', { class: 'button', id: 'export-exceedances', href: withParams(`${base}/exceedances.csv`, p), download: '' }, 'Exceedance CSV'));
+    el('a', { class: 'button', id: 'export-profile', href: `${base}/profile.csv`, download: '' }, 'Profile CSV'),
+    el('a', { class: 'button', id: 'export-exceedances', href: `${base}/exceedances.csv`, download: '' }, 'Exceedance CSV'));
 }
 
 /** Progress bar + label for a run summary. */
@@ -144,4 +142,66 @@ export function toleranceNote(tol) {
   return el('span', { class: 'plot-note tolerance-note', title: [tol.source, tol.notes].filter(Boolean).join('\n') },
     `tolerances: ${tol.name || 'line table'}`,
     tol.illustrative ? el('strong', { class: 'illustrative', style: { color: '#b71c1c' } }, ' · ILLUSTRATIVE values, not a standard') : null);
+}
+
+// ------------------------------------------------------------------ section exports (built in the browser)
+
+/** Columns of the spec's section-3 profile CSV (the same order as GET /runs/{id}/profile.csv). */
+export const PROFILE_CSV_COLUMNS = ['distance_m', 'speed_kmh', 'vertical_mm', 'lateral_mm', 'vertical_versine_mm', 'lateral_versine_mm'];
+/** Columns of GET /runs/{id}/exceedances.csv. */
+export const EXCEEDANCE_CSV_COLUMNS = ['channel', 'kind', 'level', 'threshold_mm', 'start_m', 'end_m', 'peak_m', 'peak_mm', 'length_m', 'section'];
+
+function csvCell(v, decimals) {
+  if (v === null || v === undefined || (typeof v === 'number' && !Number.isFinite(v))) return ''; // empty, never zero
+  if (typeof v === 'number') return decimals === undefined ? String(v) : v.toFixed(decimals);
+  const s = String(v);
+  return /[",\n\r]/.test(s) ? `"${s.replace(/"/g, '""')}"` : s;
+}
+
+function saveText(text, filename) {
+  const url = URL.createObjectURL(new Blob([text], { type: 'text/csv' }));
+  const a = el('a', { href: url, download: filename, class: 'hidden' });
+  document.body.appendChild(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 10_000);
+}
+
+/** Exceedance CSV text (server's column order) for a list of exceedances. */
+export function exceedanceCsv(list) {
+  const rows = [EXCEEDANCE_CSV_COLUMNS.join(',')];
+  for (const e of list) rows.push(EXCEEDANCE_CSV_COLUMNS.map((k) => csvCell(k === 'length_m' ? (e.length_m ?? e.end_m - e.start_m) : e[k])).join(','));
+  return `${rows.join('\n')}\n`;
+}
+
+/**
+ * Profile CSV of a chainage window, in the spec's section-3 columns, from the profile endpoint at full
+ * resolution (not downsampled; values as the API rounds them: 3 decimals, speed 2).
+ */
+export async function profileCsv(fetchRun, fromM, toM, gridM = 0.25) {
+  const maxPoints = Math.min(200000, Math.ceil((toM - fromM) / gridM) + 16);
+  const params = { from_m: fromM, to_m: toM, channel: 'both', max_points: maxPoints };
+  const [pro, ver] = await Promise.all([fetchRun('profile', params), fetchRun('versine', params)]);
+  if (pro.downsampled || ver.downsampled) throw new Error('window too long for a browser export; use the whole-run CSV');
+  const cols = [pro.distance_m, pro.speed_kmh || [], pro.channels.vertical.value, pro.channels.lateral.value,
+    ver.channels.vertical.value, ver.channels.lateral.value];
+  const rows = [PROFILE_CSV_COLUMNS.join(',')];
+  for (let i = 0; i < pro.distance_m.length; i += 1) rows.push(cols.map((c) => csvCell(c[i], 3)).join(','));
+  return `${rows.join('\n')}\n`;
+}
+
+/** Export buttons of a section: section-only CSVs (built here) and the whole run's CSVs (server). */
+export function sectionExports(runId, sec, exceedances, fetchRun) {
+  const stem = `run${runId}_${sec.code}`;
+  const profBtn = el('button', { type: 'button', id: 'export-section-profile' }, 'Profile CSV (section)');
+  profBtn.addEventListener('click', async () => {
+    profBtn.disabled = true;
+    try { saveText(await profileCsv(fetchRun, sec.start_m, sec.end_m), `${stem}_profile.csv`); } catch (err) { alert(err.message); } finally { profBtn.disabled = false; }
+  });
+  const excBtn = el('button', { type: 'button', id: 'export-section-exceedances' }, 'Exceedance CSV (section)');
+  excBtn.addEventListener('click', () => saveText(exceedanceCsv(exceedances.map((e) => ({ section: sec.code, ...e }))), `${stem}_exceedances.csv`));
+  const base = `/api/v1/runs/${encodeURIComponent(runId)}`;
+  return el('div', { class: 'actions', id: 'exports' }, profBtn, excBtn,
+    el('a', { class: 'button', id: 'export-profile', href: `${base}/profile.csv`, download: '', title: 'the whole run, from the service' }, 'Profile CSV (run)'),
+    el('a', { class: 'button', id: 'export-exceedances', href: `${base}/exceedances.csv`, download: '', title: 'the whole run, from the service' }, 'Exceedances (run)'));
 }

@@ -1,0 +1,206 @@
+"""Fixtures for the end-to-end dashboard tests: the real server, users, a line, a simulated run, Chromium.
+
+The server is the real ``trackscope serve`` (SQLite in a temporary data directory, embedded worker),
+started as a subprocess on a free localhost port. The browser is Debian's Chromium driven by
+Playwright; nothing is downloaded at test time. Without /usr/bin/chromium the tests are skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]
+REPO = Path(__file__).resolve().parents[2]
+SCREENSHOTS = Path(__file__).resolve().parent / "screenshots"  # gitignored (screenshots/, *.png)
+
+ENGINEER = ("eng", "eng-password-1")
+VIEWER = ("viewer", "viewer-password-1")
+LINE_CODE = "BT1"
+
+pytestmark = pytest.mark.browser
+
+
+def pytest_collection_modifyitems(config, items):
+    if CHROMIUM.exists():
+        return
+    skip = pytest.mark.skip(reason="Chromium not installed at /usr/bin/chromium (apt-get install chromium)")
+    for item in items:
+        if "tests/browser" in str(item.fspath).replace(os.sep, "/"):
+            item.add_marker(skip)
+
+
+def _trackscope() -> list[str]:
+    exe = Path(sys.executable).with_name("trackscope")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "trackscope.cli"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.pop("TRACKSCOPE_DATABASE_URL", None)  # SQLite in the data dir
+    return env
+
+
+def _cli(*args: str, data_dir: Path) -> str:
+    proc = subprocess.run([*_trackscope(), *args, "--data-dir", str(data_dir)], env=_env(), capture_output=True,
+                          text=True, timeout=120)
+    if proc.returncode != 0:
+        raise RuntimeError(f"trackscope {' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()}")
+    return proc.stdout
+
+
+class Server:
+    """The running service: base URL, data dir, an engineer API key, the log so far."""
+
+    def __init__(self, base_url: str, data_dir: Path, proc: subprocess.Popen, log_path: Path):
+        self.base_url = base_url
+        self.data_dir = data_dir
+        self.proc = proc
+        self.log_path = log_path
+        self.api_key: str | None = None
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    def request(self, method: str, path: str, body: dict | None = None) -> tuple[int, object]:
+        """JSON request authenticated with the engineer API key."""
+        data = json.dumps(body).encode() if body is not None else None
+        req = urllib.request.Request(self.base_url + path, data=data, method=method,
+                                     headers={"X-API-Key": self.api_key or "", "Content-Type": "application/json"})
+        try:
+            with urllib.request.urlopen(req, timeout=30) as r:
+                text = r.read().decode()
+                return r.status, (json.loads(text) if text else None)
+        except urllib.error.HTTPError as e:
+            text = e.read().decode()
+            try:
+                return e.code, json.loads(text)
+            except ValueError:
+                return e.code, text
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory):
+    """``trackscope serve`` on a free port with a fresh SQLite database, an engineer, a viewer and an API key."""
+    data_dir = tmp_path_factory.mktemp("trackscope-data")
+    port = _free_port()
+    log_path = data_dir / "server.log"
+    log = open(log_path, "w")
+    proc = subprocess.Popen(
+        [*_trackscope(), "serve", "--host", "127.0.0.1", "--port", str(port), "--data-dir", str(data_dir),
+         "--no-demo", "--log-level", "warning"],
+        env=_env(), stdout=log, stderr=subprocess.STDOUT, cwd=str(REPO))
+    base = f"http://127.0.0.1:{port}"
+    srv = Server(base, data_dir, proc, log_path)
+    try:
+        deadline = time.monotonic() + 90
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"trackscope serve exited ({proc.returncode}):\n{srv.log()}")
+            try:
+                with urllib.request.urlopen(base + "/api/v1/health", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"trackscope serve did not become healthy:\n{srv.log()}")
+            time.sleep(0.3)
+        _cli("user", "create", ENGINEER[0], "--role", "engineer", "--password", ENGINEER[1], data_dir=data_dir)
+        _cli("user", "create", VIEWER[0], "--role", "viewer", "--password", VIEWER[1], data_dir=data_dir)
+        out = _cli("apikey", "create", "--name", "browser-tests", data_dir=data_dir)
+        keys = [tok for tok in out.split() if tok.startswith("ts_")]
+        if not keys:
+            raise RuntimeError(f"no API key in the output of `trackscope apikey create`: {out!r}")
+        srv.api_key = keys[-1]
+        yield srv
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+        log.close()
+
+
+@pytest.fixture(scope="session")
+def browser_context(tmp_path_factory):
+    """Headless Debian Chromium with a fresh user-data directory (one context for the session)."""
+    if not CHROMIUM.exists():
+        pytest.skip("Chromium not installed at /usr/bin/chromium")
+    from playwright.sync_api import sync_playwright
+
+    user_data = tmp_path_factory.mktemp("chromium-profile")
+    downloads = tmp_path_factory.mktemp("downloads")
+    with sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(
+            str(user_data), executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True,
+            viewport={"width": 1366, "height": 900}, accept_downloads=True, downloads_path=str(downloads))
+        ctx.set_default_timeout(20_000)
+        try:
+            yield ctx
+        finally:
+            ctx.close()
+
+
+@pytest.fixture()
+def page(browser_context):
+    """A new tab; JavaScript errors on the page fail the test."""
+    pg = browser_context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    yield pg
+    pg.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+def login(page, base_url: str, user: tuple[str, str]) -> None:
+    """Log in through the login page (logs out first when another user is logged in)."""
+    page.context.clear_cookies()
+    page.goto(base_url + "/login")
+    page.fill("#username", user[0])
+    page.fill("#password", user[1])
+    page.click("#login-submit")
+    page.wait_for_url(lambda u: "/login" not in u)
+    page.wait_for_selector("#current-user")
+
+
+def screenshot(page, name: str) -> Path:
+    """Full-page screenshot into tests/browser/screenshots/ (gitignored)."""
+    SCREENSHOTS.mkdir(exist_ok=True)
+    path = SCREENSHOTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    return path
+
+
+def plot_traces(page, element_id: str) -> list[dict]:
+    """Names, roles and point counts of the traces plotly drew into #element_id."""
+    return page.evaluate(
+        """(id) => (document.getElementById(id).data || []).map((t) => ({
+             name: t.name, role: t.meta && t.meta.role, channel: t.meta && t.meta.channel,
+             n: (t.y || []).filter((v) => v !== null && v !== undefined).length }))""",
+        element_id)
+
+
+__all__ = ["ENGINEER", "VIEWER", "LINE_CODE", "login", "screenshot", "plot_traces", "shutil"]
