@@ -121,3 +121,14 @@ def get_settings() -> Settings:
 def reset_settings() -> None:
     """Forget the cached settings (after changing ``TRACKSCOPE_*`` variables, e.g. in ``serve``)."""
     get_settings.cache_clear()
+
+
+def apply_cli_overrides(data_dir: str | os.PathLike | None = None, database_url: str | None = None) -> Settings:
+    """Apply ``--data-dir`` / ``--database-url`` of a command (via the environment, so that child
+    processes and the Huey queue module see them too) and return the fresh settings."""
+    if data_dir:
+        os.environ["TRACKSCOPE_DATA_DIR"] = str(Path(data_dir).expanduser().resolve())
+    if database_url:
+        os.environ["TRACKSCOPE_DATABASE_URL"] = database_url
+    reset_settings()
+    return get_settings()

@@ -108,5 +108,8 @@ def migrate(url: str | None = None) -> None:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
     cfg = alembic_config(url)
     with get_engine(url).begin() as conn:
+        if conn.dialect.name == "postgresql":
+            # Several workers may start at once: one migrates, the others wait and find nothing to do.
+            conn.exec_driver_sql("SELECT pg_advisory_xact_lock(726163)")
         cfg.attributes["connection"] = conn
         command.upgrade(cfg, "head")

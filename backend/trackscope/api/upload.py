@@ -1,0 +1,140 @@
+"""Streaming multipart reception: the uploaded file goes straight to a temp file in the data dir.
+
+Bytes are counted and hashed (SHA-256) while they arrive; a body over the limit is refused with 413
+as soon as the count passes it (or before reading anything when Content-Length already says so).
+Nothing is kept in memory but the small form fields.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fastapi import HTTPException, Request
+from python_multipart.multipart import MultipartParser, parse_options_header
+
+MAX_FIELD_BYTES = 1024 * 1024  # metadata JSON and other small fields
+
+
+@dataclass
+class ReceivedFile:
+    """A received upload (the temp file is the caller's to move or delete)."""
+
+    path: Path | None = None
+    filename: str = ""
+    size_bytes: int = 0
+    sha256: str = ""
+    fields: dict[str, str] = field(default_factory=dict)
+
+    def cleanup(self) -> None:
+        if self.path is not None:
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass
+
+
+def too_large(limit_bytes: int) -> HTTPException:
+    return HTTPException(413, f"upload larger than the limit of {limit_bytes / 1048576:.0f} MB")
+
+
+async def receive_multipart(request: Request, tmp_dir: Path, limit_bytes: int, file_field: str = "file") -> ReceivedFile:
+    """Receive ``multipart/form-data`` with one file part ``file_field``.
+
+    Raises
+    ------
+    HTTPException
+        413 over the limit, 422 for a body that is not multipart or has no file part.
+    """
+    length = request.headers.get("content-length")
+    if length is not None:
+        try:
+            if int(length) > limit_bytes + MAX_FIELD_BYTES:
+                raise too_large(limit_bytes)
+        except ValueError:
+            raise HTTPException(400, "bad Content-Length") from None
+    ctype, params = parse_options_header(request.headers.get("content-type", ""))
+    if ctype != b"multipart/form-data" or b"boundary" not in params:
+        raise HTTPException(422, "expected multipart/form-data with a 'file' part")
+
+    out = ReceivedFile()
+    state: dict = {"name": None, "filename": None, "header_field": b"", "header_value": b"", "headers": {},
+                   "fh": None, "hasher": None, "buf": bytearray(), "size": 0, "error": None}
+
+    def on_part_begin():
+        state.update(name=None, filename=None, headers={}, buf=bytearray())
+
+    def on_header_field(data, start, end):
+        state["header_field"] += data[start:end]
+
+    def on_header_value(data, start, end):
+        state["header_value"] += data[start:end]
+
+    def on_header_end():
+        state["headers"][state["header_field"].decode("latin-1").lower()] = state["header_value"]
+        state["header_field"], state["header_value"] = b"", b""
+
+    def on_headers_finished():
+        disp, opts = parse_options_header(state["headers"].get("content-disposition", b""))
+        state["name"] = opts.get(b"name", b"").decode("utf-8", "replace")
+        fn = opts.get(b"filename")
+        state["filename"] = fn.decode("utf-8", "replace") if fn is not None else None
+        if state["name"] == file_field and state["filename"] is not None and out.path is None:
+            fd, path = tempfile.mkstemp(prefix="upload-", dir=tmp_dir)
+            state["fh"] = os.fdopen(fd, "wb")
+            state["hasher"] = hashlib.sha256()
+            out.path = Path(path)
+            out.filename = os.path.basename(state["filename"].replace("\\", "/")) or "upload.csv"
+
+    def on_part_data(data, start, end):
+        chunk = data[start:end]
+        if state["fh"] is not None:
+            state["size"] += len(chunk)
+            if state["size"] > limit_bytes:
+                state["error"] = too_large(limit_bytes)
+                return
+            state["fh"].write(chunk)
+            state["hasher"].update(chunk)
+        elif state["filename"] is None:
+            if len(state["buf"]) + len(chunk) > MAX_FIELD_BYTES:
+                state["error"] = HTTPException(413, f"form field {state['name']!r} too large")
+                return
+            state["buf"] += chunk
+
+    def on_part_end():
+        if state["fh"] is not None:
+            state["fh"].close()
+            state["fh"] = None
+            out.size_bytes = state["size"]
+            out.sha256 = state["hasher"].hexdigest()
+        elif state["filename"] is None and state["name"]:
+            out.fields[state["name"]] = bytes(state["buf"]).decode("utf-8", "replace")
+
+    parser = MultipartParser(params[b"boundary"], {
+        "on_part_begin": on_part_begin, "on_part_data": on_part_data, "on_part_end": on_part_end,
+        "on_header_field": on_header_field, "on_header_value": on_header_value,
+        "on_header_end": on_header_end, "on_headers_finished": on_headers_finished,
+    })
+    try:
+        async for chunk in request.stream():
+            parser.write(chunk)
+            if state["error"] is not None:
+                raise state["error"]
+        parser.finalize()
+    except HTTPException:
+        if state["fh"] is not None:
+            state["fh"].close()
+        out.cleanup()
+        raise
+    except Exception as exc:  # malformed multipart from the client
+        if state["fh"] is not None:
+            state["fh"].close()
+        out.cleanup()
+        raise HTTPException(422, f"malformed multipart body: {exc}") from None
+    if out.path is None or not out.sha256:
+        out.cleanup()
+        raise HTTPException(422, f"no file in form field '{file_field}'")
+    return out

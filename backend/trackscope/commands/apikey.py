@@ -1,0 +1,81 @@
+"""``trackscope apikey``: API keys for data loggers (X-API-Key header)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _common(p) -> None:
+    p.add_argument("--data-dir")
+    p.add_argument("--database-url")
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("apikey", help="create, list or revoke API keys", description=__doc__)
+    sub = p.add_subparsers(dest="apikey_command", metavar="ACTION")
+    c = sub.add_parser("create", help="create a key; prints the key alone on standard output")
+    c.add_argument("--name", required=True)
+    c.add_argument("--role", choices=("viewer", "engineer", "admin"), default="engineer")
+    c.add_argument("--device", help="device code the key belongs to (runs uploaded with it get this device)")
+    _common(c)
+    c.set_defaults(func=create)
+    ls = sub.add_parser("list", help="list keys (never the keys themselves)")
+    _common(ls)
+    ls.set_defaults(func=list_keys)
+    r = sub.add_parser("revoke", help="revoke a key by id")
+    r.add_argument("id", type=int)
+    _common(r)
+    r.set_defaults(func=revoke)
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+
+def _setup(args):
+    from trackscope.config import apply_cli_overrides
+    from trackscope.db.session import migrate
+
+    apply_cli_overrides(args.data_dir, args.database_url)
+    migrate()
+
+
+def create(args: argparse.Namespace) -> int:
+    from trackscope.api.security import create_api_key
+    from trackscope.db.session import session_scope
+
+    _setup(args)
+    try:
+        with session_scope() as db:
+            _, key = create_api_key(db, args.name, args.role, args.device)
+    except ValueError as exc:
+        print(f"trackscope apikey create: {exc}", file=sys.stderr)
+        return 1
+    print(key)
+    return 0
+
+
+def list_keys(args: argparse.Namespace) -> int:
+    from sqlalchemy import select
+
+    from trackscope.db import models as m
+    from trackscope.db.session import session_scope
+
+    _setup(args)
+    with session_scope() as db:
+        for k in db.scalars(select(m.ApiKey).order_by(m.ApiKey.id)):
+            state = "revoked" if k.revoked_at else "active"
+            print(f"{k.id}\t{k.name}\t{k.role}\tts_{k.prefix}_...\t{state}")
+    return 0
+
+
+def revoke(args: argparse.Namespace) -> int:
+    from trackscope.db import models as m
+    from trackscope.db.session import session_scope
+
+    _setup(args)
+    with session_scope() as db:
+        k = db.get(m.ApiKey, args.id)
+        if k is None:
+            print(f"no API key {args.id}", file=sys.stderr)
+            return 1
+        k.revoked_at = k.revoked_at or m.utcnow()
+    return 0

@@ -1,0 +1,72 @@
+"""``trackscope serve``: migrate, set up the first admin and the demo data, run the web app with the embedded worker."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("serve", help="run the web service (migrates the database, embedded worker)",
+                              description=__doc__)
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--data-dir", help="data directory (TRACKSCOPE_DATA_DIR, default ./data)")
+    p.add_argument("--database-url", help="SQLAlchemy URL (TRACKSCOPE_DATABASE_URL; default SQLite in the data dir)")
+    p.add_argument("--no-demo", action="store_true", help="do not load sample_runs/")
+    p.add_argument("--no-worker", action="store_true",
+                   help="do not run the embedded worker (stand-alone `trackscope worker` processes do the work)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="analyses run in parallel by the embedded worker (TRACKSCOPE_ANALYSIS_PROCESSES, default 1)")
+    p.add_argument("--log-level", default="info")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from trackscope.config import apply_cli_overrides
+
+    settings = apply_cli_overrides(args.data_dir, args.database_url)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    import uvicorn
+
+    from trackscope.db.demo import bootstrap_admin, load_demo
+    from trackscope.db.session import migrate
+
+    migrate()
+    first = bootstrap_admin()
+    if first:
+        print("First start: created the administrator account and an API key (shown only now):", flush=True)
+        print(f"  username: {first['username']}", flush=True)
+        print(f"  password: {first['password']}", flush=True)
+        print(f"  API key:  {first['api_key']}", flush=True)
+
+    from trackscope.worker import queue
+
+    worker = None
+    if not args.no_worker:
+        from trackscope.worker.embedded import EmbeddedWorker
+
+        worker = EmbeddedWorker(workers=args.workers)
+        worker.start()
+    if not args.no_demo:
+        added = load_demo(enqueue=queue.enqueue)
+        if any(added.values()):
+            print(f"Demo data loaded: {added['lines']} line(s), {added['references']} reference(s), "
+                  f"{added['runs']} run(s)", flush=True)
+
+    from trackscope.api.app import create_app
+
+    app = create_app()
+    where = settings.database_url and "configured database" or f"SQLite in {settings.data_path}"
+    print(f"TrackScope at http://{args.host}:{args.port}/ ({where}); API docs at /api/docs", flush=True)
+    try:
+        uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level.lower())
+    finally:
+        if worker is not None:
+            worker.stop()
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(run(argparse.Namespace()))

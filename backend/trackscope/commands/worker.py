@@ -1,0 +1,40 @@
+"""``trackscope worker``: a stand-alone analysis worker (Huey consumer) for scale-out deployments."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("worker", help="run a stand-alone analysis worker (PostgreSQL + Redis deployments)",
+                              description=__doc__)
+    p.add_argument("--workers", type=int, default=1, help="analyses in parallel in this process (default 1)")
+    p.add_argument("--worker-type", choices=("thread", "process"), default="thread",
+                   help="Huey worker type; analyses are CPU-bound, so use process for --workers > 1")
+    p.add_argument("--no-periodic", action="store_true", help="do not schedule the nightly job from this worker")
+    p.add_argument("--data-dir", help="data directory (must be shared with the web service: raw uploads)")
+    p.add_argument("--database-url", help="SQLAlchemy URL (TRACKSCOPE_DATABASE_URL)")
+    p.add_argument("--log-level", default="info")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from trackscope.config import apply_cli_overrides
+
+    apply_cli_overrides(args.data_dir, args.database_url)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from huey.consumer import Consumer
+
+    from trackscope.db.session import migrate
+    from trackscope.worker import queue
+    from trackscope.worker.embedded import Sweeper
+
+    migrate()
+    sweeper = Sweeper()
+    sweeper.start()
+    consumer = Consumer(queue.huey, workers=max(1, args.workers), periodic=not args.no_periodic,
+                        worker_type=args.worker_type)
+    consumer.run()
+    sweeper.stop_event.set()
+    return 0

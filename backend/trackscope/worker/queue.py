@@ -1,0 +1,87 @@
+"""The work queue: Huey (SqliteHuey in the data dir by default, RedisHuey for ``redis://`` URLs).
+
+Tasks carry only a run id; the run's state lives in the database (see :mod:`trackscope.worker.jobs`).
+The periodic nightly task is scheduled from ``TRACKSCOPE_NIGHTLY_CRON`` in local time.
+
+The Huey instance is created from the settings at import time, so set ``TRACKSCOPE_*`` first
+(``trackscope serve`` / ``trackscope worker`` do).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from concurrent.futures import ProcessPoolExecutor
+
+from huey import RedisHuey, SqliteHuey, crontab
+
+from trackscope.config import get_settings
+from trackscope.worker import jobs
+
+log = logging.getLogger("trackscope.queue")
+
+
+def make_huey(url: str):
+    """A Huey for a queue URL (``sqlite:///path`` or ``redis://host:port/db``)."""
+    if url.startswith(("redis://", "rediss://", "unix://")):
+        return RedisHuey("trackscope", url=url, utc=False)
+    if url.startswith("sqlite:///"):
+        return SqliteHuey("trackscope", filename=url[len("sqlite:///"):], utc=False)
+    raise ValueError(f"unsupported TRACKSCOPE_QUEUE_URL {url!r} (sqlite:///path or redis://...)")
+
+
+def parse_cron(expr: str):
+    """``"m h dom mon dow"`` -> huey crontab (local time)."""
+    parts = expr.split()
+    if len(parts) != 5:
+        raise ValueError(f"TRACKSCOPE_NIGHTLY_CRON must have 5 fields, got {expr!r}")
+    minute, hour, day, month, dow = parts
+    return crontab(minute=minute, hour=hour, day=day, month=month, day_of_week=dow)
+
+
+huey = make_huey(get_settings().queue)
+
+# Embedded mode: analyses run in child processes so that the web app in the same process stays responsive.
+_pool: ProcessPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def use_process_pool(n: int) -> None:
+    """Make tasks run analyses in a pool of ``n`` spawned processes (embedded worker)."""
+    global _pool
+    import multiprocessing
+
+    with _pool_lock:
+        if _pool is None and n > 0:
+            _pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
+
+
+def shutdown_pool() -> None:
+    global _pool
+    with _pool_lock:
+        if _pool is not None:
+            _pool.shutdown(wait=False, cancel_futures=True)
+            _pool = None
+
+
+@huey.task()
+def analyze_task(run_id: int, trigger: str = "upload") -> str:
+    """Analyse one queued run (no-op if another worker has it or it is not queued)."""
+    if _pool is not None:
+        return _pool.submit(jobs.execute_in_child, run_id, trigger, ("queued",), jobs.settings_env()).result()
+    return jobs.execute(run_id, trigger=trigger)
+
+
+@huey.periodic_task(parse_cron(get_settings().nightly_cron))
+def nightly_task():
+    from trackscope.worker.nightly import nightly
+
+    return nightly()
+
+
+def enqueue(run_id: int, trigger: str = "upload") -> None:
+    """Put a run on the queue (failures are logged: the sweep enqueues queued runs again)."""
+    try:
+        analyze_task(run_id, trigger)
+    except Exception as exc:
+        log.warning("could not enqueue run %s: %s (the sweep will retry)", run_id, exc)

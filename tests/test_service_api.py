@@ -1,0 +1,193 @@
+"""Route tests of the REST API (in-process TestClient on SQLite and, with TEST_DATABASE_URL, PostgreSQL)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from conftest import login, make_log, multipart_log
+from sqlalchemy import func, select
+
+from trackscope.db import models as m
+from trackscope.db.session import session_scope
+
+
+def count(url, model) -> int:
+    with session_scope(url) as db:
+        return int(db.scalar(select(func.count()).select_from(model)))
+
+
+def test_health_is_anonymous_and_everything_else_needs_credentials(client):
+    r = client.get("/api/v1/health")
+    assert r.status_code == 200 and r.json()["status"] == "ok"
+    for path in ("/api/v1/runs", "/api/v1/lines", "/api/v1/runs/1", "/api/v1/auth/me", "/api/v1/admin/users"):
+        r = client.get(path)
+        assert r.status_code == 401, path
+        assert isinstance(r.json()["detail"], str)
+    assert client.get("/api/v1/runs", headers={"X-API-Key": "ts_nope_nope"}).status_code == 401
+
+
+def test_pages_redirect_to_login_without_session(client):
+    r = client.get("/runs/5", follow_redirects=False)
+    assert r.status_code == 302
+    assert r.headers["location"] == "/login?next=%2Fruns%2F5"
+    assert client.get("/login").status_code in (200, 404)  # 404 only if frontend/ is absent
+
+
+def test_login_session_csrf_and_roles(client, service_db):
+    assert client.post("/api/v1/auth/login", json={"username": "eng", "password": "wrong"}).status_code == 401
+    csrf = login(client, "eng", "eng-pass")
+    me = client.get("/api/v1/auth/me").json()
+    assert me["username"] == "eng" and me["role"] == "engineer" and me["csrf_token"] == csrf
+    # state-changing request with the session cookie but no CSRF header -> 403
+    line = {"code": "T1", "name": "Test", "stations": [{"code": "A", "chainage_m": 0}, {"code": "B", "chainage_m": 800}]}
+    assert client.post("/api/v1/lines", json=line).status_code == 403
+    assert client.post("/api/v1/lines", json=line, headers={"X-CSRF-Token": "forged"}).status_code == 403
+    r = client.post("/api/v1/lines", json=line, headers={"X-CSRF-Token": csrf})
+    assert r.status_code == 201, r.text
+    assert [s["code"] for s in r.json()["sections"]] == ["A-B"]
+    # engineers are not admins
+    assert client.get("/api/v1/admin/users").status_code == 403
+    assert client.post("/api/v1/auth/logout", headers={"X-CSRF-Token": csrf}).status_code == 204
+    assert client.get("/api/v1/auth/me").status_code == 401
+
+
+def test_password_is_hashed_with_argon2(client, service_db):
+    with session_scope(service_db) as db:
+        u = db.scalar(select(m.User).where(m.User.username == "eng"))
+        assert u.password_hash.startswith("$argon2") and "eng-pass" not in u.password_hash
+        keys = list(db.scalars(select(m.ApiKey)))
+        assert all(len(k.key_hash) == 64 and client.eng_key not in k.key_hash for k in keys)
+
+
+def test_viewer_key_cannot_upload(client, small_log):
+    files, form = multipart_log(small_log)
+    r = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.view_key})
+    assert r.status_code == 403
+
+
+def test_upload_duplicate_and_run_listing(client, service_db):
+    log = make_log(20, seed=11)
+    meta = {"train": "EMU-9", "started_at": "2026-12-01T08:15:00+09:00", "vehicle": "narrow-gauge-local"}
+    files, form = multipart_log(log, "a.csv", meta)
+    r = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.eng_key})
+    assert r.status_code == 201, r.text
+    body = r.json()
+    assert body["duplicate"] is False and body["status"] == "queued"
+    run_id = body["id"]
+    files, form = multipart_log(log, "a-again.csv", meta)
+    r2 = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.eng_key})
+    assert r2.status_code == 200 and r2.json() == {**body, "duplicate": True}
+    assert count(service_db, m.Run) == 1
+    run = client.get(f"/api/v1/runs/{run_id}", headers={"X-API-Key": client.view_key}).json()
+    assert run["status"] == "queued" and run["train"] == "EMU-9" and run["device"] == "phone-1"
+    assert run["metadata"]["train"] == "EMU-9" and len(run["sha256"]) == 64
+    lst = client.get("/api/v1/runs?status=queued", headers={"X-API-Key": client.view_key}).json()
+    assert lst["total"] == 1 and lst["items"][0]["id"] == run_id
+    assert client.get("/api/v1/runs?status=done", headers={"X-API-Key": client.view_key}).json()["total"] == 0
+    # no results yet
+    assert client.get(f"/api/v1/runs/{run_id}/profile", headers={"X-API-Key": client.view_key}).status_code == 409
+
+
+@pytest.mark.parametrize("payload,expect", [
+    (b"time_s,acc_x_g\n0,1\n", "missing"),
+    (b"\x1f\x8b\x08garbage", "gzip"),
+    (b"", ""),
+])
+def test_invalid_log_gets_422_and_nothing_is_stored(client, service_db, payload, expect):
+    from trackscope.config import get_settings
+
+    files, form = multipart_log(payload, "bad.csv")
+    r = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.eng_key})
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert isinstance(detail, str) and expect in detail.lower()
+    assert count(service_db, m.Run) == 0
+    import hashlib
+
+    from trackscope.db.blobstore import path_for
+
+    assert not path_for(hashlib.sha256(payload).hexdigest()).exists()
+    assert not any(get_settings().tmp_dir.iterdir())
+
+
+def test_bad_metadata_and_bad_requests_are_4xx(client):
+    files, _ = multipart_log(make_log(15, seed=5))
+    h = {"X-API-Key": client.eng_key}
+    r = client.post("/api/v1/runs", files=files, data={"metadata": "{not json"}, headers=h)
+    assert r.status_code == 422 and "metadata" in r.json()["detail"]
+    r = client.post("/api/v1/runs", content=b"plain body", headers={**h, "Content-Type": "text/csv"})
+    assert r.status_code == 422
+    r = client.post("/api/v1/runs", data={"metadata": "{}"}, headers=h)
+    assert r.status_code == 422
+    assert client.get("/api/v1/runs/99999", headers=h).status_code == 404
+    assert client.get("/api/v1/runs/abc", headers=h).status_code == 422
+    assert client.get("/api/v1/runs?limit=-1", headers=h).status_code == 422
+    assert client.get("/api/v1/lines/NOPE", headers=h).status_code == 404
+    assert client.post("/api/v1/lines", json={"code": "X"}, headers=h).status_code == 422
+    assert client.post("/api/v1/lines", content=b"[1,2", headers={**h, "Content-Type": "application/json"}).status_code == 422
+
+
+def test_oversize_upload_is_413_without_storing(client, service_db, monkeypatch):
+    from trackscope.config import get_settings, reset_settings
+
+    monkeypatch.setenv("TRACKSCOPE_MAX_UPLOAD_MB", "0.05")  # 52 kB
+    reset_settings()
+    big = make_log(60, seed=3)
+    assert len(big) > 60_000
+    files, form = multipart_log(big, "big.csv")
+    r = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.eng_key})
+    assert r.status_code == 413 and "limit" in r.json()["detail"]
+    assert count(service_db, m.Run) == 0
+    assert not any(get_settings().tmp_dir.iterdir())
+
+
+def test_oversize_streamed_without_content_length(client, monkeypatch):
+    """A chunked body gets 413 while streaming (the limit is checked as bytes arrive)."""
+    from trackscope.config import get_settings, reset_settings
+
+    monkeypatch.setenv("TRACKSCOPE_MAX_UPLOAD_MB", "0.05")
+    reset_settings()
+    boundary = "XyZ"
+    head = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"big.csv\"\r\n"
+            "Content-Type: text/csv\r\n\r\n").encode()
+
+    def body():
+        yield head
+        for _ in range(200):
+            yield b"x" * 1024
+        yield f"\r\n--{boundary}--\r\n".encode()
+
+    r = client.post("/api/v1/runs", content=body(), headers={"X-API-Key": client.eng_key,
+                                                             "Content-Type": f"multipart/form-data; boundary={boundary}"})
+    assert r.status_code == 413
+    assert not any(get_settings().tmp_dir.iterdir())
+
+
+def test_admin_users_and_api_key_lifecycle(client):
+    csrf = login(client, "admin", "admin-pass")
+    h = {"X-CSRF-Token": csrf}
+    r = client.post("/api/v1/admin/users", json={"username": "new", "password": "pw-123456", "role": "viewer"}, headers=h)
+    assert r.status_code == 201
+    assert client.post("/api/v1/admin/users", json={"username": "new", "password": "x", "role": "viewer"},
+                       headers=h).status_code == 409
+    assert client.post("/api/v1/admin/users", json={"username": "n2", "password": "x", "role": "boss"},
+                       headers=h).status_code == 422
+    assert "new" in [u["username"] for u in client.get("/api/v1/admin/users").json()]
+    r = client.post("/api/v1/admin/apikeys", json={"name": "logger-7", "role": "engineer", "device": "phone-7"}, headers=h)
+    assert r.status_code == 201
+    key, key_id = r.json()["key"], r.json()["id"]
+    listed = client.get("/api/v1/admin/apikeys").json()
+    assert any(k["id"] == key_id and k["device"] == "phone-7" for k in listed)
+    assert all("key" not in k for k in listed)
+    assert client.get("/api/v1/runs", headers={"X-API-Key": key}).status_code == 200
+    assert client.delete(f"/api/v1/admin/apikeys/{key_id}", headers=h).status_code == 204
+    assert client.get("/api/v1/runs", headers={"X-API-Key": key}).status_code == 401
+    assert client.delete("/api/v1/admin/apikeys/424242", headers=h).status_code == 404
+
+
+def test_openapi_documents_the_api(client):
+    spec = client.get("/api/v1/openapi.json").json()
+    for path in ("/api/v1/runs", "/api/v1/runs/{run_id}/profile", "/api/v1/lines/{code}/sections/{section}"):
+        assert path in spec["paths"]
+    assert client.get("/api/docs").status_code == 200
