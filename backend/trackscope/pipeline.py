@@ -347,6 +347,7 @@ def _assemble_profile(pieces_out, *, referenced: bool, direction: str | None) ->
         ev, el = est["vertical"], est["lateral"]
         pos = np.asarray(ev.distance_m, float)
         lat = np.interp(pos, el.distance_m, el.profile_mm, left=np.nan, right=np.nan)
+        speed_mps = np.interp(pos, piece.distance_m, piece.speed_mps, left=np.nan, right=np.nan)
         if referenced and chainage is not None:
             # Map the sensor's travelled distance to chainage through the per-sample placement.
             pos = np.interp(pos, piece.distance_m, chainage)
@@ -355,7 +356,7 @@ def _assemble_profile(pieces_out, *, referenced: bool, direction: str | None) ->
                 # chainage, which is the left of a down train's running direction.
                 lat = -lat
         rows_pos.append(pos)
-        rows_speed.append(np.asarray(ev.speed_mps, float) * 3.6)
+        rows_speed.append(speed_mps * 3.6)
         rows_v.append(np.asarray(ev.profile_mm, float))
         rows_l.append(lat)
     if not rows_pos:
