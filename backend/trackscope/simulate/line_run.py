@@ -390,5 +390,213 @@ def true_track(
     return {"chainage_m": ch, "vertical_m": vert, "lateral_m": lat}
 
 
-def simulate_line_run(*args, **kwargs):  # placeholder until the simulate API is available
-    raise NotImplementedError
+def _gnss_errors_m(n_fix: int, sigma_m: float, correlation_s: float, fix_rate_hz: float, rng) -> np.ndarray:
+    """Correlated (first-order Gauss-Markov) GNSS position error per fix, m."""
+    if n_fix == 0 or sigma_m <= 0:
+        return np.zeros(n_fix)
+    a = math.exp(-1.0 / max(correlation_s * fix_rate_hz, 1e-9))
+    x = signal.lfilter([math.sqrt(1 - a * a)], [1.0, -a], rng.normal(0.0, 1.0, n_fix))
+    return sigma_m * x
+
+
+def _load_line(line):
+    if hasattr(line, "curvature_at") and hasattr(line, "stations"):
+        return line
+    from trackscope.ingest.line import load_line  # lazy: the ingest layer sits above simulate
+
+    return load_line(line)
+
+
+def simulate_line_run(
+    out_path,
+    line,
+    *,
+    direction: str = "up",
+    from_station: str | None = None,
+    to_station: str | None = None,
+    vehicle="narrow-gauge-local",
+    fs_hz: float = 100.0,
+    noise_pct: float = 5.0,
+    seed: int = 0,
+    tilt_deg=(0.0, 0.0),
+    acc_convention: str = "ios",
+    sensor_x_m: float | None = None,
+    gnss_outages: Sequence[tuple[float, float]] = (),
+    gnss_sigma_m: float = 3.0,
+    gnss_correlation_s: float = 30.0,
+    gnss_white_m: float = 1.0,
+    gnss_speed_noise_mps: float = 0.05,
+    defects: Sequence[Defect] = (),
+    day: float = 0.0,
+    track_seed: int = 20261201,
+    fra_class: int = 5,
+    curving: bool = True,
+    roll_coefficient: float = 0.25,
+    cruise_kmh: float | None = None,
+    dwell_s: float = 30.0,
+    stops: bool | Sequence[str] = True,
+    speed_variation: float = 0.04,
+    metadata: dict | None = None,
+    truth_grid_m: float = 0.5,
+    time_origin_s: float = 0.0,
+) -> dict[str, Any]:
+    """Simulate one run over a line and write its log, metadata sidecar and truth files.
+
+    The train runs from ``from_station`` to ``to_station`` (default: end to end in ``direction``)
+    with speed limits, traction/braking and stops (:func:`speed_profile`); the vertical and lateral
+    4DOF models respond to the line's fixed true track (:func:`true_track`, same ``track_seed`` =
+    same track for every run, ``day`` grows the defects); the quasi-static curving response
+    (:func:`quasi_static_curving`, roll coefficient ``roll_coefficient``, dynamic suspension roll)
+    is added; the device signals (tilt, iOS/Android convention, gravity projected with the body's
+    pitch and roll) and the log are produced by :func:`trackscope.simulate.device.write_run_log`;
+    GNSS fixes lie on the line's polyline with a correlated error (``gnss_sigma_m``,
+    ``gnss_correlation_s``) plus white noise, and are absent (empty lat/lon/speed) during
+    ``gnss_outages``.
+
+    Parameters
+    ----------
+    out_path : str or Path
+        Log path (``.csv.gz`` -> gzip). The sidecar is ``<base>.json``; the truth files are
+        ``<base>.truth.csv.gz`` (10 Hz: time, chainage, speed) and ``<base>.profile.csv.gz``
+        (true irregularity on a ``truth_grid_m`` chainage grid over the run, up frame).
+    line : Line, dict or path
+    direction : {"up", "down"}
+    vehicle : str, dict or VehicleParams
+        Vehicle preset or parameters (:func:`trackscope.estimation.params.load_vehicle`).
+    fs_hz, noise_pct, seed : float, float, int
+        Sample rate (Hz), measurement noise (eq. 3.33, % of each channel's std), noise seed.
+    tilt_deg, acc_convention : see :func:`trackscope.simulate.device.device_signals`.
+    sensor_x_m : float, optional
+        Sensor position forward of the body centre, m (default: above the front bogie).
+    gnss_outages : list of (t0_s, t1_s)
+        Time windows without GNSS fixes (relative to the run's first sample).
+    defects : list of Defect
+    day : float
+        Days since the reference state of the track (grows the defects / degradation).
+    track_seed, fra_class : int
+        The line's true track (keep fixed for all runs over the line).
+    curving : bool
+        Add the quasi-static curving response (False = as on straight track, for comparisons).
+    metadata : dict, optional
+        Extra sidecar keys (``started_at``, ``device``, ``train`` ...).
+
+    Returns
+    -------
+    dict
+        ``log``, ``metadata``, ``truth``, ``profile`` (paths) and ``summary`` (dict: duration_s,
+        length_m, direction, stations, n_samples).
+    """
+    from pathlib import Path
+
+    import pandas as pd
+
+    from trackscope.estimation.models import build_model
+    from trackscope.estimation.params import load_vehicle
+    from trackscope.simulate.device import write_run_log
+    from trackscope.simulate.responses import simulate_responses
+
+    ln = _load_line(line)
+    if direction not in ("up", "down"):
+        raise ValueError("direction must be 'up' or 'down'")
+    params = load_vehicle(vehicle)
+    x_m = float(params.half_car_body_base_m if sensor_x_m is None else sensor_x_m)
+    rng = np.random.default_rng(seed)
+    t, _c_plan, v = speed_profile(ln, direction, from_station, to_station, fs_hz=fs_hz, cruise_kmh=cruise_kmh,
+                                  dwell_s=dwell_s, stops=stops, speed_variation=speed_variation, seed=rng)
+    sign = 1.0 if direction == "up" else -1.0
+    c_start = float(_c_plan[0])
+    track = true_track(ln, day=day, seed=track_seed, fra_class=fra_class, defects=defects)
+    ch = track["chainage_m"]
+    # the profile in running coordinates: x = distance from the start point in running direction
+    if direction == "up":
+        x_run = ch - c_start
+        vert_run, lat_run = track["vertical_m"], track["lateral_m"]
+    else:
+        x_run = c_start - ch[::-1]
+        vert_run, lat_run = track["vertical_m"][::-1], -track["lateral_m"][::-1]  # right of running = left of up
+    vs = v.copy()
+    models = {k: build_model(params, f"4dof-{k}") for k in ("vertical", "lateral")}
+    resp = {}
+    for k, prof in (("vertical", vert_run), ("lateral", lat_run)):
+        resp[k] = simulate_responses(models[k], x_run, prof, vs, fs_hz=fs_hz, noise_pct=noise_pct,
+                                     seed=rng, start_m=-x_m, sensor_x_m=x_m)
+    s_sensor = resp["vertical"]["distance_m"] + x_m
+    c_true = c_start + sign * s_sensor
+    extras: dict[str, Any] = {}
+    qs = None
+    if curving:
+        cveh = CurvingVehicle.from_vehicle(params, roll_coefficient=roll_coefficient)
+        qs = quasi_static_curving(t, c_true, v, ln, direction, sensor_x_m=x_m, vehicle=cveh, dynamic_roll=True)
+        extras = {
+            "extra_lateral_acc_mps2": qs["lateral_specific_force_mps2"],
+            "extra_vertical_acc_mps2": qs["acc_vertical_mps2"] - qs["gravity_vertical_mps2"],
+            "extra_yaw_rate_rps": qs["yaw_rate_rps"],
+            "roll_rad": qs["roll_rad"],
+            "roll_rate_rps": qs["roll_rate_rps"],
+        }
+        # the rolled body's gyro sees part of the curving yaw rate about its pitch axis
+        rv = dict(resp["vertical"])
+        rv["rate_car_body_rps"] = rv["rate_car_body_rps"] + qs["pitch_rate_rps"]
+        resp["vertical"] = rv
+    # GNSS: positions on the line with a correlated error; outages blank lat/lon/speed
+    lat, lon = ln.position_at(c_true)
+    fix_rate = 1.0
+    n = len(t)
+    step = max(1, int(round(fs_hz / fix_rate)))
+    fix_idx = np.arange(0, n, step)
+    err_n = _gnss_errors_m(len(fix_idx), gnss_sigma_m, gnss_correlation_s, fix_rate, rng)
+    err_e = _gnss_errors_m(len(fix_idx), gnss_sigma_m, gnss_correlation_s, fix_rate, rng)
+    lat = lat.copy()
+    lon = lon.copy()
+    lat[fix_idx] += np.degrees(err_n / 6_371_000.0)
+    lon[fix_idx] += np.degrees(err_e / (6_371_000.0 * np.cos(np.radians(lat[fix_idx]))))
+    gap = np.zeros(n, dtype=bool)
+    for t0, t1 in gnss_outages:
+        gap |= (t >= t0) & (t <= t1)
+    lat[gap] = np.nan
+    lon[gap] = np.nan
+    base = dict(resp["vertical"])
+    base["speed_mps"] = np.where(gap, np.nan, v)  # only feeds the GNSS speed column
+    resp["vertical"] = base
+    out_path = Path(out_path)
+    sensor = {"on": "car_body", "x_m": x_m, "axes": {"lateral": "+x", "longitudinal": "+y", "vertical": "+z"},
+              "acc_convention": acc_convention}
+    codes = [s.code for s in (ln.stations if direction == "up" else ln.stations[::-1])]
+    f_code = from_station or codes[0]
+    t_code = to_station or codes[-1]
+    meta = {"vehicle": params.name, "line": ln.code, "direction": direction, "from_station": f_code,
+            "to_station": t_code, "simulated": True}
+    meta.update(metadata or {})
+    log_path, meta_path = write_run_log(
+        out_path, resp, sensor, gnss_rate_hz=fix_rate, tilt_deg=tuple(tilt_deg),
+        lat_lon_deg=np.column_stack([lat, lon]), gnss_speed_noise_mps=gnss_speed_noise_mps,
+        gnss_position_noise_m=gnss_white_m, seed=int(rng.integers(2**31)), metadata=meta,
+        comments={"simulated": "trackscope.simulate.line_run", "line": ln.code, "direction": direction,
+                  "day": f"{day:g}"},
+        time_origin_s=time_origin_s, **extras)
+    base_name = log_path.name
+    for suffix in (".csv.gz", ".csv", ".gz"):
+        if base_name.endswith(suffix):
+            base_name = base_name[: -len(suffix)]
+            break
+    truth_path = log_path.with_name(base_name + ".truth.csv.gz")
+    dec = max(1, int(round(fs_hz / 10.0)))
+    tr = {"time_s": t[::dec] + time_origin_s, "chainage_m": c_true[::dec], "speed_mps": v[::dec]}
+    if qs is not None:
+        tr["curvature_1pm"] = qs["curvature_1pm"][::dec]
+        tr["roll_rad"] = qs["roll_rad"][::dec]
+        tr["acc_lateral_curving_mps2"] = qs["acc_lateral_mps2"][::dec]
+    pd.DataFrame(tr).to_csv(truth_path, index=False, float_format="%.6g",
+                            compression={"method": "gzip", "mtime": 0})
+    prof_path = log_path.with_name(base_name + ".profile.csv.gz")
+    lo_c, hi_c = float(np.min(c_true)), float(np.max(c_true))
+    grid = np.arange(math.floor(lo_c), math.ceil(hi_c) + truth_grid_m / 2, truth_grid_m)
+    pd.DataFrame({
+        "chainage_m": grid,
+        "vertical_mm": 1e3 * np.interp(grid, ch, track["vertical_m"]),
+        "lateral_mm": 1e3 * np.interp(grid, ch, track["lateral_m"]),
+    }).to_csv(prof_path, index=False, float_format="%.3f", compression={"method": "gzip", "mtime": 0})
+    summary = {"duration_s": float(t[-1] - t[0]), "length_m": float(hi_c - lo_c), "direction": direction,
+               "from_station": f_code, "to_station": t_code, "n_samples": int(n), "day": float(day),
+               "sensor_x_m": x_m, "defects": [d.to_dict() for d in defects]}
+    return {"log": log_path, "metadata": meta_path, "truth": truth_path, "profile": prof_path, "summary": summary}
