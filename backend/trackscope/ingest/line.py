@@ -790,7 +790,10 @@ def _hat_basis(x: np.ndarray, knots: np.ndarray) -> np.ndarray:
 
 
 def _fit_mapping(knots, d_obs, c_obs, w_obs, smooth_sigma_m, prior=None):
-    """Weighted LS of chainage(distance) on a hat basis with a second-difference penalty."""
+    """Weighted LS of chainage(distance) on a hat basis with a second-difference penalty.
+
+    ``smooth_sigma_m`` is a scalar or one value per interior knot (shape (nk - 2,)).
+    """
     B = _hat_basis(d_obs, knots)
     A = [B * np.sqrt(w_obs)[:, None]]
     y = [c_obs * np.sqrt(w_obs)]
@@ -802,7 +805,7 @@ def _fit_mapping(knots, d_obs, c_obs, w_obs, smooth_sigma_m, prior=None):
             # second difference scaled to a slope change (chainage/distance), per knot spacing
             D[i, i], D[i, i + 1], D[i, i + 2] = 1 / h1, -(1 / h1 + 1 / h2), 1 / h2
         h = float(np.median(np.diff(knots)))
-        A.append(D * h / smooth_sigma_m)
+        A.append(D * h / np.broadcast_to(np.asarray(smooth_sigma_m, dtype=float), (nk - 2,))[:, None])
         y.append(np.zeros(nk - 2))
     if prior is not None:  # weak prior: chainage = c0 + slope * distance
         c0, slope, sigma = prior
@@ -866,6 +869,7 @@ def place_run(
     max_cross_track_m: float = 60.0,
     search_m: float = 40.0,
     curvature_lowpass_m: float = 80.0,
+    distance_sigma_m=None,
     scale_drift: float = 0.0003,
 ) -> Placement:
     """Place a run on the line's chainage.
@@ -878,7 +882,7 @@ def place_run(
        is first averaged over the car body's bogie base and moved to the body centre; around each
        transition curve the lag that maximises their normalised cross-correlation is found
        (±``search_m``, sub-sample by parabolic interpolation). Each lag is an *anchor*.
-    3. Chainage(distance) is a piecewise-linear function (knots every 250 m of distance) fitted by
+    3. Chainage(distance) is a piecewise-linear function (knots every 100 m of distance) fitted by
        weighted least squares to the GNSS chainages (σ = ``gnss_sigma_m``, outliers rejected) and
        the anchors (σ from the correlation fit), with a penalty on changes of the scale.
 
@@ -906,6 +910,13 @@ def place_run(
         ``sensor_x_m`` behind the sensor.
     half_base_m : float
         Half the car body's bogie-centre distance, m (body yaw ≈ track heading averaged over it).
+    distance_sigma_m : array_like, shape (n,), optional
+        Standard deviation of ``distance_m`` per sample, m (``Piece.distance_sigma_m``): where it
+        grows (GNSS outages, stops) the mapping may bend more.
+    scale_drift : float
+        Expected change of the distance scale per knot (100 m) of distance, –.
+    curvature_lowpass_m : float
+        Low-pass cut-off wavelength applied to measured and design curvature alike, m.
     gnss_sigma_m, max_cross_track_m, search_m : float
         GNSS along-track noise, m; fixes further than this from the line are ignored, m; lag
         search range of the curvature correlation, m.
@@ -932,6 +943,12 @@ def place_run(
         la = np.asarray(lat_deg, dtype=float)
         lo = np.asarray(lon_deg, dtype=float)
         ok = np.isfinite(la) & np.isfinite(lo)
+        if ok.sum() > 2 * (t[-1] - t[0]) + 10:
+            # positions interpolated to every sample (as prepare_run gives them): use 2 per second
+            keep_every = max(1, int(round(ok.sum() / max(2 * (t[-1] - t[0]), 1.0))))
+            sel = np.flatnonzero(ok)[::keep_every]
+            ok = np.zeros(n, dtype=bool)
+            ok[sel] = True
         if ok.any():
             poly = line.polyline()
             e, nn = latlon_to_local(la[ok], lo[ok], poly["lat0_deg"], poly["lon0_deg"])
@@ -1002,11 +1019,21 @@ def place_run(
         # offset = chainage at distance 0, from the station the run starts (or ends) at
         offset = (line.station(from_station).chainage_m - sign * scale0 * d[0]) if from_station else (
             line.station(to_station).chainage_m - sign * scale0 * d[-1])
-    knot_step = 250.0
+    knot_step = 100.0
     nk = max(2, int(math.ceil((d_hi - d_lo) / knot_step)) + 1)
     knots = np.linspace(d_lo, d_hi if d_hi > d_lo else d_lo + 1.0, nk)
-    # the distance scale may change slowly along the run (speed-sensor errors)
-    smooth_sigma_m = scale_drift * knot_step
+    # the distance scale may change slowly along the run (speed-sensor errors) ...
+    smooth_sigma_m = np.full(max(nk - 2, 0), scale_drift * knot_step)
+    if distance_sigma_m is not None and nk >= 3:
+        # ... and the distance error grows faster where the distance measurement was poor (GNSS
+        # outages, stops): the growth of its variance over each knot interval loosens the penalty
+        ds = np.asarray(distance_sigma_m, dtype=float)
+        du, iu = np.unique(d, return_index=True)
+        var_k = np.interp(knots, du, np.nan_to_num(ds[iu]) ** 2)
+        dvar = np.maximum(np.diff(var_k), 0.0)  # per interval, m^2
+        # the ordinary growth is what scale_drift models; only the excess marks poor stretches
+        q = np.maximum(dvar - 4.0 * np.median(dvar), 0.0)
+        smooth_sigma_m = np.sqrt(smooth_sigma_m**2 + q[:-1] + q[1:])
     prior_sigma_m = 50.0 if have_gnss else 20.0
     if have_gnss:
         coef0 = _fit_mapping(knots, d_fix, c_fix, np.full(len(d_fix), 1.0 / gnss_sigma_m**2),
