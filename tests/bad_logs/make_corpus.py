@@ -164,6 +164,12 @@ def _cases() -> list[tuple[str, str, str, object]]:
     for c in ["acc_x_g", "acc_y_g", "acc_z_g"]:
         f[c] *= G0
     add("mps2_not_g.csv", "error", "values look like m/s², not g", log_bytes(f))
+    f = good.copy()
+    f["time_s"] = (f["time_s"] * 1000.0).round(3)
+    add("time_in_ms.csv", "error", "time_s looks like milliseconds", log_bytes(f))
+    f = _good(duration_s=90.0)
+    f["speed_mps"] *= 3.6
+    add("speed_in_kmh.csv", "error", "speed_mps looks like km/h, not m/s", log_bytes(f))
     add("no_gnss.csv", "error", "no GNSS speed and no distance reference: cannot place the run",
         log_bytes(_good(gnss=False)))
     add("no_gnss_columns.csv", "error", "no GNSS speed and no distance reference",

@@ -639,7 +639,10 @@ def validate_log(raw: RawLog, metadata: dict | None = None) -> ValidationReport:
     fs = float(1.0 / np.median(pos))
     facts["fs_hz"] = round(fs, 3)
     if fs < MIN_FS_HZ:
-        err.append(f"sample rate {fs:.3g} Hz is below the {MIN_FS_HZ:.0f} Hz minimum")
+        hint = ""
+        if MIN_FS_HZ <= fs * 1000.0 <= MAX_FS_HZ:
+            hint = f" (time_s looks like milliseconds: that would be {fs * 1000:.4g} Hz in seconds)"
+        err.append(f"sample rate {fs:.3g} Hz is below the {MIN_FS_HZ:.0f} Hz minimum{hint}")
     elif fs > MAX_FS_HZ:
         err.append(f"sample rate {fs:.4g} Hz is above the {MAX_FS_HZ:.0f} Hz maximum")
     nominal = 1.0 / fs
@@ -814,6 +817,8 @@ def _validate_gnss(df: pd.DataFrame, ln: np.ndarray, t: np.ndarray, acc: np.ndar
                         f"{GNSS_OUTAGE_MAX_S / 2:.0f} s are analysed on acceleration alone")
     if tf.size >= 2:
         facts["gnss_interval_s"] = round(float(np.median(np.diff(tf))), 3)
+    if source == "speed_mps" and n_pos >= 10:
+        _check_speed_against_positions(t, lat, lon, spd, pos_fix & spd_ok, rep)
     # Long stops, from the GNSS speed.
     if source == "speed_mps":
         sv = spd[spd_ok]
@@ -828,6 +833,30 @@ def _validate_gnss(df: pd.DataFrame, ln: np.ndarray, t: np.ndarray, acc: np.ndar
             warn.append(f"long stop{'s' if len(stops) > 1 else ''} of {_list_some(msgs)} "
                         "(not analysed)")
         facts["long_stops"] = [{"t0_s": a - t[0], "t1_s": b - t[0]} for a, b in stops]
+
+
+def _check_speed_against_positions(t, lat, lon, spd, both, rep: ValidationReport) -> None:
+    """Compare speed_mps with the speed implied by the positions (catches km/h and broken columns)."""
+    tb, la, lo, vb = t[both], lat[both], lon[both], spd[both]
+    if tb.size < 10:
+        return
+    w = 5  # chord over 5 fix intervals: position noise matters less
+    d = haversine_m(la[:-w], lo[:-w], la[w:], lo[w:])
+    dur = tb[w:] - tb[:-w]
+    v_pos = d / np.where(dur > 0, dur, np.nan)
+    c = np.concatenate([[0.0], np.cumsum(vb)])
+    v_gnss = (c[w + 1:] - c[: c.size - w - 1]) / (w + 1)  # mean of the w + 1 fixes of each chord
+    moving = np.isfinite(v_pos) & (v_pos > 3.0) & (dur < 5 * w)
+    if np.count_nonzero(moving) < 5:
+        return
+    ratio = float(np.median(v_gnss[moving] / v_pos[moving]))
+    rep.facts["speed_to_position_ratio"] = round(ratio, 4)
+    if 3.2 <= ratio <= 4.0:
+        rep.errors.append(f"speed_mps looks like km/h, not m/s ({ratio:.2f} × the speed implied by the "
+                          "positions)")
+    elif abs(ratio - 1.0) > 0.2:
+        rep.warnings.append(f"speed_mps is {ratio:.2f} × the speed implied by the positions: check the GNSS "
+                            "speed column")
 
 
 def load_and_validate(
