@@ -1,0 +1,295 @@
+"""End-to-end tests of the dashboard in headless Chromium against the real server.
+
+One simulated run (1.5 km at 70 km/h on a 1.8 km test line, with a 25 mm vertical dip built in at
+600 m) is uploaded through the upload page; the tests then read the pages the way an engineer
+would: run list, run detail, lines overview, section view, exports, and a rejected file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import re
+
+import pytest
+
+from .conftest import ENGINEER, LINE_CODE, VIEWER, login, plot_traces, screenshot
+
+pytestmark = pytest.mark.browser
+
+DEFECT_AT_M = 600.0          # chainage of the built-in dip (the log starts at chainage 0 of the line)
+DEFECT_DEPTH_MM = 25.0
+PROFILE_COLUMNS = ["distance_m", "speed_kmh", "vertical_mm", "lateral_mm", "vertical_versine_mm", "lateral_versine_mm"]
+EXCEEDANCE_COLUMNS = ["channel", "kind", "level", "threshold_mm", "start_m", "end_m", "peak_m", "peak_mm", "length_m",
+                      "section"]
+CHAINAGE_RE = re.compile(r"^\d+\+\d{3}\.\d$")
+HOSTILE_TRAIN = '<img src=x onerror="window.__xss=1">EMU-1'
+
+
+# ------------------------------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def line(server):
+    """A straight 1.8 km line heading north, stations S1 (0 m), S2 (900 m), S3 (1800 m), demo tolerances."""
+    from trackscope.track.tolerances import ILLUSTRATIVE
+
+    lat0, lon0 = 35.0, 139.0
+    deg_per_m = 1.0 / 111_195.0  # metres of latitude per degree on the mean sphere (small line)
+    definition = {
+        "format": "trackscope-line-v1", "code": LINE_CODE, "name": "Browser test line", "max_speed_kmh": 80,
+        "stations": [{"code": c, "name": n, "chainage_m": ch, "lat_deg": lat0 + ch * deg_per_m, "lon_deg": lon0}
+                     for c, n, ch in (("S1", "Alpha", 0.0), ("S2", "Bravo", 900.0), ("S3", "Charlie", 1800.0))],
+        "curves": [], "speed_limits": [],
+        "tolerances": ILLUSTRATIVE["demo-illustrative-10m-versine"].to_dict(),
+    }
+    status, body = server.request("POST", "/api/v1/lines", definition)
+    assert status == 201, body
+    return body
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory, line):
+    """A simulated log with a vertical dip at DEFECT_AT_M (77 s of 100 Hz data)."""
+    from trackscope.simulate import simulate_run
+
+    out = tmp_path_factory.mktemp("sim") / "bt1_run.csv"
+    res = simulate_run(out, length_m=1500.0, speed_kmh=70.0, fra_class=5, seed=11, start_lat_lon=(35.0, 139.0),
+                       heading_deg=0.0, defects=[{"at_m": DEFECT_AT_M, "channel": "vertical",
+                                                  "amplitude_mm": -DEFECT_DEPTH_MM, "length_m": 10.0}])
+    return res
+
+
+@pytest.fixture(scope="module")
+def bad_log(tmp_path_factory):
+    path = tmp_path_factory.mktemp("bad") / "time_goes_back.csv"
+    path.write_text("time_s,acc_x_g,acc_y_g,acc_z_g,gyro_x_rps,gyro_y_rps,gyro_z_rps\n"
+                    + "".join(f"{t:.2f},0,0,-1,0,0,0\n" for t in (0.0, 0.01, 0.02, 0.015, 0.03)))
+    return path
+
+
+@pytest.fixture(scope="module")
+def uploaded_run(browser_context, server, sim_run):
+    """Upload the simulated run through the upload page and watch it to the end.
+
+    Returns the run id and what the page showed on the way (transfer and analysis labels).
+    """
+    page = browser_context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    try:
+        login(page, server.base_url, ENGINEER)
+        page.goto(server.base_url + "/upload")
+        page.wait_for_selector("#upload-form")
+        page.set_input_files("#file-input", str(sim_run["log"]))
+        page.select_option("#meta-vehicle", "narrow-gauge-local")
+        page.select_option("#meta-acc-convention", "ios")
+        page.select_option("#meta-line", LINE_CODE)
+        page.select_option("#meta-direction", "up")
+        page.select_option("#meta-from", "S1")
+        page.select_option("#meta-to", "S3")
+        page.fill("#meta-device", "phone-07")
+        page.fill("#meta-train", HOSTILE_TRAIN)
+        # Record every label the two progress bars show.
+        page.evaluate("""() => {
+            window.__seen = {transfer: [], analysis: []};
+            for (const k of ['transfer', 'analysis']) {
+              const node = document.getElementById(k + '-label');
+              new MutationObserver(() => window.__seen[k].push(node.textContent))
+                .observe(node, {childList: true, characterData: true, subtree: true});
+            }
+        }""")
+        page.click("#upload-submit")
+        page.wait_for_selector("#upload-done, #upload-error, #analysis .progress.failed", timeout=150_000)
+        seen = page.evaluate("window.__seen")
+        done_text = page.inner_text("#upload-result")
+        assert page.query_selector("#upload-done"), f"upload did not finish: {done_text}\n{server.log()[-3000:]}"
+        href = page.get_attribute("#open-run", "href")
+        run_id = int(href.rsplit("/", 1)[1])
+        transfer_width = page.evaluate("document.querySelector('#transfer-bar > div').style.width")
+        screenshot(page, "upload_done")
+    finally:
+        page.close()
+    assert not errors, errors
+    return {"id": run_id, "seen": seen, "transfer_width": transfer_width}
+
+
+# ------------------------------------------------------------------------------------------ tests
+def test_login_redirect_and_wrong_password(page, server):
+    page.context.clear_cookies()
+    page.goto(server.base_url + "/runs")
+    assert "/login?next=" in page.url
+    page.fill("#username", ENGINEER[0])
+    page.fill("#password", "not-the-password")
+    page.click("#login-submit")
+    page.wait_for_selector("#login-error .message")
+    assert "Wrong user name or password" in page.inner_text("#login-error")
+    screenshot(page, "login_failed")
+    page.fill("#password", ENGINEER[1])
+    page.click("#login-submit")
+    page.wait_for_url(server.base_url + "/runs")  # back to where the user wanted to go
+    assert page.inner_text("#current-role") == "engineer"
+
+
+def test_upload_shows_transfer_and_analysis_progress(uploaded_run):
+    seen = uploaded_run["seen"]
+    assert uploaded_run["transfer_width"] == "100%"
+    assert any("transferred" in s for s in seen["transfer"]), seen["transfer"]
+    # The analysis went through named stages (polled from GET /api/v1/runs/{id}) and ended done.
+    stages = {"queued", "parsing", "orienting", "distance", "filtering", "sections"}
+    assert any(s.split(" ·")[0] in stages for s in seen["analysis"]), seen["analysis"]
+    assert seen["analysis"][-1].startswith("done"), seen["analysis"]
+
+
+def test_runs_list_shows_done_run_and_escapes_text(page, server, uploaded_run):
+    login(page, server.base_url, ENGINEER)
+    page.goto(server.base_url + "/runs")
+    row = page.wait_for_selector(f"#runs-table tr[data-run='{uploaded_run['id']}']")
+    assert row.get_attribute("data-status") == "done"
+    assert "done" in row.inner_text()
+    # The train name was sent as HTML: it must appear as text, not as markup.
+    assert HOSTILE_TRAIN in row.inner_text()
+    assert row.query_selector("img") is None
+    assert page.evaluate("window.__xss") is None
+    screenshot(page, "runs")
+
+
+def test_run_page_draws_versine_profile_and_psd(page, server, uploaded_run):
+    login(page, server.base_url, ENGINEER)
+    page.goto(f"{server.base_url}/runs/{uploaded_run['id']}")
+    page.wait_for_selector("#versine-plot .main-svg")
+    page.wait_for_selector("#psd-plot .main-svg")
+    page.wait_for_selector("#profile-plot .main-svg")
+    versine = plot_traces(page, "versine-plot")
+    runs = {t["channel"]: t["n"] for t in versine if t["role"] == "run"}
+    assert set(runs) == {"vertical", "lateral"}
+    assert min(runs.values()) > 500, runs  # a 1.5 km run drawn with real data, not an empty frame
+    profile = plot_traces(page, "profile-plot")
+    assert any(t["role"] == "speed" and t["n"] > 500 for t in profile)
+    psd = plot_traces(page, "psd-plot")
+    for ch in ("vertical", "lateral"):
+        assert any(t["role"] == "measured" and t["channel"] == ch and t["n"] > 3 for t in psd), psd
+    assert sum(1 for t in psd if t["role"] == "fra") == 12  # FRA classes 1-6 for both channels
+    assert "assigned FRA class" in page.inner_text("#psd-plot")
+    # Both sections of the line were analysed and link to their section pages.
+    links = page.eval_on_selector_all("#run-sections-table a", "els => els.map(e => e.getAttribute('href'))")
+    assert f"/lines/{LINE_CODE}/sections/S1-S2" in links and f"/lines/{LINE_CODE}/sections/S2-S3" in links
+    screenshot(page, "run")
+
+
+def test_lines_overview_strip_marks_the_defect(page, server, uploaded_run):
+    login(page, server.base_url, ENGINEER)
+    page.goto(server.base_url + "/")
+    page.wait_for_selector(f"#strip-{LINE_CODE} .main-svg")
+    markers = page.evaluate(f"""() => document.getElementById('strip-{LINE_CODE}').data
+        .filter(t => t.meta && t.meta.role === 'exceedance')[0].x""")
+    assert any(abs(x - DEFECT_AT_M) < 20 for x in markers), markers
+    row = page.wait_for_selector(f"#sections-{LINE_CODE} tr[data-section='S1-S2']")
+    chip = row.query_selector(".chip")
+    assert chip.inner_text() != "no data"
+    assert "ok" not in (chip.get_attribute("class") or "").split()  # the dip makes S1-S2 exceed a level
+    screenshot(page, "lines")
+
+
+def test_section_view_lists_the_defect_and_zooms_to_it(page, server, uploaded_run):
+    login(page, server.base_url, ENGINEER)
+    page.goto(f"{server.base_url}/lines/{LINE_CODE}/sections/S1-S2")
+    page.wait_for_selector("#versine-plot .main-svg")
+    page.wait_for_selector("#psd-plot .main-svg")
+    page.wait_for_selector("#history-plot .main-svg")
+    assert page.inner_text("#section-title") == "Alpha → Bravo"
+    status = page.locator("#window-status")
+    assert status.get_attribute("data-downsampled") == "true"  # 900 m at 0.25 m is more than the chart needs
+    rows = page.query_selector_all("#exceedance-table tbody tr.clickable")
+    assert rows, "no exceedance listed for the section with the built-in dip"
+    near = [r for r in rows if r.get_attribute("data-channel") == "vertical"
+            and abs(float(r.get_attribute("data-peak")) - DEFECT_AT_M) < 15]
+    assert near, [(r.get_attribute("data-channel"), r.get_attribute("data-peak")) for r in rows]
+    cells = near[0].query_selector_all("td")
+    assert CHAINAGE_RE.match(cells[3].inner_text()), cells[3].inner_text()  # km+m, e.g. 0+600.2
+    peak = float(near[0].get_attribute("data-peak"))
+    near[0].click()
+    # The charts zoom to the exceedance and the window is fetched again at full resolution.
+    page.wait_for_function("""(peak) => {
+        const s = document.getElementById('window-status');
+        return s.dataset.downsampled === 'false' && +s.dataset.from <= peak && +s.dataset.to >= peak
+               && (+s.dataset.to - +s.dataset.from) <= 200; }""", arg=peak)
+    rng = page.evaluate("document.getElementById('versine-plot').layout.xaxis.range")
+    assert rng[0] <= peak <= rng[1] and rng[1] - rng[0] <= 200
+    prng = page.evaluate("document.getElementById('profile-plot').layout.xaxis.range")
+    assert prng == pytest.approx(rng, abs=0.5)  # linked zoom
+    markers = [t for t in plot_traces(page, "versine-plot") if t["role"] == "exceedance" and t["channel"] == "vertical"]
+    assert markers and markers[0]["n"] >= 1
+    # The largest exceedance is negative: a dip.
+    assert float(cells[4].inner_text()) < 0
+    screenshot(page, "section")
+
+
+def test_exports_have_the_spec_columns(page, server, uploaded_run):
+    login(page, server.base_url, ENGINEER)
+    page.goto(f"{server.base_url}/runs/{uploaded_run['id']}")
+    page.wait_for_selector("#versine-plot .main-svg")
+    with page.expect_download() as dl:
+        page.click("#export-profile")
+    text = open(dl.value.path(), encoding="utf-8").read()
+    rows = list(csv.reader(io.StringIO(text)))
+    assert rows[0] == PROFILE_COLUMNS
+    assert len(rows) > 4000  # 1.5 km at 0.25 m
+    with page.expect_download() as dl:
+        page.click("#export-exceedances")
+    exc = list(csv.DictReader(io.StringIO(open(dl.value.path(), encoding="utf-8").read())))
+    assert exc and list(exc[0].keys()) == EXCEEDANCE_COLUMNS
+    assert any(r["channel"] == "vertical" and abs(float(r["peak_m"]) - DEFECT_AT_M) < 15 for r in exc)
+    # Section export built in the browser: same columns, only the section's chainage.
+    page.goto(f"{server.base_url}/lines/{LINE_CODE}/sections/S1-S2")
+    page.wait_for_selector("#versine-plot .main-svg")
+    with page.expect_download() as dl:
+        page.click("#export-section-profile")
+    srows = list(csv.reader(io.StringIO(open(dl.value.path(), encoding="utf-8").read())))
+    assert srows[0] == PROFILE_COLUMNS
+    dist = [float(r[0]) for r in srows[1:]]
+    assert min(dist) >= -0.01 and max(dist) <= 900.01 and len(dist) > 1000
+
+
+def test_rejected_file_shows_the_validator_message(page, server, bad_log):
+    login(page, server.base_url, ENGINEER)
+    status, before = server.request("GET", "/api/v1/runs?limit=1")
+    page.goto(server.base_url + "/upload")
+    page.wait_for_selector("#upload-form")
+    page.set_input_files("#file-input", str(bad_log))
+    page.click("#upload-submit")
+    page.wait_for_selector("#upload-error")
+    text = page.inner_text("#upload-error")
+    assert "rejected" in text and "time_s decreases" in text, text
+    status, after = server.request("GET", "/api/v1/runs?limit=1")
+    assert after["total"] == before["total"]  # nothing stored
+    screenshot(page, "upload_rejected")
+
+
+def test_viewer_sees_results_but_cannot_upload(page, server, uploaded_run):
+    login(page, server.base_url, VIEWER)
+    assert page.inner_text("#current-role") == "viewer"
+    assert page.query_selector("#nav-upload") is None
+    page.goto(server.base_url + "/upload")
+    page.wait_for_selector("#upload-forbidden")
+    assert page.query_selector("#upload-form") is None
+    page.goto(f"{server.base_url}/runs/{uploaded_run['id']}")
+    page.wait_for_selector("#versine-plot .main-svg")
+    assert page.query_selector("#reanalyze") is None
+    page.click("#logout")
+    page.wait_for_url(re.compile(r".*/login$"))
+    page.goto(server.base_url + "/")
+    assert "/login" in page.url  # the session is gone
+
+
+def test_tablet_width_has_no_horizontal_page_scroll(browser_context, server, uploaded_run):
+    page = browser_context.new_page()
+    try:
+        page.set_viewport_size({"width": 820, "height": 1180})
+        login(page, server.base_url, ENGINEER)
+        for path in ("/", f"/lines/{LINE_CODE}/sections/S1-S2", f"/runs/{uploaded_run['id']}", "/runs"):
+            page.goto(server.base_url + path)
+            page.wait_for_function("document.body.dataset.ready === '1'", timeout=30_000)
+            overflow = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
+            assert overflow <= 1, f"{path} scrolls sideways by {overflow}px at 820px width"
+        screenshot(page, "section_tablet")
+    finally:
+        page.close()
