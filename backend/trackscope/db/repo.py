@@ -107,6 +107,10 @@ def upsert_line(db: DbSession, definition: dict[str, Any]) -> tuple[m.Line, bool
     row.tolerances = _tolerances_json(line_obj, definition)
     row.updated_at = m.utcnow()
     stations = list(_get(line_obj, "stations", []) or [])
+    if row.id is not None:  # replace: delete the old stations/sections first (unique codes per line)
+        row.stations.clear()
+        row.sections.clear()
+        db.flush()
     row.stations = [
         m.Station(code=str(_get(s, "code")), name=str(_get(s, "name", "") or ""),
                   chainage_m=float(_get(s, "chainage_m")), lat_deg=_finite(_get(s, "lat_deg")),
