@@ -225,6 +225,7 @@ def quasi_static_curving(
     roll_coefficient: float | None = None,
     dynamic_roll: bool = False,
     cant_scale: float = 1.0,
+    geometry_at_sensor: bool = False,
 ) -> dict[str, np.ndarray]:
     """Quasi-static curving response of the car body at the sensor, in the running frame.
 
@@ -255,6 +256,10 @@ def quasi_static_curving(
         taking it quasi-statically; the simulator uses True.
     cant_scale : float
         Factor on the design cant (1 = as designed).
+    geometry_at_sensor : bool
+        The line's curvature and cant are already the body-seen values at the sensor's position
+        (e.g. curves recovered from the measured yaw rate): no shift to the body centre and no
+        averaging over the bogie base (the ``x ṙ`` term is kept).
 
     Returns
     -------
@@ -270,11 +275,12 @@ def quasi_static_curving(
     c = np.asarray(chainage_m, dtype=float)
     v = np.asarray(speed_mps, dtype=float)
     sign = 1.0 if direction == "up" else -1.0
-    cb = c - sign * sensor_x_m  # body centre
-    lo, hi = float(np.nanmin(cb)) - veh.half_base_m - 5, float(np.nanmax(cb)) + veh.half_base_m + 5
+    cb = c if geometry_at_sensor else c - sign * sensor_x_m  # body centre
+    half = 0.0 if geometry_at_sensor else veh.half_base_m
+    lo, hi = float(np.nanmin(cb)) - half - 5, float(np.nanmax(cb)) + half + 5
     step = 0.25
     g_c = np.arange(lo, hi + step, step)
-    k_grid = _box_mean(line.curvature_at(g_c), step, veh.half_base_m)
+    k_grid = _box_mean(line.curvature_at(g_c), step, half)
     kappa = sign * np.interp(cb, g_c, k_grid)
     rcd = float(getattr(line, "rail_centre_distance_m", None) or 1.132)
     cant = sign * cant_scale * np.interp(cb, g_c, line.cant_at(g_c))
