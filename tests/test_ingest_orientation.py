@@ -140,3 +140,22 @@ def test_gyro_bias_from_stop_removed():
     _, w = to_vehicle_axes(acc, gyro, o)
     np.testing.assert_allclose(w.mean(axis=0), 0.0, atol=1e-4)
     np.testing.assert_allclose(o.gyro_bias_rps, [0.01, -0.02, 0.005], atol=1e-4)
+
+
+def test_mean_method_removes_the_net_speed_change():
+    rng = np.random.default_rng(5)
+    n, fs = 5000, 100.0
+    dev_in_veh, sign = _tilted(1.0, -2.0, n)
+    a = rng.normal(0, 0.3, (n, 3))
+    a[:, 1] += -0.5  # braking all along: 50 s from 30 to 5 m/s
+    speed = 30.0 - 0.5 * np.arange(n) / fs
+    acc = sign * ((a + [0, 0, G0_MPS2]) / G0_MPS2) @ dev_in_veh
+    o = estimate_orientation(acc, np.zeros((n, 3)), fs, None, speed)
+    assert o.method == "mean" and not o.warnings
+    assert o.tilt_pitch_deg == pytest.approx(-2.0, abs=0.1)
+    assert o.tilt_roll_deg == pytest.approx(1.0, abs=0.1)
+    # Curving (a steady right-hand curve) cannot be told from a roll: a warning says how much.
+    gyro = np.zeros((n, 3))
+    gyro[:, 2] = -0.02  # turning right
+    o2 = estimate_orientation(acc, gyro @ dev_in_veh, fs, None, speed)
+    assert any("includes curving" in w for w in o2.warnings)

@@ -269,6 +269,29 @@ def _quiet_mask(f: np.ndarray, fs_hz: float) -> np.ndarray:
     return mask
 
 
+#: Whole-run mean method: warn when curving could bias the roll by more than this, degrees.
+MEAN_DOUBT_DEG = 0.3
+
+
+def _mean_vehicle_acc(speed_mps, gyro_nominal: np.ndarray, fs_hz: float):
+    """Mean longitudinal acceleration (net speed change / time) and mean centripetal v·yaw_rate, m/s^2.
+
+    Returns (None, None) without a usable speed series (less than half of it known).
+    """
+    if speed_mps is None:
+        return None, None
+    sp = np.asarray(speed_mps, dtype=np.float64)
+    known = np.flatnonzero(np.isfinite(sp))
+    if known.size < 0.5 * sp.size or known.size < 2:
+        return None, None
+    v = np.interp(np.arange(sp.size), known, sp[known])
+    duration = sp.size / fs_hz
+    a_lon = float(v[known[-1]] - v[known[0]]) / duration
+    yaw = -gyro_nominal[:, 2]  # nose right +
+    a_lat = float(np.mean(v * yaw))
+    return a_lon, a_lat
+
+
 def estimate_orientation(
     acc_g: np.ndarray,
     gyro_rps: np.ndarray,
@@ -328,6 +351,12 @@ def estimate_orientation(
             method, ref = "quiet", quiet
 
     g = f_nominal[ref].mean(axis=0)
+    a_lat_mean = None
+    if method == "mean":
+        a_lon_mean, a_lat_mean = _mean_vehicle_acc(speed_mps, gyro_rps @ m.T, fs_hz)
+        if a_lon_mean is not None:
+            # The run's net speed change is a known mean longitudinal acceleration: not gravity.
+            g = g - np.array([0.0, a_lon_mean / G0_MPS2, 0.0])
     g_norm = float(np.linalg.norm(g))
     g_unit = g / g_norm
     r_tilt = _rotation_onto_z(g_unit)
@@ -347,8 +376,13 @@ def estimate_orientation(
         warnings.append(f"gravity reads {g_norm:.3f} g: the accelerometer scale looks off by "
                         f"{(g_norm - 1.0) * 100:+.1f} %")
     if method == "mean":
-        warnings.append("no stopped or quiet period found: the tilt is estimated from the "
-                        "whole-run mean acceleration (less accurate)")
+        if a_lat_mean is None:
+            warnings.append("no stopped or quiet period found: the tilt is estimated from the "
+                            "whole-run mean acceleration (less accurate)")
+        elif np.degrees(abs(a_lat_mean) / G0_MPS2) > MEAN_DOUBT_DEG:
+            warnings.append(f"no stopped or quiet period found: the tilt is estimated from the whole-run mean, "
+                            f"which includes curving (mean centripetal acceleration {a_lat_mean:+.2f} m/s²): "
+                            f"the roll may be off by up to {np.degrees(abs(a_lat_mean) / G0_MPS2):.1f}°")
     return Orientation(
         rotation=rotation, tilt_roll_deg=roll_deg, tilt_pitch_deg=pitch_deg, convention=convention,
         method=method, tilt_deg=tilt_deg, gravity_g=g_norm, n_reference=int(np.count_nonzero(ref)),
