@@ -242,6 +242,15 @@ def gravity_check(mean_acc_g: np.ndarray, m: np.ndarray, convention: str | None)
     return convention or inferred, errors
 
 
+def _rotate_rows(x: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``x @ r.T`` for x of shape (n, 3), written out (a BLAS call for a 3x3 is slower and threads)."""
+    x = np.asarray(x, dtype=np.float64)
+    out = np.empty_like(x)
+    for i in range(3):
+        out[:, i] = r[i, 0] * x[:, 0] + r[i, 1] * x[:, 1] + r[i, 2] * x[:, 2]
+    return out
+
+
 def _rotation_onto_z(g_unit: np.ndarray) -> np.ndarray:
     """Smallest rotation taking unit vector ``g_unit`` onto (0, 0, 1) (Rodrigues)."""
     ez = np.array([0.0, 0.0, 1.0])
@@ -335,7 +344,7 @@ def estimate_orientation(
     if errors:
         raise LogError(errors[0])
     sign = -1.0 if convention == "ios" else 1.0
-    f_nominal = (sign * acc_g) @ m.T  # specific force, nominal vehicle axes, g
+    f_nominal = _rotate_rows(sign * acc_g, m)  # specific force, nominal vehicle axes, g
 
     n = acc_g.shape[0]
     min_n = int(MIN_REFERENCE_S * fs_hz)
@@ -353,7 +362,7 @@ def estimate_orientation(
     g = f_nominal[ref].mean(axis=0)
     a_lat_mean = None
     if method == "mean":
-        a_lon_mean, a_lat_mean = _mean_vehicle_acc(speed_mps, gyro_rps @ m.T, fs_hz)
+        a_lon_mean, a_lat_mean = _mean_vehicle_acc(speed_mps, _rotate_rows(gyro_rps, m), fs_hz)
         if a_lon_mean is not None:
             # The run's net speed change is a known mean longitudinal acceleration: not gravity.
             g = g - np.array([0.0, a_lon_mean / G0_MPS2, 0.0])
@@ -414,10 +423,10 @@ def to_vehicle_axes(
         with the measured rate bias removed.
     """
     r = orientation.rotation
-    f = (orientation.sign * np.asarray(acc_g, dtype=np.float64)) @ r.T
+    f = _rotate_rows(orientation.sign * np.asarray(acc_g, dtype=np.float64), r)
     f[:, 2] -= orientation.gravity_g
     acc = f * G0_MPS2
-    w = (np.asarray(gyro_rps, dtype=np.float64) - orientation.gyro_bias_rps) @ r.T
+    w = _rotate_rows(np.asarray(gyro_rps, dtype=np.float64) - orientation.gyro_bias_rps, r)
     # Right-hand rates about (lateral, longitudinal, vertical): about lateral = nose up,
     # about longitudinal (forward) = right side down, about vertical (up) = nose LEFT.
     gyro = np.column_stack([w[:, 1], w[:, 0], -w[:, 2]])
