@@ -226,3 +226,20 @@ def test_nightly_selects_changed_inputs_and_runs_once_per_slot(service_db, tmp_p
     assert reanalyze([], parallelism=1, kind="nightly", slot="nightly-test", url=service_db) is None
     with session_scope(service_db) as db:
         assert db.scalar(select(func.count()).select_from(m.JobRecord).where(m.JobRecord.slot == "nightly-test")) == 1
+
+
+def test_long_range_uses_stored_envelope_level_and_matches_raw_extremes(client, result_run):
+    """max_points small enough that the 4 m level is read: min/max still equal the raw extremes."""
+    h = {"X-API-Key": client.view_key}
+    r = client.get(f"/api/v1/runs/{result_run}/profile?max_points=50&channel=vertical", headers=h).json()
+    assert r["downsampled"] is True and len(r["distance_m"]) <= 51 and r["n_points"] == 4001
+    v = r["channels"]["vertical"]
+    assert max(x for x in v["max"] if x is not None) == pytest.approx(25.0, abs=1e-3)
+    raw = fake_result().profile
+    assert min(x for x in v["min"] if x is not None) == pytest.approx(float(np.nanmin(raw["vertical_mm"])), abs=1e-4)
+    d = np.asarray(r["distance_m"])
+    assert d[0] == 1000.0 and np.all(np.diff(d) > 0)
+    # bucket means stay inside their envelope
+    for val, lo, hi in zip(v["value"], v["min"], v["max"]):
+        if val is not None:
+            assert lo - 1e-6 <= val <= hi + 1e-6

@@ -263,19 +263,46 @@ def run_profile(run_id: int, from_m: float | None = None, to_m: float | None = N
         raise HTTPException(422, "to_m must not be smaller than from_m")
     channels = _channels(channel)
     names = [CHANNEL_COLUMNS[(kind, ch)] for ch in channels] + ["speed_kmh"]
-    irregular = db.scalar(select(m.AnalysisArray.data).where(m.AnalysisArray.analysis_id == an.id,
-                                                              m.AnalysisArray.name == "distance_m"))
+    stored = set(db.scalars(select(m.AnalysisArray.name).where(m.AnalysisArray.analysis_id == an.id)))
     grid = an.grid_m or 0.25
-    if irregular is None:
-        i0, i1 = arrays.index_range(an.grid_start_m or 0.0, grid, an.n_points, from_m, to_m)
-        dist = (an.grid_start_m or 0.0) + grid * np.arange(i0, i1, dtype=float)
+    start = an.grid_start_m or 0.0
+    if "distance_m" not in stored:
+        i0, i1 = arrays.index_range(start, grid, an.n_points, from_m, to_m)
+        L = arrays.LEVEL
+        level_names = [f"{n}:{s}{L}" for n in names for s in ("mean", "min", "max")]
+        if (i1 - i0) >= 2 * L * max_points and set(level_names) <= stored:
+            # Long range: read the stored 4 m envelope level instead of the 0.25 m arrays.
+            j0, j1 = i0 // L, -(-i1 // L)
+            lv = _slice_arrays(db, m.AnalysisArray, m.AnalysisArray.analysis_id, an.id, level_names, j0, j1)
+            dist = start + grid * L * np.arange(j0, j1, dtype=float)
+            env = {n: (lv[f"{n}:mean{L}"], lv[f"{n}:min{L}"], lv[f"{n}:max{L}"]) for n in names}
+            d, ds = arrays.downsample_envelope(dist, env, max_points)
+            payload = _payload_from(d, ds, channels, kind, grid, True, i1 - i0, names)
+            return JSONResponse(payload)
+        dist = start + grid * np.arange(i0, i1, dtype=float)
     else:
+        irregular = db.scalar(select(m.AnalysisArray.data).where(m.AnalysisArray.analysis_id == an.id,
+                                                                  m.AnalysisArray.name == "distance_m"))
         full = arrays.decode(irregular, "<f8")
         i0 = int(np.searchsorted(full, from_m, "left")) if from_m is not None else 0
         i1 = int(np.searchsorted(full, to_m, "right")) if to_m is not None else full.size
         dist = full[i0:i1]
     cols = _slice_arrays(db, m.AnalysisArray, m.AnalysisArray.analysis_id, an.id, names, i0, i1)
-    return _profile_payload(dist, cols, channels, kind, from_m, to_m, grid, max_points, cols["speed_kmh"])
+    # JSONResponse directly: the payload is plain lists already (skips FastAPI's per-element encoder).
+    return JSONResponse(_profile_payload(dist, cols, channels, kind, from_m, to_m, grid, max_points,
+                                         cols["speed_kmh"]))
+
+
+def _payload_from(d, ds, channels, kind, grid, downsampled, n_points, names) -> dict[str, Any]:
+    return {
+        "from_m": float(d[0]) if d.size else None, "to_m": float(d[-1]) if d.size else None,
+        "kind": kind, "grid_m": grid, "downsampled": downsampled, "n_points": int(n_points),
+        "distance_m": arrays.to_json_list(d, 3),
+        "speed_kmh": arrays.to_json_list(ds["speed_kmh"][0], 2),
+        "channels": {ch: {"value": arrays.to_json_list(ds[CHANNEL_COLUMNS[(kind, ch)]][0]),
+                          "min": arrays.to_json_list(ds[CHANNEL_COLUMNS[(kind, ch)]][1]),
+                          "max": arrays.to_json_list(ds[CHANNEL_COLUMNS[(kind, ch)]][2])} for ch in channels},
+    }
 
 
 def _profile_frame(db: DbSession, an: m.Analysis):
@@ -514,7 +541,7 @@ def reference_profile(code: str, from_m: float | None = None, to_m: float | None
     names = [CHANNEL_COLUMNS[(kind, ch)] for ch in channels]
     cols = _slice_arrays(db, m.ReferenceArray, m.ReferenceArray.reference_id, ref.id, names, i0, i1)
     grid = float(np.median(np.diff(full))) if full.size > 1 else 0.25
-    return _profile_payload(full[i0:i1], cols, channels, kind, from_m, to_m, grid, max_points, None)
+    return JSONResponse(_profile_payload(full[i0:i1], cols, channels, kind, from_m, to_m, grid, max_points, None))
 
 
 def _reference_dict(r: m.ReferenceRecording, line_code: str) -> dict[str, Any]:

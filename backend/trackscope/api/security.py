@@ -146,8 +146,10 @@ def apikey_principal(db: DbSession, key: str) -> Principal | None:
     row = db.scalar(select(m.ApiKey).where(m.ApiKey.key_hash == sha256_hex(key)))
     if row is None or row.revoked_at is not None:
         return None
-    row.last_used_at = m.utcnow()
-    db.commit()
+    now = m.utcnow()
+    if row.last_used_at is None or _aware(row.last_used_at) < now - dt.timedelta(minutes=1):
+        row.last_used_at = now  # throttled: no database write on every request
+        db.commit()
     return Principal(name=f"apikey:{row.name}", role=row.role, kind="apikey", api_key_id=row.id,
                      device_code=row.device.code if row.device else None)
 

@@ -107,3 +107,45 @@ def to_json_list(a: np.ndarray | None, decimals: int = 3) -> list[Any] | None:
     if a is None:
         return None
     return _nan_to_none(np.asarray(a), decimals)
+
+
+#: Points per bucket of the stored envelope level (4 m on the 0.25 m grid).
+LEVEL = 16
+
+
+def envelope_level(values: np.ndarray, level: int = LEVEL) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-bucket (mean, min, max) of ``level`` consecutive points (NaN-aware; last bucket may be short)."""
+    v = np.asarray(values, dtype=np.float32)
+    m = -(-v.size // level)
+    padded = np.full(m * level, np.nan, np.float32)
+    padded[: v.size] = v
+    blocks = padded.reshape(m, level)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(blocks, axis=1), np.nanmin(blocks, axis=1), np.nanmax(blocks, axis=1)
+
+
+def downsample_envelope(
+    distance_m: np.ndarray, columns: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]], max_points: int
+) -> tuple[np.ndarray, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+    """Like :func:`downsample` but from already bucketed (mean, min, max) arrays (the stored level)."""
+    n = distance_m.size
+    bucket = max(1, int(math.ceil(n / max_points)))
+    starts = np.arange(0, n, bucket)
+    out: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for name, (mean, lo, hi) in columns.items():
+            finite = np.isfinite(mean)
+            sums = np.add.reduceat(np.where(finite, mean, 0.0), starts) if n else mean
+            counts = np.add.reduceat(finite.astype(np.int32), starts) if n else mean
+            out[name] = (
+                np.where(counts > 0, sums / np.maximum(counts, 1), np.nan) if n else mean,
+                np.fmin.reduceat(lo, starts) if n else lo,
+                np.fmax.reduceat(hi, starts) if n else hi,
+            )
+    return distance_m[starts], out

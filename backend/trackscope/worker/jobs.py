@@ -212,6 +212,10 @@ def write_results(run_id: int, token: str, result: Any, *, inputs_hash: str, opt
         for col in PROFILE_COLUMNS:
             values = profile[col].to_numpy(float) if col in profile else np.full(dist.size, np.nan)
             an.arrays.append(m.AnalysisArray(name=col, data=arrays.encode(values)))
+            if grid is not None and dist.size:
+                # 4 m envelope level: long-range requests read 16x less and keep the spikes.
+                for stat, level in zip(("mean", "min", "max"), arrays.envelope_level(values)):
+                    an.arrays.append(m.AnalysisArray(name=f"{col}:{stat}{arrays.LEVEL}", data=arrays.encode(level)))
         db.add(an)
         db.flush()
         for sec in result.sections:
