@@ -35,6 +35,8 @@ __all__ = [
     "Defect",
     "true_track",
     "simulate_line_run",
+    "recording_car_reference",
+    "curve_versine_mm",
 ]
 
 G_MPS2 = 9.80665
@@ -606,3 +608,131 @@ def simulate_line_run(
                "from_station": f_code, "to_station": t_code, "n_samples": int(n), "day": float(day),
                "sensor_x_m": x_m, "defects": [d.to_dict() for d in defects]}
     return {"log": log_path, "metadata": meta_path, "truth": truth_path, "profile": prof_path, "summary": summary}
+
+
+def curve_versine_mm(curvature_1pm, grid_m: float, chord_m: float = 10.0) -> np.ndarray:
+    """Chord offset (mm, + = right) that a design curve adds to a centreline alignment versine.
+
+    The lateral position of the curve relative to a straight reference is the double integral of
+    the curvature; its mid-chord offset is ``-c² κ / 8`` in a circular curve (``-12 500 / R`` mm
+    for c = 10 m: the middle of the chord lies on the outside, i.e. to the left in a right-hand
+    curve) and ramps through the transitions.
+
+    Parameters
+    ----------
+    curvature_1pm : array_like, shape (k,)
+        Curvature on a uniform grid, 1/m (+ = bends right).
+    grid_m, chord_m : float
+        Grid step and chord, m.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+    """
+    from trackscope.track.versine import mid_chord_offset
+
+    k = np.nan_to_num(np.asarray(curvature_1pm, dtype=float))
+    slope = np.concatenate([[0.0], np.cumsum(0.5 * (k[1:] + k[:-1]) * grid_m)])
+    y = np.concatenate([[0.0], np.cumsum(0.5 * (slope[1:] + slope[:-1]) * grid_m)])
+    p = mid_chord_offset(y, grid_m, chord_m) * 1e3
+    bad = ~np.isfinite(p)  # near the record's ends the chord leaves the record: local circular value
+    p[bad] = -(chord_m**2) * k[bad] / 8.0 * 1e3
+    return p
+
+
+def recording_car_reference(
+    path,
+    line,
+    track: dict[str, np.ndarray],
+    *,
+    seed: int = 7,
+    grid_m: float = 0.25,
+    noise_mm: float = 0.1,
+    cross_level_scale: float = 0.3,
+    gauge_scale: float = 0.2,
+    chord_m: float = 10.0,
+    source: str = "simulated track recording car",
+    recorded_at: str = "",
+) -> "Path":
+    """Write what a track recording car would record of a true track, in the reference CSV format.
+
+    Per rail (looking towards increasing chainage): level = centreline vertical ± half a random
+    cross-level irregularity; lateral = centreline lateral ∓ half a random gauge irregularity; the
+    design curve's chord offset is in the alignment versines; alignment is written with the
+    Japanese sign (+ outward from the gauge: + = left for the left rail); cross-level = design cant
+    + the cross-level irregularity (+ = left rail higher); curvature = design curvature.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output (``.gz`` -> gzip).
+    line : Line
+    track : dict
+        :func:`true_track` output (``chainage_m``, ``vertical_m``, ``lateral_m``).
+    seed : int
+        Seed of the per-rail differences and the recording noise.
+    noise_mm : float
+        Recording noise added to every versine, mm (std).
+
+    Returns
+    -------
+    Path
+    """
+    from pathlib import Path
+
+    import pandas as pd
+
+    from trackscope.track.generator import generate_profile
+    from trackscope.track.versine import versine
+
+    rng = np.random.default_rng(seed)
+    c0, c1 = line.stations[0].chainage_m, line.stations[-1].chainage_m
+    g = np.arange(c0, c1 + grid_m / 2, grid_m)
+    vert = np.interp(g, track["chainage_m"], track["vertical_m"]) * 1e3
+    lat = np.interp(g, track["chainage_m"], track["lateral_m"]) * 1e3
+    L = float(g[-1] - g[0])
+    _, xl = generate_profile(L, grid_m=grid_m, fra_class=5, kind="vertical", seed=seed + 11)
+    _, dg = generate_profile(L, grid_m=grid_m, fra_class=5, kind="lateral", seed=seed + 12)
+    xl = xl[: len(g)] * 1e3 * cross_level_scale
+    dg = dg[: len(g)] * 1e3 * gauge_scale
+    left_v, right_v = vert + xl / 2, vert - xl / 2
+    left_l, right_l = lat - dg / 2, lat + dg / 2
+    kap = line.curvature_at(g)
+    cv = curve_versine_mm(kap, grid_m, chord_m)
+    def vers(x):  # the versine is undefined within half a chord of the ends: 0 there
+        p = versine(x, grid_m, chord_m)
+        bad = ~np.isfinite(p)
+        p[bad] = 0.0
+        return p
+    noise = lambda: rng.normal(0.0, noise_mm, len(g))  # noqa: E731
+    df = pd.DataFrame({
+        "chainage_m": g,
+        "left_level_versine_mm": vers(left_v) + noise(),
+        "right_level_versine_mm": vers(right_v) + noise(),
+        "left_alignment_versine_mm": -(vers(left_l) + cv) + noise(),   # + outward = left
+        "right_alignment_versine_mm": (vers(right_l) + cv) + noise(),  # + outward = right
+        "gauge_mm": dg,
+        "cross_level_mm": line.cant_at(g) * 1e3 + xl,
+        "curvature_1pm": kap,
+    })
+    path = Path(path)
+    header = (f"# line: {line.code}\n# source: {source}\n# recorded_at: {recorded_at}\n"
+              f"# position_reference: chainage of the measuring point; all channels aligned\n"
+              f"# chord_m: {chord_m:g}\n# alignment_sign: outward\n# cross_level_sign: left_high\n")
+    out_lines = [header.rstrip("\n")]
+    cols = list(df.columns)
+    out_lines.append(",".join(cols))
+    fm = {c: "%.3f" for c in cols}
+    fm["curvature_1pm"] = "%.7f"
+    fm["chainage_m"] = "%.2f"
+    arrs = [np.char.mod(fm[c], df[c].to_numpy()) for c in cols]
+    out_lines.extend(",".join(r) for r in zip(*arrs))
+    text = "\n".join(out_lines) + "\n"
+    if path.suffix == ".gz":
+        import gzip
+
+        with open(path, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
+            gz.write(text.encode("utf-8"))
+    else:
+        path.write_text(text, encoding="utf-8")
+    return path

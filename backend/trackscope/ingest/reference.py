@@ -1,0 +1,363 @@
+"""Track-recording-car (TRV) reference recordings: import, band-limited restoration, scoring.
+
+A reference is a recording of one line by a track recording car, on the line's chainage: any of
+left/right longitudinal-level versine, left/right alignment versine, gauge, cross-level and
+curvature (CSV format in ``docs/lines-references-curves.md``). On import the centreline versines
+are formed, the design curve's chord offset is removed from the alignment versine, and the true
+waveform is restored band-limited (section 5.2.1.6, :func:`trackscope.track.versine.restore_from_versine`,
+6–60 m). Everything is stored in the line's **up frame**:
+
+* vertical ``+`` = rail higher (Japanese 高低: + = crest), centreline = mean of the two rails;
+* lateral ``+`` = displaced to the right looking towards increasing chainage. Japanese alignment
+  (通り) is ``+`` *outward from the gauge* for each rail, i.e. ``+`` = left for the left rail and
+  ``+`` = right for the right rail, so the centreline lateral is ``(right - left) / 2``
+  (``# alignment_sign: right`` in the file header says the values are already ``+`` = right);
+* cross-level ``+`` = left rail higher (the sign of the cant in a right-hand curve);
+* curvature ``+`` = bending right.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from trackscope.simulate.line_run import curve_versine_mm  # the same formula the simulator uses
+
+__all__ = ["ReferenceError", "Reference", "load_reference", "score_against_reference", "curve_versine_mm"]
+
+DEFAULT_GRID_M = 0.25
+DEFAULT_BAND_M = (6.0, 60.0)
+
+#: Accepted column names -> stored channel names (left/right per rail, Japanese signs converted).
+_ALIASES = {
+    "chainage_m": "chainage_m", "distance_m": "chainage_m", "km_m": "chainage_m",
+    "left_level_versine_mm": "left_level_versine_mm", "level_left_mm": "left_level_versine_mm",
+    "right_level_versine_mm": "right_level_versine_mm", "level_right_mm": "right_level_versine_mm",
+    "left_alignment_versine_mm": "left_alignment_versine_mm", "alignment_left_mm": "left_alignment_versine_mm",
+    "right_alignment_versine_mm": "right_alignment_versine_mm", "alignment_right_mm": "right_alignment_versine_mm",
+    "gauge_mm": "gauge_mm", "cross_level_mm": "cross_level_mm", "curvature_1pm": "curvature_1pm",
+    "vertical_mm": "vertical_mm", "lateral_mm": "lateral_mm",
+}
+
+
+class ReferenceError(ValueError):  # noqa: A001 -- the project's name for it
+    """An invalid reference recording (one-line human-readable message)."""
+
+
+@dataclass
+class Reference:
+    """A recording-car reference of one line on a uniform chainage grid (up frame).
+
+    Attributes
+    ----------
+    line_code : str
+    chainage_m : ndarray, shape (k,)
+        Uniform grid, m.
+    grid_m : float
+        Grid step, m.
+    channels : dict of str to ndarray (k,)
+        As imported (``left_level_versine_mm``, ``right_alignment_versine_mm`` (+ = right),
+        ``gauge_mm``, ``cross_level_mm``, ``curvature_1pm`` ...) plus the derived centreline
+        ``vertical_versine_mm``, ``lateral_versine_mm`` (curve component removed) and the restored
+        true waveforms ``vertical_mm``, ``lateral_mm`` (6–60 m) and per rail
+        ``vertical_left_mm`` ... ``lateral_right_mm``.
+    source : dict
+        Header metadata (``source``, ``recorded_at``, ``position_reference`` ...), the restoration
+        band and chord, and warnings.
+    """
+
+    line_code: str
+    chainage_m: np.ndarray
+    grid_m: float
+    channels: dict[str, np.ndarray] = field(default_factory=dict)
+    source: dict[str, Any] = field(default_factory=dict)
+
+    def at(self, channel: str, chainage_m) -> np.ndarray:
+        """Channel values at arbitrary chainages (linear interpolation; NaN outside)."""
+        ch = self.channels[_channel_name(channel)]
+        return np.interp(np.asarray(chainage_m, dtype=float), self.chainage_m, ch, left=np.nan, right=np.nan)
+
+    def to_frame(self) -> pd.DataFrame:
+        """All channels as a DataFrame with a ``chainage_m`` column."""
+        return pd.DataFrame({"chainage_m": self.chainage_m, **self.channels})
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able description (no arrays)."""
+        return {
+            "line_code": self.line_code,
+            "start_m": float(self.chainage_m[0]),
+            "end_m": float(self.chainage_m[-1]),
+            "grid_m": float(self.grid_m),
+            "channels": sorted(self.channels),
+            "source": {k: v for k, v in self.source.items() if isinstance(v, (str, int, float, bool, list, type(None)))},
+        }
+
+
+def _channel_name(channel: str) -> str:
+    if channel in ("vertical", "lateral"):
+        return f"{channel}_mm"
+    if channel in ("vertical_versine", "lateral_versine"):
+        return f"{channel}_mm"
+    return channel
+
+
+def _read_csv(source) -> tuple[dict[str, str], pd.DataFrame]:
+    if isinstance(source, (str, Path)) and not (isinstance(source, str) and "\n" in source):
+        p = Path(source)
+        if not p.is_file():
+            raise ReferenceError(f"reference: file not found: {p}")
+        raw = p.read_bytes()
+    elif isinstance(source, bytes):
+        raw = source
+    elif isinstance(source, str):
+        raw = source.encode("utf-8")
+    elif hasattr(source, "read"):
+        raw = source.read()
+        raw = raw.encode("utf-8") if isinstance(raw, str) else raw
+    else:
+        raise ReferenceError(f"reference: cannot read from {type(source).__name__}")
+    if raw[:2] == b"\x1f\x8b":
+        import gzip
+
+        try:
+            raw = gzip.decompress(raw)
+        except OSError as exc:
+            raise ReferenceError(f"reference: broken gzip ({exc})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise ReferenceError("reference: not UTF-8 text") from None
+    meta: dict[str, str] = {}
+    body_start = 0
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        s = line.strip()
+        if not s:
+            continue
+        if s.startswith("#"):
+            kv = s[1:].split(":", 1)
+            if len(kv) == 2:
+                meta[kv[0].strip().lower()] = kv[1].strip()
+            continue
+        body_start = i
+        break
+    else:
+        raise ReferenceError("reference: no header line")
+    try:
+        df = pd.read_csv(io.StringIO("\n".join(lines[body_start:])), comment="#", skipinitialspace=True)
+    except (pd.errors.ParserError, ValueError) as exc:
+        raise ReferenceError(f"reference: unreadable CSV ({exc})") from None
+    df.columns = [str(c).strip().lower() for c in df.columns]
+    return meta, df
+
+
+def load_reference(source, line_code: str | None = None, *, line=None, band_m=DEFAULT_BAND_M,
+                   chord_m: float | None = None) -> Reference:
+    """Import a recording-car reference (documented CSV, plain or gzip).
+
+    Parameters
+    ----------
+    source : path, bytes, str (CSV text) or file-like
+    line_code : str, optional
+        Line code; overrides ``# line:`` in the header (one of the two is required).
+    line : Line, optional
+        Its design curvature is used for the curve component of the alignment when the file has
+        no ``curvature_1pm`` column.
+    band_m : (float, float)
+        Restoration band, m (default 6–60 m).
+    chord_m : float, optional
+        Versine chord, m (default ``# chord_m:`` in the header, else 10 m).
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    ReferenceError
+        Missing chainage or channels, non-numeric values, chainage not increasing, a grid too
+        coarse for the band.
+    """
+    from trackscope.track.filters import resample_to_grid
+    from trackscope.track.versine import restore_from_versine
+
+    meta, df = _read_csv(source)
+    code = line_code or meta.get("line")
+    if not code:
+        raise ReferenceError("reference: the line code is missing (give line_code or a '# line:' header)")
+    cols = {}
+    unknown = []
+    for c in df.columns:
+        if c in _ALIASES:
+            cols[_ALIASES[c]] = c
+        else:
+            unknown.append(c)
+    if "chainage_m" not in cols:
+        raise ReferenceError("reference: a 'chainage_m' column is required")
+    chans = [k for k in cols if k != "chainage_m"]
+    if not chans:
+        raise ReferenceError("reference: no known channel column (see the documented format)")
+    data = {}
+    for k, c in cols.items():
+        v = pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=float)
+        bad = df[c].notna() & ~np.isfinite(v)
+        if bad.any():
+            raise ReferenceError(f"reference: column {c!r} has a non-numeric value on data row {int(np.flatnonzero(bad)[0]) + 1}")
+        data[k] = v
+    ch = data.pop("chainage_m")
+    if len(ch) < 10 or not np.all(np.isfinite(ch)):
+        raise ReferenceError("reference: chainage_m must be finite and have at least 10 rows")
+    offset = float(meta.get("chainage_offset_m", 0.0) or 0.0)
+    ch = ch + offset
+    if np.any(np.diff(ch) <= 0):
+        raise ReferenceError("reference: chainage_m must be strictly increasing")
+    warnings: list[str] = []
+    if unknown:
+        warnings.append(f"ignored columns: {', '.join(unknown)}")
+    step = float(np.median(np.diff(ch)))
+    chord = float(chord_m or meta.get("chord_m", 10.0))
+    grid = float(meta.get("grid_m", 0.0) or 0.0) or (step if abs(step - DEFAULT_GRID_M) > 1e-6 else DEFAULT_GRID_M)
+    if grid > min(band_m) / 4:
+        raise ReferenceError(f"reference: grid {grid} m is too coarse for the {min(band_m):g} m band edge")
+    uniform = np.allclose(np.diff(ch), step, rtol=1e-3, atol=1e-6) and abs(step - grid) < 1e-9
+    if uniform:
+        g = ch
+        vals = data
+    else:
+        g, arr = resample_to_grid(ch, np.column_stack([data[k] for k in data]), grid, max_gap_m=2.0)
+        vals = {k: arr[:, i] for i, k in enumerate(data)}
+        warnings.append(f"resampled from a {step:g} m step onto a {grid:g} m grid")
+    sign_conv = meta.get("alignment_sign", "outward").lower()
+    if sign_conv not in ("outward", "right"):
+        raise ReferenceError("reference: '# alignment_sign:' must be 'outward' (Japanese) or 'right'")
+    channels: dict[str, np.ndarray] = {}
+    for k in ("left_level_versine_mm", "right_level_versine_mm", "gauge_mm", "cross_level_mm", "curvature_1pm"):
+        if k in vals:
+            channels[k] = vals[k]
+    # alignment per rail in the + right frame
+    for side, s_out in (("left", -1.0), ("right", 1.0)):
+        k = f"{side}_alignment_versine_mm"
+        if k in vals:
+            channels[k] = vals[k] * (s_out if sign_conv == "outward" else 1.0)
+    if "cross_level_mm" in vals and meta.get("cross_level_sign", "left_high").lower() not in ("left_high",):
+        channels["cross_level_mm"] = -vals["cross_level_mm"]
+
+    def _centre(a, b):
+        if a in channels and b in channels:
+            return 0.5 * (channels[a] + channels[b])
+        return channels.get(a, channels.get(b))
+
+    v_vers = _centre("left_level_versine_mm", "right_level_versine_mm")
+    l_vers = _centre("left_alignment_versine_mm", "right_alignment_versine_mm")
+    kap = channels.get("curvature_1pm")
+    if kap is None and line is not None:
+        kap = line.curvature_at(g)
+    if l_vers is not None:
+        if kap is not None:
+            cv = curve_versine_mm(kap, grid, chord)
+            l_vers = l_vers - cv
+            for side in ("left", "right"):
+                k = f"{side}_alignment_versine_mm"
+                if k in channels:
+                    channels[f"{side}_alignment_versine_nocurve_mm"] = channels[k] - cv
+        else:
+            warnings.append("no curvature: the curve component stays in the alignment versine "
+                            "(only the band limit of the restoration suppresses it)")
+    if v_vers is not None:
+        channels["vertical_versine_mm"] = v_vers
+        channels["vertical_mm"] = restore_from_versine(v_vers, grid, chord, tuple(band_m))
+        for side in ("left", "right"):
+            k = f"{side}_level_versine_mm"
+            if k in channels:
+                channels[f"vertical_{side}_mm"] = restore_from_versine(channels[k], grid, chord, tuple(band_m))
+    elif "vertical_mm" in vals:
+        channels["vertical_mm"] = vals["vertical_mm"]
+    if l_vers is not None:
+        channels["lateral_versine_mm"] = l_vers
+        channels["lateral_mm"] = restore_from_versine(l_vers, grid, chord, tuple(band_m))
+        for side in ("left", "right"):
+            k = f"{side}_alignment_versine_nocurve_mm" if kap is not None else f"{side}_alignment_versine_mm"
+            if k in channels:
+                channels[f"lateral_{side}_mm"] = restore_from_versine(channels[k], grid, chord, tuple(band_m))
+    elif "lateral_mm" in vals:
+        channels["lateral_mm"] = vals["lateral_mm"]
+    if "vertical_mm" not in channels and "lateral_mm" not in channels:
+        warnings.append("no level or alignment channel: the reference can only be used for curvature")
+    src = dict(meta)
+    src.update({"restoration_band_m": list(band_m), "chord_m": chord, "alignment_sign": sign_conv,
+                "warnings": warnings})
+    return Reference(line_code=str(code), chainage_m=np.asarray(g, dtype=float), grid_m=grid,
+                     channels=channels, source=src)
+
+
+def _finite_or_none(x: float):
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def score_against_reference(chainage_m, estimate_mm, reference: Reference, channel: str, start_m: float,
+                            end_m: float, *, band_m=DEFAULT_BAND_M, min_points: int = 40) -> dict[str, Any]:
+    """Score an in-service estimate against the reference over a chainage range (Tables 5.3–5.6).
+
+    The reference channel is interpolated onto the estimate's chainages; for the restored
+    waveforms (``vertical``/``lateral``) it is first passed through the same zero-phase
+    Butterworth band-pass as the estimates (:func:`trackscope.track.filters.bandpass_distance`),
+    so both sides carry the same filter.
+
+    Parameters
+    ----------
+    chainage_m : array_like, shape (n,)
+        Chainage of the estimate's points, m (up frame; NaN = not placed).
+    estimate_mm : array_like, shape (n,)
+        Estimate, mm, in the up frame (lateral + = right looking towards increasing chainage).
+    reference : Reference
+    channel : str
+        ``"vertical"``, ``"lateral"``, ``"vertical_versine"``, ``"lateral_versine"`` or a stored
+        channel name.
+    start_m, end_m : float
+        Chainage range (start inclusive, end exclusive), m.
+    band_m : (float, float)
+        Band of the estimate, m.
+    min_points : int
+        Fewer valid pairs than this give ``None`` metrics.
+
+    Returns
+    -------
+    dict
+        ``{"rmsd_pct", "cc", "rmse_mm", "n"}`` (``None`` where undefined), RMSD in % of the
+        reference's RMS (eq. 3.17), CC Pearson (eq. 3.18–3.19), RMSE in mm (eq. 3.16).
+    """
+    from trackscope.track import stats
+    from trackscope.track.filters import bandpass_distance
+
+    name = _channel_name(channel)
+    if name not in reference.channels:
+        return {"rmsd_pct": None, "cc": None, "rmse_mm": None, "n": 0}
+    ref_vals = reference.channels[name]
+    if name in ("vertical_mm", "lateral_mm"):
+        cache = reference.__dict__.setdefault("_bandpassed", {})  # per-object cache, not a field
+        key = (name, tuple(band_m))
+        if key not in cache:
+            cache[key] = bandpass_distance(ref_vals, reference.grid_m, tuple(band_m))
+        ref_vals = cache[key]
+    c = np.asarray(chainage_m, dtype=float)
+    e = np.asarray(estimate_mm, dtype=float)
+    m = np.isfinite(c) & (c >= start_m) & (c < end_m)
+    r = np.interp(c[m], reference.chainage_m, ref_vals, left=np.nan, right=np.nan)
+    est = e[m]
+    ok = np.isfinite(r) & np.isfinite(est)
+    n = int(ok.sum())
+    if n < min_points:
+        return {"rmsd_pct": None, "cc": None, "rmse_mm": None, "n": n}
+    r, est = r[ok], est[ok]
+    return {
+        "rmsd_pct": _finite_or_none(stats.rmsd_pct(r, est)),
+        "cc": _finite_or_none(stats.cc(r, est)),
+        "rmse_mm": _finite_or_none(stats.rmse(r, est)),
+        "n": n,
+    }
