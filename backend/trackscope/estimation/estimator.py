@@ -108,6 +108,9 @@ class EstimatorOptions:
         is the point profile under the sensor rather than the bogie mean.
     transient_steps : int
         Start-up samples of the exact time-varying filter in the fast path (upper bound).
+    edge_trim_s : float
+        Time dropped at both ends of every moving stretch (per input, before resampling): the
+        smoothed ``r''`` is poorly determined there and the double integration amplifies it.
     b_measurement : str
         Formulation ``"b"``: ``"states"`` (default; the raw accelerations and rates are components
         of the derivative state vector) or ``"derivative"`` (eq. 2.11 read literally: the
@@ -124,7 +127,7 @@ class EstimatorOptions:
     track_class: int = 4
     psd_convention: str = "dissertation"
     regulariser: float = 1.0
-    model_error: float = 1e-3
+    model_error: float = 1e-4
     method: str = "fast"
     min_speed_mps: float = 3.0
     min_piece_s: float = 10.0
@@ -134,6 +137,7 @@ class EstimatorOptions:
     wheelbase_deconvolution: bool = True
     transient_steps: int = 20000
     b_measurement: str = "states"
+    edge_trim_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.formulation not in FORMULATIONS:
@@ -308,12 +312,19 @@ def _highpass_sos(fc_hz, fs_hz):
     return scipy.signal.butter(2, fc_hz, btype="highpass", fs=fs_hz, output="sos")
 
 
-def _integrate(values, dt, sos, times):
-    """Integrate ``times`` times with a zero-phase high-pass before and after each integration."""
-    y = scipy.signal.sosfiltfilt(sos, values)
+def _integrate(values, dt, sos, times, fc_hz):
+    """Integrate ``times`` times with a zero-phase high-pass before and after each integration.
+
+    The high-pass is padded (odd reflection) over three of its time constants: with filtfilt's
+    default padding of a few samples its start-up transient would sit on the record ends.
+    """
+    n = values.size
+    padlen = int(min(n - 1, 3.0 / (fc_hz * dt)))
+    y = scipy.signal.sosfiltfilt(sos, values, padlen=padlen)
     for _ in range(times):
         y = np.concatenate(([0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * dt)))
-        y = scipy.signal.sosfiltfilt(sos, y)
+        y = y - np.linspace(y[0], y[-1], n)  # remove the end-to-end trend before reflecting
+        y = scipy.signal.sosfiltfilt(sos, y, padlen=padlen)
     return y
 
 
@@ -444,8 +455,9 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     levers = offsets - x_ref  # input i is levers[i] ahead of the sensor
     grid = opts.grid_m
     d_fin = d_all[np.isfinite(d_all)]
-    g0 = math.floor(np.min(d_fin) / grid) * grid
-    g1 = math.ceil(np.max(d_fin) / grid) * grid
+    # the grid covers every track point an input was on (the leading axle runs ahead of the sensor)
+    g0 = math.floor((np.min(d_fin) + min(0.0, levers.min())) / grid) * grid
+    g1 = math.ceil((np.max(d_fin) + max(0.0, levers.max())) / grid) * grid
     grid_d = g0 + grid * np.arange(int(round((g1 - g0) / grid)) + 1)
     per_input = np.full((p, grid_d.size), np.nan)
 
@@ -462,9 +474,10 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
         "pieces": [],
         "timings_s": {},
     }
-    t_filter = 0.0
+    t_filter = t_kalman = t_setup = 0.0
     min_len = max(int(opts.min_piece_s * fs), 64)
     pieces = _moving_pieces(v_all, opts.min_speed_mps, min_len)
+    var_sum, var_n = np.zeros(p), 0
     Y_all = np.column_stack(columns)
     if differentiate:
         Y_all = np.gradient(Y_all, dt, axis=0)
@@ -499,6 +512,7 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
             Qm = np.zeros((nx, nx))
             Qm[vel_rows, vel_rows] = qm * dt
             Q = Q + Qm
+            t_s0 = time.perf_counter()
             rm = kalman.reduce_model(F, ss.H, Q, R)
             V = rm.V
             N = kalman.unobservable_subspace(F, ss.H) if rm.n_unobservable else np.zeros((nx, 0))
@@ -507,15 +521,30 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
             P0 = V @ rm.steady.P_prior @ V.T + (0.1**2) * (N @ N.T)
             x0 = x_prev if P_prev is not None else np.zeros(nx)
             z = Y[ca:cb]
+            t_k0 = time.perf_counter()
+            t_setup += t_k0 - t_s0
             if method == "fast":
                 _, xs_c, info = kalman.kalman_rts_fast(F, ss.H, Q, R, z, x0, P0, reduced=rm,
                                                        transient_steps=opts.transient_steps,
                                                        return_info=True)
-            else:
+            elif opts.formulation == "conventional":
+                # its profile state is unobservable: filterpy on the full model
                 _, xs_c = kalman.kalman_rts_reference(F, ss.H, Q, R, z, x0, P0)
                 info = {"n_unobservable": rm.n_unobservable}
+            else:
+                # filterpy on the observable part (the same model the fast path solves).  On the
+                # full model the growing variance of the unobservable integrators costs filterpy
+                # precision (docs/estimation-filter.md: up to 3 % of the r'' scale).
+                _, xo = kalman.kalman_rts_reference(rm.F, rm.H, rm.Q, R, z, V.T @ x0, rm.steady.P_prior)
+                xs_c = xo @ V.T
+                info = {"n_unobservable": rm.n_unobservable}
+            t_kalman += time.perf_counter() - t_k0
             xs[ca:cb] = xs_c
             x_prev, P_prev = (V @ (V.T @ xs_c[-1])), P0
+            if opts.formulation != "conventional":
+                Ps = V @ kalman.smoothed_covariance(rm.steady) @ V.T
+                var_sum += np.diag(Ps)[idx] * (cb - ca)
+                var_n += cb - ca
             piece_info["speed_classes"].append({
                 "start_s": float(t[a + ca]), "speed_mps": vc, "jerk_density_m2ps5": q,
                 "n_unobservable": int(info.get("n_unobservable", 0)),
@@ -524,9 +553,17 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
         t_filter += time.perf_counter() - t0
 
         # --- double integration with drift control, per input -------------------------------
-        sos = _highpass_sos(v_med / opts.drift_highpass_m, fs)
+        fc_hz = v_med / opts.drift_highpass_m
+        sos = _highpass_sos(fc_hz, fs)
         for i in range(p):
-            r_i = _integrate(xs[:, idx[i]], dt, sos, order)
+            r_i = _integrate(xs[:, idx[i]], dt, sos, order, fc_hz)
+            # the smoother has little data beyond a record end (the car body answers an input
+            # with a delay) and the double integration amplifies that: drop the ends
+            n_edge = min(int(round(opts.edge_trim_s * fs)), (b - a) // 4)
+            if n_edge > 0:
+                r_i = r_i.copy()
+                r_i[:n_edge] = np.nan
+                r_i[-n_edge:] = np.nan
             pos = d + levers[i]
             order_ok = np.all(np.diff(pos) >= 0)
             if not order_ok:
@@ -540,18 +577,30 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
 
     # --- combine inputs, undo the wheelbase average, band-limit ------------------------------
     t0 = time.perf_counter()
-    combined = _combine(per_input, mech, opts)
+    # inverse-variance weights from the smoothed r'' error variance of each input (steady state)
+    if var_n > 0 and np.all(var_sum > 0):
+        weights = (var_n / var_sum) / np.sum(var_n / var_sum)
+    else:
+        weights = np.full(p, 1.0 / p)
+    diag["input_weights"] = weights.tolist()
+    combined = _combine(per_input, weights, opts)
     if opts.model == "4dof" and opts.wheelbase_deconvolution:
         combined = _deconvolve_wheelbase(combined, grid, vehicle.half_wheelbase_m, opts.band_m)
     from trackscope.track.filters import bandpass_distance
 
     profile = bandpass_distance(combined, grid, opts.band_m)
     inputs_bp = [bandpass_distance(per_input[i], grid, opts.band_m) for i in range(p)]
-    diag["timings_s"] = {"filter": t_filter, "post": time.perf_counter() - t0}
+    diag["timings_s"] = {"filter": t_filter, "kalman": t_kalman, "model_setup": t_setup,
+                         "post": time.perf_counter() - t0}
     diag["inputs_mm"] = {name: arr * 1e3 for name, arr in zip(mech.input_names, inputs_bp)}
 
     # speed on the grid (sensor distance); NaN where not moving
-    _, speed_grid = _resample(d_all, np.where(moving_all, v_all, np.nan), grid_d, grid)
+    gd_v, gv_v = _resample(d_all, v_all, grid_d, grid)
+    speed_grid = np.full(grid_d.size, np.nan)
+    speed_grid[np.searchsorted(grid_d, gd_v - 1e-9 * grid)] = gv_v
+    # spec: where the train passed too slowly the row is empty (even if another axle saw the point)
+    slow = ~(speed_grid >= opts.min_speed_mps)
+    profile[slow & np.isfinite(speed_grid)] = np.nan
     return ChannelEstimate(distance_m=grid_d, profile_mm=profile * 1e3, speed_mps=speed_grid,
                            diagnostics=diag)
 
@@ -583,16 +632,18 @@ def _resample(pos, values, grid_d, grid):
     return resample_to_grid(pos, values, grid, start_m=lo, end_m=hi)
 
 
-def _combine(per_input, mech, opts):
+def _combine(per_input, weights, opts):
     """Front and rear bogie/axle estimates of the same track point -> one profile.
 
-    4DOF inputs are (front bogie, rear bogie); 6DOF inputs (1a, 1b, 2a, 2b) — every input is
-    already placed at its own track point, so all of them describe the same profile.
+    4DOF inputs are (front bogie, rear bogie); 6DOF inputs (1a, 1b, 2a, 2b).  Every input is
+    already placed at its own track point, so all describe the same profile: a weighted mean
+    (weights renormalised over the inputs present at each point).
     """
     if not opts.combine_axles:
         return per_input[0]
     ok = np.isfinite(per_input)
-    count = ok.sum(axis=0)
-    total = np.where(ok, per_input, 0.0).sum(axis=0)
+    w = np.where(ok, np.asarray(weights)[:, None], 0.0)
+    wsum = w.sum(axis=0)
+    total = (w * np.where(ok, per_input, 0.0)).sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        return np.where(wsum > 0, total / np.where(wsum > 0, wsum, 1.0), np.nan)

@@ -50,6 +50,7 @@ __all__ = [
     "SteadyState",
     "steady_state",
     "ReducedModel",
+    "smoothed_covariance",
     "reduce_model",
     "kalman_rts_reference",
     "kalman_rts_fast",
@@ -243,6 +244,25 @@ def _refine_riccati(F, H, Q, R, P, iterations: int = 4) -> np.ndarray:
         if change < 1e-14:
             break
     return P
+
+
+def smoothed_covariance(steady: SteadyState) -> np.ndarray:
+    """Steady-state covariance of the RTS-smoothed estimate (interior of a long record).
+
+    Solves ``P_s = P_post + C (P_s - P_prior) C^T`` (a Stein equation).
+
+    Parameters
+    ----------
+    steady : SteadyState
+
+    Returns
+    -------
+    ndarray (nx, nx)
+    """
+    C = steady.C
+    rhs = steady.P_post - C @ steady.P_prior @ C.T
+    Ps = scipy.linalg.solve_discrete_lyapunov(C, 0.5 * (rhs + rhs.T))
+    return 0.5 * (Ps + Ps.T)
 
 
 def _smoother_gain(P_post: np.ndarray, F: np.ndarray, P_prior_next: np.ndarray) -> np.ndarray:
