@@ -5,7 +5,7 @@
 // they are recomputed whenever the visible range changes.
 
 import { chainage, chainageTicks } from './format.js';
-import { color, COLORS } from './levels.js';
+import { color, COLORS, severity } from './levels.js';
 
 const P = () => window.Plotly;
 
@@ -429,9 +429,13 @@ export function renderHistory(node, history, order, onPick) {
       hovertemplate: 'run %{customdata}: %{text}<extra></extra>',
     },
   ];
+  // Pad the time axis by a day either side (one run alone would otherwise span milliseconds).
+  const t = x.map((v) => new Date(v).getTime()).filter(Number.isFinite);
+  const day = 86_400_000;
+  const xRange = t.length ? [new Date(Math.min(...t) - day).toISOString(), new Date(Math.max(...t) + day).toISOString()] : undefined;
   const layout = baseLayout({
     margin: { l: 62, r: 14, t: 26, b: 36 },
-    xaxis: { type: 'date', anchor: 'y3', gridcolor: '#eceef1' },
+    xaxis: { type: 'date', anchor: 'y3', gridcolor: '#eceef1', range: xRange },
     yaxis: yAxis('SD (mm)', [0.56, 1], { rangemode: 'tozero', zeroline: false }),
     yaxis2: yAxis('peak (mm)', [0.16, 0.5], { rangemode: 'tozero', zeroline: false }),
     yaxis3: { domain: [0, 0.08], visible: false, fixedrange: true },
@@ -453,7 +457,9 @@ export function renderHistory(node, history, order, onPick) {
  * @param {string[]} order
  * @param {(exc:object)=>void} [onPick]
  */
-export function renderStrip(node, line, exceedances, order, onPick) {
+export function renderStrip(node, line, exceedancesIn, order, onPick) {
+  // Most severe drawn last (on top) and a little higher, so an urgent defect is not hidden by targets.
+  const exceedances = [...exceedancesIn].sort((a, b) => severity(a.level, order) - severity(b.level, order));
   const sections = line.sections || [];
   const names = new Map((line.stations || []).map((s) => [s.code, s.name || s.code]));
   const stationName = (code) => names.get(code) || code;
@@ -485,7 +491,7 @@ export function renderStrip(node, line, exceedances, order, onPick) {
       textfont: { size: 11 }, name: 'stations', showlegend: false, hoverinfo: 'skip', cliponaxis: false,
     },
     {
-      x: exceedances.map((e) => e.peak_m), y: exceedances.map((e) => 1.45), type: 'scatter', mode: 'markers',
+      x: exceedances.map((e) => e.peak_m), y: exceedances.map((e) => 1.2 + 0.2 * severity(e.level, order)), type: 'scatter', mode: 'markers',
       marker: { symbol: 'triangle-down', size: 11, color: exceedances.map((e) => color(e.level, order)), line: { color: '#1d2330', width: 0.8 } },
       name: 'exceedances', showlegend: false,
       text: exceedances.map((e) => `${e.level}: ${e.channel} ${e.kind} ${e.peak_mm.toFixed(1)} mm at ${chainage(e.peak_m)}`
@@ -498,7 +504,7 @@ export function renderStrip(node, line, exceedances, order, onPick) {
     showlegend: false,
     margin: { l: 14, r: 14, t: 6, b: 30 },
     xaxis: chainageAxis(lo, hi, { title: null, showgrid: false, range: [lo - 0.01 * (hi - lo), hi + 0.01 * (hi - lo)] }),
-    yaxis: { range: [-1.3, 1.9], visible: false, fixedrange: true },
+    yaxis: { range: [-1.3, 2.0], visible: false, fixedrange: true },
     shapes,
   });
   const done = P().react(node, traces, layout, PLOT_CONFIG);

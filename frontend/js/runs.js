@@ -62,7 +62,8 @@ startPage('runs', async (user, main) => {
     const res = await api('/api/v1/runs', { params: { line: state.line, status: state.status, limit: PAGE, offset: state.offset } });
     const items = (res && res.items) || [];
     replace(t.tbody, items.length ? items.map(runRow) : emptyRow(10, 'No runs.'));
-    counter.textContent = `${res.total ?? items.length} runs`;
+    const total = res.total ?? items.length;
+    counter.textContent = `${total} run${total === 1 ? '' : 's'}`;
     const prev = el('button', { type: 'button', disabled: state.offset <= 0 }, '‹ newer');
     const next = el('button', { type: 'button', disabled: state.offset + PAGE >= (res.total ?? 0) }, 'older ›');
     prev.addEventListener('click', () => { state.offset = Math.max(0, state.offset - PAGE); update(); });

@@ -90,7 +90,7 @@ startPage('lines', async (user, main) => {
       el('section', { class: 'panel' },
         el('div', { class: 'panel-head' }, el('h2', {}, 'Condition'),
           el('span', { class: 'muted' }, 'run ', el('a', { href: `/runs/${encodeURIComponent(runId)}` }, `#${runId}`),
-            ` · recorded ${dateTime(run.started_at)}`, run.vehicle ? ` · ${run.vehicle}` : '', run.direction ? ` · ${run.direction}` : ''),
+            run.started_at ? ` · recorded ${dateTime(run.started_at)}` : ` · uploaded ${dateTime(run.uploaded_at)}`, run.vehicle ? ` · ${run.vehicle}` : '', run.direction ? ` · ${run.direction}` : ''),
           sectionExports(runId, sec, exceedances, fetchRun)),
         sectionFacts(result, order)),
       el('section', { class: 'panel' },

@@ -24,9 +24,10 @@ export function exceedanceTable(list, order, onPick, opts = {}) {
   const t = table(cols, opts.id || 'exceedance-table');
   const rows = [...list].sort((a, b) => severity(b.level, order) - severity(a.level, order) || Math.abs(b.peak_mm) - Math.abs(a.peak_mm));
   if (!rows.length) t.tbody.appendChild(emptyRow(cols.length, 'No exceedance of any tolerance level.'));
-  for (const e of rows) {
+  const limit = opts.limit ?? 25;
+  rows.forEach((e, i) => {
     const go = el('a', { href: `#at=${e.peak_m.toFixed(1)}`, class: 'mono', title: 'show in the charts' }, chainage(e.peak_m));
-    const tr = el('tr', { class: 'clickable', dataset: { peak: String(e.peak_m), level: e.level, channel: e.channel } },
+    const tr = el('tr', { class: `clickable${i >= limit ? ' hidden extra' : ''}`, dataset: { peak: String(e.peak_m), level: e.level, channel: e.channel } },
       el('td', {}, chip(e.level, { order })),
       el('td', {}, e.channel),
       el('td', {}, e.kind),
@@ -44,6 +45,15 @@ export function exceedanceTable(list, order, onPick, opts = {}) {
       onPick(e);
     });
     t.tbody.appendChild(tr);
+  });
+  if (rows.length > limit) {
+    // Long lists (a noisy run against tight levels) show the most severe first and fold the rest.
+    const more = el('button', { type: 'button', class: 'show-all' }, `Show all ${rows.length} (${rows.length - limit} more, less severe)`);
+    more.addEventListener('click', () => {
+      for (const tr of t.tbody.querySelectorAll('tr.extra')) tr.classList.remove('hidden');
+      more.remove();
+    });
+    t.wrap.appendChild(more);
   }
   return t.wrap;
 }

@@ -190,6 +190,7 @@ def screenshot(page, name: str) -> Path:
     """Full-page screenshot into tests/browser/screenshots/ (gitignored)."""
     SCREENSHOTS.mkdir(exist_ok=True)
     path = SCREENSHOTS / f"{name}.png"
+    page.evaluate("window.scrollTo(0, 0)")  # the sticky top bar would otherwise sit mid-page
     page.screenshot(path=str(path), full_page=True)
     return path
 

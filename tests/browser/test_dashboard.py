@@ -285,11 +285,13 @@ def test_tablet_width_has_no_horizontal_page_scroll(browser_context, server, upl
     try:
         page.set_viewport_size({"width": 820, "height": 1180})
         login(page, server.base_url, ENGINEER)
-        for path in ("/", f"/lines/{LINE_CODE}/sections/S1-S2", f"/runs/{uploaded_run['id']}", "/runs"):
+        pages = {"lines": "/", "section": f"/lines/{LINE_CODE}/sections/S1-S2", "run": f"/runs/{uploaded_run['id']}",
+                 "runs": "/runs", "upload": "/upload"}
+        for name, path in pages.items():
             page.goto(server.base_url + path)
             page.wait_for_function("document.body.dataset.ready === '1'", timeout=30_000)
             overflow = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
             assert overflow <= 1, f"{path} scrolls sideways by {overflow}px at 820px width"
-        screenshot(page, "section_tablet")
+            screenshot(page, f"tablet_{name}")
     finally:
         page.close()
