@@ -154,3 +154,20 @@ def test_cli_simulate(tmp_path, capsys):
     assert meta["sensor"]["acc_convention"] == "android"
     assert meta["simulation"]["defects"][0]["channel"] == "lateral"
     assert main(["simulate", "--out", str(tmp_path / "x.txt")]) == 2
+
+
+def test_defect_seen_by_the_vehicle_where_the_truth_puts_it(tmp_path):
+    """A dip at sensor distance 300 m is under the front bogie centre (sensor above it) at 300 m."""
+    x = np.arange(0, 800, 0.25)
+    flat = (x, np.zeros_like(x))
+    out = simulate_run(tmp_path / "d.csv", length_m=500.0, speed_kmh=36.0, seed=1, noise_pct=0.0,
+                       vertical_profile=flat, lateral_profile=flat,
+                       defects=[{"type": "dip", "at_m": 300.0, "depth_mm": 10.0, "length_m": 6.0}])
+    rv = out["responses"]["vertical"]
+    d_sensor = rv["distance_m"] - rv["distance_m"][0]
+    z_bogie = rv["q"][rv["dof_names"].index("z_t1")]
+    assert abs(d_sensor[int(np.argmin(z_bogie))] - 300.0) < 0.5
+    truth = pd.read_csv(out["truth"], comment="#")
+    assert truth["distance_m"][int(np.argmin(truth["vertical_mm"]))] == pytest.approx(300.0)
+    assert truth["vertical_mm"].min() == pytest.approx(-10.0, abs=0.05)  # profile grid vs sensor grid offset
+    assert np.allclose(truth["lateral_mm"], 0.0)
