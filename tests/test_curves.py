@@ -1,0 +1,148 @@
+"""Quasi-static curving: forward model physics and its removal (design geometry / measured)."""
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from trackscope.estimation.estimator import estimate_channel
+from trackscope.estimation.params import load_vehicle
+from trackscope.ingest.curves import detect_curves, remove_curving
+from trackscope.ingest.line import Curve, Line, Station, _integrate_shape, local_to_latlon, place_run
+from trackscope.ingest.prepare import prepare_run
+from trackscope.simulate.line_run import G_MPS2, CurvingVehicle, quasi_static_curving, simulate_line_run
+from trackscope.track.filters import bandpass_distance, resample_to_grid
+from trackscope.track.stats import rmse
+
+
+def _line():
+    curves = [Curve(700, 1500, 500, 80, 80, 85), Curve(2200, 2900, -700, 70, 70, 60)]
+    proto = Line("C", "Curves", [Station("A", "A", 0.0), Station("B", "B", 3600.0)], curves=curves, max_speed_kmh=85)
+    cg = np.arange(0, 3601, 1.0)
+    e, n, _ = _integrate_shape(proto.curvature_at(cg), 1.0, heading0_rad=2.0)
+    lat, lon = local_to_latlon(e, n, 34.5, 135.5)
+    return Line("C", "Curves", [Station("A", "A", 0.0, float(lat[0]), float(lon[0])),
+                                Station("B", "B", 3600.0, float(lat[-1]), float(lon[-1]))],
+                curves=curves, max_speed_kmh=85)
+
+
+def test_quasi_static_model_in_the_circular_part():
+    line = Line("Q", "Q", [Station("A", "A", 0, 35, 139), Station("B", "B", 2000, 35.01, 139.01)],
+                curves=[Curve(200, 1800, 400, 100, 100, 100)])
+    t = np.arange(0, 75, 0.01)
+    v = np.full_like(t, 20.0)
+    c = 300 + v * t
+    s = 0.2
+    q = quasi_static_curving(t, c, v, line, "up", sensor_x_m=0.0, vehicle=CurvingVehicle(half_base_m=0.0),
+                             roll_coefficient=s)
+    i = np.searchsorted(c, 1000)
+    phi_c = math.asin(0.1 / line.rail_centre_distance_m)
+    a_nc = 400 / 400 * math.cos(phi_c) - G_MPS2 * math.sin(phi_c)
+    phi = phi_c - s * a_nc / G_MPS2
+    assert q["yaw_rate_rps"][i] == pytest.approx(20 / 400 * math.cos(phi))
+    assert q["acc_lateral_mps2"][i] == pytest.approx(1.0 * math.cos(phi) - G_MPS2 * math.sin(phi))
+    assert q["acc_lateral_mps2"][i] == pytest.approx((1 + s) * a_nc, rel=0.02)  # small-angle form
+    assert q["pitch_rate_rps"][i] == pytest.approx(20 / 400 * math.sin(phi))
+    assert q["roll_rate_rps"][i] == pytest.approx(0.0, abs=1e-9)
+    # in the transition the body rolls at v * dφ/ds and the down direction mirrors everything
+    j = np.searchsorted(c, 1750)  # exit transition: the cant (and the roll) run out
+    dphi_ds = -(phi_c - s * (0.0 - 0.0)) / 100.0  # order of magnitude: cant angle over the ramp
+    assert q["roll_rate_rps"][j] < 0.5 * 20 * dphi_ds
+    qd = quasi_static_curving(t, 2000 - (c - 0), v, line, "down", vehicle=CurvingVehicle(half_base_m=0.0),
+                              roll_coefficient=s)
+    k = np.searchsorted(-(2000 - c), -1000)
+    assert qd["yaw_rate_rps"][k] == pytest.approx(-q["yaw_rate_rps"][i], rel=1e-6)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    line = _line()
+    out = {}
+    d = tmp_path_factory.mktemp("curves")
+    for curving in (True, False):
+        sim = simulate_line_run(d / f"run_{curving}.csv.gz", line, direction="down", seed=21, tilt_deg=(2.0, -1.5),
+                                curving=curving, roll_coefficient=0.3)
+        meta = json.loads(sim["metadata"].read_text())
+        out[curving] = (prepare_run(sim["log"], meta).pieces[0], sim)
+    return line, out
+
+
+def _bandpassed(piece, x):
+    _, vals = resample_to_grid(piece.distance_m, x, 0.25)
+    return bandpass_distance(vals, 0.25)
+
+
+def test_removal_restores_the_straight_track_signals(runs):
+    line, out = runs
+    pc, sim = out[True]
+    p0, _ = out[False]
+    veh = load_vehicle("narrow-gauge-local")
+    pl = place_run(pc.t_s, pc.distance_m, pc.lat_deg, pc.lon_deg, pc.gyro_rps[:, 2], pc.speed_mps, line, "down",
+                   sensor_x_m=veh.half_car_body_base_m, half_base_m=veh.half_car_body_base_m,
+                   distance_sigma_m=pc.distance_sigma_m)
+    lat, yaw, info = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], pc.gyro_rps[:, 0], pc.speed_mps,
+                                    chainage_m=pl.chainage_m, line=line, direction="down", vehicle=veh,
+                                    fs_hz=pc.fs_hz, t_s=pc.t_s, acc_vertical_mps2=pc.acc_mps2[:, 2],
+                                    pitch_rate_rps=pc.gyro_rps[:, 1])
+    assert info["mode"] == "design"
+    assert info["roll_coefficient"] == pytest.approx(0.3, abs=0.08)
+    assert info["max_quasi_static_lateral_mps2"] > 0.3
+    for corrected, raw, clean in ((lat, pc.acc_mps2[:, 0], p0.acc_mps2[:, 0]), (yaw, pc.gyro_rps[:, 2], p0.gyro_rps[:, 2]),
+                                  (info["acc_vertical_mps2"], pc.acc_mps2[:, 2], p0.acc_mps2[:, 2]),
+                                  (info["pitch_rate_rps"], pc.gyro_rps[:, 1], p0.gyro_rps[:, 1])):
+        ref = _bandpassed(pc, clean)
+        before = _bandpassed(pc, raw - clean)
+        after = _bandpassed(pc, corrected - clean)
+        assert np.nanstd(after) < 0.3 * np.nanstd(before)
+        assert np.nanstd(after) < 0.02 * np.nanstd(ref)
+    # without the line, the curves are recovered from the yaw rate itself
+    lat_m, yaw_m, info_m = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], None, pc.speed_mps, vehicle=veh,
+                                          fs_hz=pc.fs_hz, t_s=pc.t_s)
+    assert info_m["mode"] == "measured" and info_m["n_curves"] == 2
+    radii = sorted(abs(c["radius_m"]) for c in info_m["curves"])
+    assert radii == [pytest.approx(500, rel=0.05), pytest.approx(700, rel=0.05)]
+    # down run: the first curve met (chainage 2200-2900, R = -700, left-hand looking up) turns right
+    assert info_m["curves"][0]["radius_m"] > 0
+    before = np.nanstd(_bandpassed(pc, pc.gyro_rps[:, 2] - p0.gyro_rps[:, 2]))
+    assert np.nanstd(_bandpassed(pc, yaw_m - p0.gyro_rps[:, 2])) < 0.7 * before
+
+
+def test_lateral_estimates_in_curves_as_good_as_on_straight_track(runs):
+    line, out = runs
+    pc, sim = out[True]
+    p0, _ = out[False]
+    veh = load_vehicle("narrow-gauge-local")
+    truth = pd.read_csv(sim["truth"])
+    prof = pd.read_csv(sim["profile"])
+    chain = np.interp(pc.t_s, truth["time_s"], truth["chainage_m"])
+
+    def curve_rmse(acc, rate, piece):
+        est = estimate_channel("lateral", piece.t_s, acc, rate, piece.speed_mps, piece.distance_m, veh)
+        d = np.asarray(est.distance_m)
+        c = np.interp(d, piece.distance_m, chain)
+        true_mm = bandpass_distance(-np.interp(c, prof["chainage_m"], prof["lateral_mm"]), 0.25)  # down: flip
+        in_curve = np.abs(line.curvature_at(c)) > 0
+        ok = in_curve & np.isfinite(est.profile_mm) & np.isfinite(true_mm)
+        return rmse(true_mm[ok], np.asarray(est.profile_mm)[ok])
+
+    straight_track = curve_rmse(p0.acc_mps2[:, 0], p0.gyro_rps[:, 2], p0)  # same track, no curving response
+    uncorrected = curve_rmse(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], pc)
+    lat, yaw, _ = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], None, pc.speed_mps, chainage_m=chain,
+                                 line=line, direction="down", vehicle=veh, fs_hz=pc.fs_hz, t_s=pc.t_s)
+    corrected = curve_rmse(lat, yaw, pc)
+    assert uncorrected > 1.5 * straight_track
+    assert corrected < 1.15 * straight_track
+
+
+def test_detect_curves_on_a_clean_record():
+    g = np.arange(0, 3000, 0.5)
+    line = _line()
+    k = line.curvature_at(g)
+    found = detect_curves(g, k)
+    assert len(found) == 2
+    a, b, c, e, kap = found[0]
+    assert a == pytest.approx(700, abs=3) and b == pytest.approx(780, abs=3)
+    assert c == pytest.approx(1420, abs=3) and e == pytest.approx(1500, abs=3)
+    assert kap == pytest.approx(1 / 500, rel=0.01)
