@@ -123,14 +123,13 @@ def test_simulate_run_files_and_truth(tmp_path):
     i300 = int(np.argmin(np.abs(truth["distance_m"] - 300.0)))
     seen = truth["vertical_mm"].iloc[i300] - 0.5 * (truth["vertical_mm"].iloc[i300 - 12] + truth["vertical_mm"].iloc[i300 + 12])
     assert seen < -8.0  # most of the 12 mm dip relative to points 3 m either side
-    # leading wheel leads the sensor by l_c + l_t - x_s = l_t
-    lag = int(round(PARAMS.half_wheelbase_m / 0.25 * 2)) / 2
-    v_s = truth["vertical_mm"].to_numpy()
-    v_w = truth["vertical_leading_wheel_mm"].to_numpy()
-    shift = int(round(PARAMS.half_wheelbase_m / 0.25))
-    if abs(shift * 0.25 - PARAMS.half_wheelbase_m) < 1e-9:
-        np.testing.assert_allclose(v_w[:-shift], v_s[shift:], atol=1e-4)
-    assert lag > 0
+    # leading wheel leads the sensor by l_c + l_t - x_s = l_t (1.125 m, between grid points)
+    from scipy.interpolate import CubicSpline
+
+    d = truth["distance_m"].to_numpy()
+    ahead = CubicSpline(d, truth["vertical_mm"].to_numpy())(d + PARAMS.half_wheelbase_m)
+    inner = slice(40, -40)
+    np.testing.assert_allclose(truth["vertical_leading_wheel_mm"].to_numpy()[inner], ahead[inner], atol=1e-3)
 
 
 def test_simulate_run_reproducible(tmp_path):
@@ -169,5 +168,5 @@ def test_defect_seen_by_the_vehicle_where_the_truth_puts_it(tmp_path):
     assert abs(d_sensor[int(np.argmin(z_bogie))] - 300.0) < 0.5
     truth = pd.read_csv(out["truth"], comment="#")
     assert truth["distance_m"][int(np.argmin(truth["vertical_mm"]))] == pytest.approx(300.0)
-    assert truth["vertical_mm"].min() == pytest.approx(-10.0, abs=0.05)  # profile grid vs sensor grid offset
+    assert truth["vertical_mm"].min() == pytest.approx(-10.0, abs=1e-4)  # truth rows sit on profile grid points
     assert np.allclose(truth["lateral_mm"], 0.0)

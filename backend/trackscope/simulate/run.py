@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from ..estimation.models import build_model
 from ..estimation.params import load_vehicle
@@ -221,8 +222,11 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
         v_all = np.concatenate([np.full(n_lead, v_start), v_log])
     travel = float(np.sum(0.5 * (v_all[1:] + v_all[:-1])) * dt) if v_all.size > 1 else 0.0
 
+    lead_dist = float(np.sum(0.5 * (v_all[1:n_lead + 1] + v_all[:n_lead])) * dt) if n_lead else 0.0
     rear = lc + lt + 20.0
-    x_c0 = rear
+    # start so that the sensor sits on a profile grid point at the first log sample: the truth rows
+    # are then the generated grid values themselves
+    x_c0 = rear + (-(rear + lead_dist + xs)) % GRID_M
     total = x_c0 + travel + lc + lt + max(xs, 0.0) + 20.0
     if vertical_profile is None:
         xv, pv = generate_profile(total, GRID_M, fra_class, "vertical", seed=rng_v, convention=convention,
@@ -236,7 +240,7 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
         xl, pl = (np.asarray(a, dtype=float) for a in lateral_profile)
 
     # car-body centre at the first log sample (same for both planes: same speeds)
-    x_c_log0 = x_c0 + (float(np.sum(0.5 * (v_all[1:n_lead + 1] + v_all[:n_lead])) * dt) if n_lead else 0.0)
+    x_c_log0 = x_c0 + lead_dist
     sensor0 = x_c_log0 + xs
     pv = apply_defects(xv, pv, defects, "vertical", sensor0)
     pl = apply_defects(xl, pl, defects, "lateral", sensor0)
@@ -290,13 +294,15 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
     speed_at_d = np.interp(d, dist_log, resp["vertical"]["speed_mps"]) * 3.6
     cols = {"distance_m": d, "speed_kmh": speed_at_d}
     bp = {}
-    for ch, xp, pp in (("vertical", xv, pv), ("lateral", xl, pl)):
-        cols[f"{ch}_mm"] = np.interp(sensor0 + d, xp, pp) * 1e3
-    for ch, xp, pp in (("vertical", xv, pv), ("lateral", xl, pl)):
-        cols[f"{ch}_leading_wheel_mm"] = np.interp(lead0 + d, xp, pp) * 1e3
+    # the same cubic-spline reading of the profile grid as the simulator's
+    splines = {ch: CubicSpline(xp, pp) for ch, xp, pp in (("vertical", xv, pv), ("lateral", xl, pl))}
+    for ch in ("vertical", "lateral"):
+        cols[f"{ch}_mm"] = splines[ch](sensor0 + d) * 1e3
+    for ch in ("vertical", "lateral"):
+        cols[f"{ch}_leading_wheel_mm"] = splines[ch](lead0 + d) * 1e3
     for ch, xp, pp in (("vertical", xv, pv), ("lateral", xl, pl)):
         # filter the whole generated profile (longer than the run) so the run has no edge effects
-        bp[ch] = np.interp(sensor0 + d, xp, bandpass_distance(pp, float(xp[1] - xp[0]))) * 1e3
+        bp[ch] = CubicSpline(xp, bandpass_distance(pp, float(xp[1] - xp[0])))(sensor0 + d) * 1e3
         cols[f"{ch}_bandpassed_mm"] = bp[ch]
     for ch in ("vertical", "lateral"):
         cols[f"{ch}_versine_mm"] = versine(bp[ch], GRID_M, 10.0)
