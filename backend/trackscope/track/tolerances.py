@@ -331,27 +331,21 @@ def _limit_arrays(table, channel, kind, n, speed_kmh, in_curve):
 
 
 def _stretches(mask, distance_m, max_step_m):
-    """Contiguous True runs, also split where the distance jumps by more than max_step_m."""
-    m = np.asarray(mask, dtype=bool).copy()
+    """Contiguous True runs ``(start, stop)``, also split where the distance jumps by more than max_step_m."""
+    m = np.asarray(mask, dtype=bool)
     if m.size == 0:
         return []
-    breaks = np.zeros(m.size, dtype=bool)
+    starts = m & ~np.concatenate(([False], m[:-1]))
     if max_step_m is not None and m.size > 1:
-        breaks[1:] = np.diff(distance_m) > max_step_m
-    runs = []
-    start = None
-    for i in range(m.size):
-        if m[i] and start is not None and breaks[i]:
-            runs.append((start, i))
-            start = i
-        elif m[i] and start is None:
-            start = i
-        elif not m[i] and start is not None:
-            runs.append((start, i))
-            start = None
-    if start is not None:
-        runs.append((start, m.size))
-    return runs
+        jump = np.concatenate(([False], np.diff(distance_m) > max_step_m))
+        starts |= m & jump
+    start_idx = np.flatnonzero(starts)
+    # a run ends before the next start or where the mask turns False
+    ends = m & ~np.concatenate((m[1:], [False]))
+    if max_step_m is not None and m.size > 1:
+        ends |= m & np.concatenate((jump[1:], [False]))
+    stop_idx = np.flatnonzero(ends) + 1
+    return list(zip(start_idx.tolist(), stop_idx.tolist()))
 
 
 def find_exceedances(distance_m, values_mm, table: ToleranceTable, channel: str, kind: str,
