@@ -403,7 +403,7 @@ def _parse_body(body: bytes, names: list[str], first_line: int) -> tuple[pd.Data
     warnings: list[str] = []
     all_names = _unique_names(names)
     usecols = [i for i, n in enumerate(names) if n in KNOWN_COLUMNS]
-    if not body.strip():
+    if re.search(rb"\S", body) is None:  # (no copy of the body, unlike strip())
         raise LogError(f"no data rows after the header (line {first_line - 1})")
     last_cut = _check_field_counts(body, len(names), first_line)
     try:
@@ -434,9 +434,10 @@ def _parse_body(body: bytes, names: list[str], first_line: int) -> tuple[pd.Data
         raise LogError(message) from None
     line_no = first_line + np.arange(len(df), dtype=np.int64)
     # Blank lines come out as all-NaN rows: drop them (their line numbers go with them).
-    known = df.to_numpy(dtype=np.float64, copy=False)
-    blank = np.isnan(known).all(axis=1)
-    if blank.any():
+    blank = None
+    if body.startswith((b"\n", b"\r\n")) or b"\n\n" in body or b"\n\r\n" in body:
+        blank = df.isna().all(axis=1).to_numpy()
+    if blank is not None and blank.any():
         df = df.loc[~blank].reset_index(drop=True)
         line_no = line_no[~blank]
     if len(df) == 0:
@@ -729,7 +730,7 @@ def _validate_gnss(df: pd.DataFrame, ln: np.ndarray, t: np.ndarray, acc: np.ndar
     err, warn, facts = rep.errors, rep.warnings, rep.facts
     lat, lon, spd = (df[c].to_numpy() for c in OPTIONAL_COLUMNS)
     for c, v, lim in (("lat_deg", lat, 90.0), ("lon_deg", lon, 180.0)):
-        bad = np.isinf(v) | (np.abs(np.nan_to_num(v)) > lim)
+        bad = np.abs(v) > lim  # NaN compares False: no fix is not out of range
         if bad.any():
             i = int(np.argmax(bad))
             err.append(f"{c} {v[i]:g} is out of range at line {ln[i]}")
