@@ -191,7 +191,8 @@ def simulate_responses(model, x_profile_m, profile_m, speed_mps, fs_hz=100.0, du
     dict
         ``t_s`` (n,), ``distance_m`` (n,) car-body centre on the profile axis, ``speed_mps``,
         ``acc_long_mps2`` (dv/dt), ``q``, ``qd``, ``qdd`` (ndof, n), ``r``, ``r_dot``
-        (ninputs, n), ``dof_names``, ``input_names``, ``input_offsets_m``, ``model``,
+        (ninputs, n), ``r_points`` (profile under every axle, (npoints, n); equals ``r`` unless
+        axle-averaged) with ``point_offsets_m``, ``dof_names``, ``input_names``, ``input_offsets_m``, ``model``,
         ``direction``, ``noise_pct``; for each body of ``model.body_index``:
         ``acc_<body>_mps2`` (translation acceleration), ``rate_<body>_rps`` (pitch or yaw rate,
         when the body rotates), ``angle_<body>_rad``; ``sensor_acc_mps2`` when ``sensor_x_m`` is
@@ -264,6 +265,7 @@ def simulate_responses(model, x_profile_m, profile_m, speed_mps, fs_hz=100.0, du
         "speed_mps": v_out,
         "acc_long_mps2": acc_long,
         "q": q, "qd": qd, "qdd": qdd, "r": ro, "r_dot": rdo,
+        "r_points": r_pts[:, sel], "point_offsets_m": pts,
         "dof_names": tuple(model.dof_names),
         "input_names": tuple(model.input_names),
         "input_offsets_m": np.asarray(model.input_offsets_m, dtype=float),
