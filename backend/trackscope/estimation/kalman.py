@@ -384,11 +384,30 @@ if _HAVE_NUMBA:
                 x[i] = y[i]
                 out[k, i] = y[i]
 
+    @numba.njit(cache=True, fastmath=False)
+    def _map_rows_nb(X, V):  # pragma: no cover - compiled
+        # X (n, no) @ V.T (no, nx): a tall-skinny product that threaded BLAS does badly on a
+        # loaded machine
+        n, no = X.shape
+        nx = V.shape[0]
+        out = np.empty((n, nx))
+        for k in range(n):
+            for i in range(nx):
+                acc = 0.0
+                for j in range(no):
+                    acc += V[i, j] * X[k, j]
+                out[k, i] = acc
+        return out
+
     _forward_lti = _forward_lti_nb
     _backward_lti = _backward_lti_nb
+    _map_rows = _map_rows_nb
 else:  # pragma: no cover
     _forward_lti = _forward_lti_py
     _backward_lti = _backward_lti_py
+
+    def _map_rows(X, V):
+        return X @ V.T
 
 
 @dataclass(frozen=True)
@@ -510,8 +529,9 @@ def kalman_rts_fast(
     xf_o, xs_o, info = _fast_observable(
         rm.F, rm.H, rm.Q, rm.R, z, xo0, 0.5 * (Po0 + Po0.T), rm.steady, transient_steps, gain_rtol
     )
-    x_filt = xf_o @ V.T
-    x_smooth = xs_o @ V.T
+    V = np.ascontiguousarray(V)
+    x_filt = _map_rows(xf_o, V)
+    x_smooth = _map_rows(xs_o, V)
     if return_info:
         info["n_unobservable"] = rm.n_unobservable
         return x_filt, x_smooth, info

@@ -1,0 +1,172 @@
+"""Speed and memory benchmark (``trackscope bench speed``).
+
+1. Simulate a long 100 Hz run with :func:`trackscope.simulate.run.simulate_run` (log v1 + truth).
+2. On a slice (default the first 2 minutes) run the estimator with the filterpy reference and with
+   the fast path on the same data and model: their filter+smoother times (ratio) and the largest
+   profile difference.
+3. The fast path alone on the whole run, both channels: wall time and peak traced memory.
+4. When ``trackscope.pipeline.analyze_run`` is importable, the whole pipeline on the log in a child
+   process: wall time and peak resident memory (``ru_maxrss`` of the child).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+from trackscope.estimation.estimator import EstimatorOptions, estimate_channel
+from trackscope.estimation.params import load_vehicle
+
+
+def _channel_inputs(resp, channel):
+    r = resp[channel]
+    d = np.asarray(r["distance_m"], dtype=float)
+    return (np.asarray(r["t_s"], dtype=float), np.asarray(r["sensor_acc_mps2"], dtype=float),
+            np.asarray(r["rate_car_body_rps"], dtype=float), np.asarray(r["speed_mps"], dtype=float),
+            d - d[0])
+
+
+def _slice(arrays, n):
+    return tuple(a[:n] for a in arrays)
+
+
+def _estimate(channel, arrays, vehicle, sensor_x_m, method):
+    t, acc, rate, v, d = arrays
+    opts = EstimatorOptions(method=method)
+    t0 = time.perf_counter()
+    est = estimate_channel(channel, t, acc, rate, v, d, vehicle, sensor_x_m=sensor_x_m, options=opts)
+    return est, time.perf_counter() - t0
+
+
+_PIPELINE_CHILD = r"""
+import json, resource, sys, time
+t0 = time.perf_counter()
+try:
+    from trackscope.pipeline import analyze_run, read_sidecar
+except Exception as exc:  # the pipeline is optional here
+    print(json.dumps({"available": False, "error": f"{type(exc).__name__}: {exc}"}))
+    sys.exit(0)
+t_import = time.perf_counter() - t0
+path = sys.argv[1]
+meta = read_sidecar(path)
+t0 = time.perf_counter()
+try:
+    res = analyze_run(path, meta)
+    err = None
+except Exception as exc:
+    res, err = None, f"{type(exc).__name__}: {exc}"
+wall = time.perf_counter() - t0
+print(json.dumps({"available": True, "error": err, "wall_s": wall, "import_s": t_import,
+                  "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                  "timings_s": getattr(res, "timings_s", None)}))
+"""
+
+
+def run_speed_bench(duration_min: float = 60.0, slice_min: float = 2.0, speed_kmh: float = 90.0,
+                    seed: int = 1, workdir: str | None = None, pipeline: bool = True,
+                    progress=None) -> dict:
+    """Run the benchmark; returns a JSON-able dict of the measured figures.
+
+    Parameters
+    ----------
+    duration_min : float
+        Length of the simulated log, minutes.
+    slice_min : float
+        Length of the slice on which the filterpy reference and the fast path are compared.
+    speed_kmh : float
+        Constant running speed of the simulated run.
+    seed : int
+    workdir : str, optional
+        Where the log is written (default: a temporary directory, removed afterwards).
+    pipeline : bool
+        Also time ``trackscope.pipeline.analyze_run`` in a child process.
+    progress : callable(str), optional
+        Receives one line per finished step.
+    """
+    from trackscope.simulate.run import simulate_run
+
+    say = progress or (lambda s: None)
+    out: dict = {"duration_min": duration_min, "slice_min": slice_min, "speed_kmh": speed_kmh,
+                 "fs_hz": 100.0}
+    tmp = tempfile.TemporaryDirectory() if workdir is None else None
+    base = Path(tmp.name if tmp else workdir)
+    base.mkdir(parents=True, exist_ok=True)
+    try:
+        t0 = time.perf_counter()
+        sim = simulate_run(base / "bench_speed.csv", length_m=speed_kmh / 3.6 * duration_min * 60.0,
+                           speed_kmh=speed_kmh, seed=seed, gzip=False)
+        out["simulate_s"] = time.perf_counter() - t0
+        say(f"simulated {duration_min:g} min log in {out['simulate_s']:.1f} s")
+        resp = sim["responses"]
+        vehicle = load_vehicle(sim["summary"]["vehicle"])
+        sensor_x_m = vehicle.half_car_body_base_m
+        chans = {ch: _channel_inputs(resp, ch) for ch in ("vertical", "lateral")}
+        n_total = chans["vertical"][0].size
+        out["n_samples"] = int(n_total)
+
+        # warm-up: numba compilation (or loading its cache) happens once per process
+        t0 = time.perf_counter()
+        _estimate("vertical", _slice(chans["vertical"], 2000), vehicle, sensor_x_m, "fast")
+        out["warmup_s"] = time.perf_counter() - t0
+
+        # --- reference vs fast on the same slice ------------------------------------------
+        n_slice = min(n_total, int(slice_min * 60 * 100))
+        ref_rows = []
+        for ch in ("vertical", "lateral"):
+            arr = _slice(chans[ch], n_slice)
+            est_ref, wall_ref = _estimate(ch, arr, vehicle, sensor_x_m, "reference")
+            est_fast, wall_fast = _estimate(ch, arr, vehicle, sensor_x_m, "fast")
+            k_ref = est_ref.diagnostics["timings_s"]["kalman"]
+            k_fast = est_fast.diagnostics["timings_s"]["kalman"]
+            diff = np.nanmax(np.abs(est_fast.profile_mm - est_ref.profile_mm))
+            row = {"channel": ch, "n_samples": int(n_slice), "reference_kalman_s": k_ref,
+                   "fast_kalman_s": k_fast, "kalman_ratio": k_ref / k_fast,
+                   "reference_estimate_s": wall_ref, "fast_estimate_s": wall_fast,
+                   "estimate_ratio": wall_ref / wall_fast, "max_profile_diff_mm": float(diff),
+                   "reference_kalman_s_scaled_to_run": k_ref * n_total / n_slice}
+            ref_rows.append(row)
+            say(f"{ch}: reference {k_ref:.2f} s, fast {k_fast:.4f} s (x{k_ref / k_fast:.0f}) on "
+                f"{slice_min:g} min; max profile difference {diff:.2e} mm")
+        out["reference_vs_fast"] = ref_rows
+
+        # --- fast path on the whole run -------------------------------------------------------
+        tracemalloc.start()
+        input_bytes = sum(a.nbytes for ch in chans.values() for a in ch)
+        t0 = time.perf_counter()
+        walls = {}
+        out_bytes = 0
+        for ch in ("vertical", "lateral"):
+            est, wall = _estimate(ch, chans[ch], vehicle, sensor_x_m, "fast")
+            walls[ch] = {"wall_s": wall, **{k: float(v) for k, v in est.diagnostics["timings_s"].items()}}
+            out_bytes += est.profile_mm.nbytes + est.distance_m.nbytes + est.speed_mps.nbytes
+            del est
+        total = time.perf_counter() - t0
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        out["fast_full_run"] = {"channels": walls, "wall_s": total, "peak_traced_mb": peak / 2**20,
+                                "input_arrays_mb": input_bytes / 2**20, "output_arrays_mb": out_bytes / 2**20}
+        say(f"fast path, whole run, both channels: {total:.2f} s, peak traced memory {peak / 2**20:.0f} MB")
+
+        if pipeline:
+            proc = subprocess.run([sys.executable, "-c", _PIPELINE_CHILD, str(sim["log"])],
+                                  capture_output=True, text=True, timeout=1800)
+            try:
+                res = json.loads(proc.stdout.strip().splitlines()[-1])
+            except (ValueError, IndexError):
+                res = {"available": True, "error": (proc.stderr or "no output").strip().splitlines()[-1:]}
+            out["pipeline"] = res
+            if res.get("available") and not res.get("error"):
+                say(f"pipeline analyze_run: {res['wall_s']:.2f} s wall, peak RSS {res['maxrss_mb']:.0f} MB")
+            else:
+                say(f"pipeline: {res.get('error') or 'not available'}")
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return out

@@ -1,0 +1,134 @@
+"""``trackscope bench seed|speed``: the chapter-3 seed study and the speed benchmark."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+
+def add_parser(subparsers) -> None:
+    """Register ``bench`` with its two subcommands."""
+    p = subparsers.add_parser("bench", help="benchmarks: chapter-3 seed study, speed/memory",
+                              description="Benchmarks (commands, not tests).")
+    sub = p.add_subparsers(dest="bench_command", metavar="BENCH")
+
+    s = sub.add_parser("seed", help="rerun the dissertation's chapter-3 numerical study (Tables 3.5, 3.7, 3.10, 3.12)")
+    s.add_argument("--seeds", type=int, default=3, help="number of random profiles/noise draws (default 3)")
+    s.add_argument("--first-seed", type=int, default=1)
+    s.add_argument("--rows", default="all",
+                   help="comma list of measurement sets: T,S (4DOF), M1..M6, A1..A6 (6DOF), or 'all'")
+    s.add_argument("--formulations", default="conventional,a,b")
+    s.add_argument("--length-m", type=float, default=1000.0)
+    s.add_argument("--json", dest="json_path", help="also write all rows (every seed) to this JSON file")
+    s.set_defaults(func=_seed)
+
+    q = sub.add_parser("speed", help="fast path vs filterpy reference, whole-run time and memory")
+    q.add_argument("--minutes", type=float, default=60.0, help="simulated log length (default 60)")
+    q.add_argument("--slice-minutes", type=float, default=2.0,
+                   help="slice on which the filterpy reference is timed against the fast path (default 2)")
+    q.add_argument("--no-pipeline", action="store_true", help="skip timing trackscope.pipeline.analyze_run")
+    q.add_argument("--seed", type=int, default=1)
+    q.add_argument("--json", dest="json_path")
+    q.set_defaults(func=_speed)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _fmt(x, spec):
+    return "   -  " if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def _seed(args) -> int:
+    from trackscope.bench import seed as sb
+
+    rows = sb.ROWS
+    if args.rows != "all":
+        wanted = [r.strip() for r in args.rows.split(",") if r.strip()]
+        rows = [r for r in sb.ROWS if r[2] in wanted]
+        if not rows:
+            print(f"no such rows: {args.rows}", file=sys.stderr)
+            return 2
+    forms = [f.strip() for f in args.formulations.split(",") if f.strip()]
+    all_rows = []
+    for k in range(args.seeds):
+        setup = sb.StudySetup(seed=args.first_seed + k, length_m=args.length_m,
+                              score_to_m=args.length_m - 50.0)
+        print(f"seed {setup.seed}: ", end="", flush=True)
+        res = sb.run_study(setup, rows=rows, formulations=forms, progress=lambda r: print(".", end="", flush=True))
+        print()
+        for r in res:
+            r["seed"] = setup.seed
+        all_rows.extend(res)
+
+    print()
+    print("Chapter-3 seed study: FRA class 4 (Table 3.2), 90 km/h, 100 Hz, 5 % noise (eq. 3.33), "
+          f"{args.length_m:g} m, band 6-60 m, scored {50:g}-{args.length_m - 50:g} m, {args.seeds} seed(s).")
+    print("Responses from the 6DOF model; estimate placed at the track point under the sensor (car body above the")
+    print("front bogie); truth = point profile there (what the leading wheel runs over), same band-pass; uncorrected")
+    print("(no Hilbert phase borrowing). 'avg' = against the bogie-average profile (r(x+l_t)+r(x-l_t))/2 instead.")
+    print("Values: mean over seeds [min..max of RMSD].")
+    print()
+    hdr = (f"{'dir':8} {'model':5} {'set':3} {'form':12} | {'RMSD %':>22} {'CC':>6} {'RMSE mm':>8} | "
+           f"{'avg RMSD':>8} {'avg CC':>6} | {'diss RMSD':>9} {'diss CC':>7} {'diss RMSE':>9} | target")
+    print(hdr)
+    print("-" * len(hdr))
+    failed_targets = []
+    for direction, model, set_name in rows:
+        for f in forms:
+            sel = [r for r in all_rows if (r["direction"], r["model"], r["set"], r["formulation"]) ==
+                   (direction, model, set_name, f)]
+            errs = [r["error"] for r in sel if r["error"]]
+            vals = lambda key: [r[key] for r in sel if not r["error"]]  # noqa: E731
+            rm, cc, rmse = vals("rmsd_pct"), vals("cc"), vals("rmse_mm")
+            ra, ca = vals("rmsd_pct_bogie_avg"), vals("cc_bogie_avg")
+            mean = lambda v: float(sum(v) / len(v)) if v else math.nan  # noqa: E731
+            diss = sb.DISSERTATION.get((direction, model, set_name), {}).get(f) or (None, None, None)
+            tgt = sb.TARGETS.get((direction, model, set_name)) if f == "a" else None
+            verdict = ""
+            if tgt:
+                ok = mean(rm) <= tgt[0] and mean(cc) >= tgt[1]
+                verdict = f"RMSD<={tgt[0]:g} CC>={tgt[1]:g}: {'met' if ok else 'NOT met'}"
+                if not ok:
+                    failed_targets.append((direction, model, set_name))
+            rng = f"[{min(rm):.1f}..{max(rm):.1f}]" if rm else ""
+            print(f"{direction:8} {model:5} {set_name:3} {f:12} | {_fmt(mean(rm), '8.1f')} {rng:>13} "
+                  f"{_fmt(mean(cc), '6.3f')} {_fmt(mean(rmse), '8.2f')} | {_fmt(mean(ra), '8.1f')} "
+                  f"{_fmt(mean(ca), '6.3f')} | {_fmt(diss[0], '9.1f')} {_fmt(diss[1], '7.2f')} "
+                  f"{_fmt(diss[2], '9.2f')} | {verdict}")
+            for e in sorted(set(errs)):
+                print(f"    error: {e}")
+    if args.json_path:
+        with open(args.json_path, "w", encoding="utf-8") as fh:
+            json.dump(all_rows, fh, indent=1, default=str)
+    if failed_targets:
+        print("\ntargets not met: " + ", ".join("/".join(t) for t in failed_targets))
+    return 0
+
+
+def _speed(args) -> int:
+    from trackscope.bench.speed import run_speed_bench
+
+    res = run_speed_bench(duration_min=args.minutes, slice_min=args.slice_minutes,
+                          pipeline=not args.no_pipeline, seed=args.seed, progress=print)
+    print()
+    print(f"Speed benchmark: {args.minutes:g} min at 100 Hz ({res['n_samples']} samples), one process; "
+          f"numba warm-up {res['warmup_s']:.2f} s (not counted).")
+    for r in res["reference_vs_fast"]:
+        print(f"  {r['channel']:8}: filter+smoother on {args.slice_minutes:g} min: filterpy {r['reference_kalman_s']:.3f} s, "
+              f"fast {r['fast_kalman_s']:.4f} s -> x{r['kalman_ratio']:.0f}; whole estimate_channel "
+              f"x{r['estimate_ratio']:.1f}; max |profile difference| {r['max_profile_diff_mm']:.2e} mm "
+              f"(filterpy scaled to the run: {r['reference_kalman_s_scaled_to_run']:.0f} s)")
+    f = res["fast_full_run"]
+    print(f"  fast path, whole run, both channels: {f['wall_s']:.2f} s; peak traced memory {f['peak_traced_mb']:.0f} MB "
+          f"(inputs {f['input_arrays_mb']:.0f} MB, outputs {f['output_arrays_mb']:.0f} MB)")
+    p = res.get("pipeline")
+    if p:
+        if p.get("available") and not p.get("error"):
+            print(f"  pipeline analyze_run (child process): {p['wall_s']:.2f} s wall, peak RSS {p['maxrss_mb']:.0f} MB, "
+                  f"stages {json.dumps({k: round(v, 2) for k, v in (p.get('timings_s') or {}).items()})}")
+        else:
+            print(f"  pipeline: {p.get('error') or 'not available'}")
+    if args.json_path:
+        with open(args.json_path, "w", encoding="utf-8") as fh:
+            json.dump(res, fh, indent=1, default=str)
+    return 0
