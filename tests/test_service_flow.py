@@ -164,4 +164,4 @@ def test_database_restart_during_operation(service_env, service_db, spawn):
     assert httpx.get(f"{base}/api/v1/health").json()["database"] is True
     r = upload(base, key, make_log(15, seed=24))
     assert r.status_code == 201
-    assert wait_status(base, key, r.json()["id"], timeout_s=90)["status"] in ("done", "failed")
+    assert wait_status(base, key, r.json()["id"], timeout_s=90)["status"] == "done"

@@ -152,6 +152,9 @@ def _reference_arrays(ref_obj: Any) -> tuple[Any, dict[str, Any]]:
         dist = df[dist_col].to_numpy(float)
         cols = {c: df[c].to_numpy(float) for c in df.columns if c != dist_col and np.issubdtype(df[c].dtype, np.number)}
         return dist, cols
+    channels = getattr(ref_obj, "channels", None)
+    if isinstance(channels, dict) and getattr(ref_obj, "chainage_m", None) is not None:
+        return np.asarray(ref_obj.chainage_m, float), {k: np.asarray(v, float) for k, v in channels.items()}
     dist = None
     for name in ("chainage_m", "distance_m"):
         if getattr(ref_obj, name, None) is not None:
@@ -186,7 +189,8 @@ def store_reference(db: DbSession, line: m.Line, data: bytes, filename: str = ""
     for old in db.scalars(select(m.ReferenceRecording).where(m.ReferenceRecording.line_id == line.id)):
         old.is_current = False
     row = m.ReferenceRecording(line_id=line.id, sha256=sha, filename=filename, size_bytes=len(data), is_current=True,
-                               recorded_at=str(getattr(ref_obj, "recorded_at", "") or "") or None)
+                               recorded_at=str((getattr(ref_obj, "source", None) or {}).get("recorded_at", "") or "")
+                               or None)
     if dist is not None and dist.size:
         order = np.argsort(dist, kind="stable")
         dist = dist[order]
@@ -194,7 +198,8 @@ def store_reference(db: DbSession, line: m.Line, data: bytes, filename: str = ""
         row.arrays = [m.ReferenceArray(name="distance_m", dtype="<f8", data=arrays.encode(dist, "<f8"))]
         row.arrays += [m.ReferenceArray(name=k, data=arrays.encode(np.asarray(v)[order])) for k, v in cols.items()
                        if np.asarray(v).shape == dist.shape]
-    row.info = jsonable({"columns": sorted(cols)})
+    summary = getattr(ref_obj, "summary", None)
+    row.info = jsonable(summary() if callable(summary) else {"columns": sorted(cols)})
     blobstore.put_bytes(data)
     db.add(row)
     db.flush()
