@@ -74,12 +74,15 @@ def test_class_ordering_and_errors():
         psd.fra_psd(1.0, 2, convention="dissertation")
 
 
-@pytest.mark.parametrize("cls", [2, 4, 6])
+@pytest.mark.parametrize("cls", [2, 3, 4, 6])
 def test_nearest_class_recovers_generating_class(cls):
     x, r = generator.generate_profile(4000, 0.25, cls, seed=cls, convention="fra-standard",
                                       wavelength_range_m=(2.0, 300.0))
-    out = psd.profile_psd(r, 0.25, units="m", kind="vertical")
+    out = psd.profile_psd(r, 0.25, units="m", kind="vertical", bandpassed=False)
     assert out["fra_class"] == cls
+    # the same after the defined 6-60 m filter (the fit compensates the filter's roll-off)
+    filt = psd.profile_psd(filters.bandpass_distance(r, 0.25), 0.25, units="m", kind="vertical")
+    assert filt["fra_class"] == cls and filt["fra_fit_filter_compensated"]
     assert out["psd_unit"] == "mm^2/(cycle/m)"
     assert len(out["freq_cpm"]) == len(out["psd"]) > 20
     assert set(out["class_curves"]) == {"1", "2", "3", "4", "5", "6"}

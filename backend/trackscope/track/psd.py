@@ -47,6 +47,7 @@ __all__ = [
     "DISSERTATION_TABLE_3_2",
     "FRA_CLASSES",
     "FraParams",
+    "bandpass_power_gain",
     "class_curves",
     "fra_psd",
     "fra_psd_cpm",
@@ -313,8 +314,31 @@ def class_curves(freq_cpm, kind="vertical", convention="fra-standard", unit="mm^
             for c in sorted(_table(convention))}
 
 
+def bandpass_power_gain(freq_cpm, grid_m, band_m=DEFAULT_BAND_M, order=4):
+    """Power gain of :func:`trackscope.track.filters.bandpass_distance` (filtfilt: ``|H(f)|^4``).
+
+    Parameters
+    ----------
+    freq_cpm : array_like
+        Spatial frequency, cycle/m.
+    grid_m : float
+    band_m : (float, float)
+    order : int
+
+    Returns
+    -------
+    ndarray
+        PSD ratio output/input, in [0, 1].
+    """
+    from .filters import bandpass_coefficients
+
+    b, a = bandpass_coefficients(grid_m, band_m, order)
+    _, h = signal.freqz(b, a, worN=np.asarray(freq_cpm, dtype=float), fs=1.0 / grid_m)
+    return np.abs(h) ** 4
+
+
 def profile_psd(values, grid_m, band_m=DEFAULT_BAND_M, kind="vertical", units="mm",
-                convention="fra-standard", nperseg=None):
+                convention="fra-standard", nperseg=None, bandpassed=True):
     """Welch PSD of a profile over a band, with its nearest FRA class, as a JSON-able dict.
 
     Parameters
@@ -332,6 +356,13 @@ def profile_psd(values, grid_m, band_m=DEFAULT_BAND_M, kind="vertical", units="m
         Class table used for ``fra_class`` and ``class_curves``.
     nperseg : int, optional
         See :func:`welch_psd`.
+    bandpassed : bool
+        True (default) when ``values`` went through the defined band-pass over ``band_m``
+        (:func:`~trackscope.track.filters.bandpass_distance`, as every TrackScope profile does):
+        the class fit then divides the PSD by the filter's power gain and uses only bins where that
+        gain is at least 0.25, so the filter's roll-off near the band edges does not push the class
+        towards smoother track.  Pass False for unfiltered profiles.  The returned ``psd`` is always
+        the measured one.
 
     Returns
     -------
@@ -339,7 +370,7 @@ def profile_psd(values, grid_m, band_m=DEFAULT_BAND_M, kind="vertical", units="m
         ``freq_cpm`` (list, cycle/m, only bins inside the band), ``psd`` (list), ``psd_unit``
         (``"mm^2/(cycle/m)"``, one-sided), ``fra_class`` (int or None), ``fra_convention``,
         ``class_curves`` ({class: list}, same unit and bins), ``band_m``, ``n_segments``,
-        ``kind``, ``note``.  Empty lists and ``fra_class=None`` when the profile is too short.
+        ``kind``, ``note``, ``fra_fit_filter_compensated``.  Empty lists and ``fra_class=None`` when the profile is too short.
     """
     if units not in ("mm", "m"):
         raise ValueError("units must be 'mm' or 'm'")
@@ -363,6 +394,13 @@ def profile_psd(values, grid_m, band_m=DEFAULT_BAND_M, kind="vertical", units="m
     fb, pb = f[m], p[m]
     out["freq_cpm"] = [float(v) for v in fb]
     out["psd"] = [float(v) for v in pb]
-    out["fra_class"] = nearest_fra_class(fb, pb, kind, band_m, convention, psd_unit="mm^2/(cycle/m)")
+    if bandpassed:
+        gain = bandpass_power_gain(fb, grid_m, band_m)
+        ok = gain >= 0.25
+        out["fra_class"] = nearest_fra_class(fb[ok], pb[ok] / gain[ok], kind, band_m, convention,
+                                             psd_unit="mm^2/(cycle/m)")
+    else:
+        out["fra_class"] = nearest_fra_class(fb, pb, kind, band_m, convention, psd_unit="mm^2/(cycle/m)")
+    out["fra_fit_filter_compensated"] = bool(bandpassed)
     out["class_curves"] = class_curves(fb, kind, convention, unit="mm^2/(cycle/m)")
     return out
