@@ -126,7 +126,7 @@ def speed_from_distance_profile(points, fs_hz, length_m):
     x = np.linspace(0.0, length_m, max(2, int(math.ceil(length_m / 0.05)) + 1))
     v = np.interp(x, dd, vv)
     t_of_x = np.concatenate(([0.0], np.cumsum(0.05 / (0.5 * (v[1:] + v[:-1])))))
-    t = np.arange(0.0, t_of_x[-1], 1.0 / fs_hz)
+    t = np.arange(int(math.ceil(t_of_x[-1] * fs_hz - 1e-9)) + 1) / fs_hz  # covers the whole length
     return np.interp(np.interp(t, t_of_x, x), x, v)
 
 
@@ -209,10 +209,12 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
         v_const = float(speed_kmh) / 3.6
         if v_const <= 0:
             raise ValueError("speed_kmh must be > 0")
-    elif isinstance(speed_kmh, np.ndarray) and speed_kmh.ndim == 1:
+    elif np.ndim(speed_kmh) == 1:
         v_log = np.asarray(speed_kmh, dtype=float) / 3.6
-    else:
+    elif np.ndim(speed_kmh) == 2 and np.shape(speed_kmh)[1] == 2:
         v_log = speed_from_distance_profile(speed_kmh, fs_hz, length_m)
+    else:
+        raise ValueError("speed_kmh must be a number, speeds at fs_hz, or (distance_m, speed_kmh) pairs")
     v_start = v_const if v_log is None else float(v_log[0])
     n_lead = int(round(lead_in_m / v_start / dt)) if v_start > 0 else 0
     if v_log is None:
