@@ -215,3 +215,17 @@ def test_gravity_in_mps2_not_mistaken_for_g_when_in_g():
     assert rep.ok, rep.errors
     assert abs(rep.facts["gravity_g"] - 1.0) < 0.1
     assert G0 > 9.8
+
+
+def test_gnss_copied_on_every_row_uses_only_the_real_fixes(frame):
+    f = frame.copy()
+    cols = ["lat_deg", "lon_deg", "speed_mps"]
+    f[cols] = f[cols].ffill()
+    prepared = _check_analysable(frame, log_bytes(f), expect_warning="GNSS values are repeated on",
+                                 max_err_m=1.5)
+    n_real = int(frame["speed_mps"].notna().sum())
+    # (a real fix repeating the values of the one before, at a standstill, looks like a copy)
+    assert 0.95 * n_real <= prepared.report.facts["n_speed_fix"] <= n_real
+    clean = prepare_run(log_bytes(frame))
+    # Same information, same uncertainty: the copies are not counted as independent fixes.
+    assert prepared.summary["distance_sigma_end_m"] == pytest.approx(clean.summary["distance_sigma_end_m"], rel=0.02)

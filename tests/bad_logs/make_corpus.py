@@ -201,6 +201,9 @@ def _cases() -> list[tuple[str, str, str, object]]:
     f = good.copy()
     f.loc[f["acc_z_g"] < -1.05, "acc_z_g"] = -1.05  # a made-up ±1.05 g range: saturates on bumps
     add("clipped.csv", "warning", "acc_z_g looks clipped at -1.050 g", log_bytes(f))
+    f = good.copy()
+    f[["lat_deg", "lon_deg", "speed_mps"]] = f[["lat_deg", "lon_deg", "speed_mps"]].ffill()
+    add("gnss_copied_on_every_row.csv", "warning", "GNSS values are repeated on", log_bytes(f))
     return cases
 
 

@@ -29,10 +29,10 @@ from trackscope.ingest.reader import (
     ACC_COLUMNS,
     G0_MPS2,
     GYRO_COLUMNS,
-    MAX_SPEED_MPS,
     LogError,
     RawLog,
     ValidationReport,
+    gnss_rows,
     load_and_validate,
     split_at_gaps,
 )
@@ -263,14 +263,13 @@ def prepare_run(
     gyro = np.concatenate(gyro_parts)
 
     # GNSS speed measurements.
-    pos_fix = np.isfinite(lat_raw) & np.isfinite(lon_raw)
+    pos_fix, spd_fix, _ = gnss_rows(t_raw, lat_raw, lon_raw, spd_raw)
     t_pos, lat_f, lon_f = t_raw[pos_fix], lat_raw[pos_fix], lon_raw[pos_fix]
     source_kind = report.facts.get("speed_source") or "speed_mps"
     if source_kind == "positions":
         g_t, g_v, g_sigma = speed_from_positions(t_pos, lat_f, lon_f)
     else:
-        ok = np.isfinite(spd_raw) & (spd_raw >= 0) & (spd_raw <= MAX_SPEED_MPS)
-        g_t, g_v = t_raw[ok], spd_raw[ok]
+        g_t, g_v = t_raw[spd_fix], spd_raw[spd_fix]
         g_sigma = np.full(g_t.size, 0.2)
     # Preliminary per-sample speed (nearest fix within 2 s) for the stopped periods.
     speed_hint = np.full(t.size, np.nan)

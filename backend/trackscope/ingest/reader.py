@@ -725,6 +725,43 @@ def validate_log(raw: RawLog, metadata: dict | None = None) -> ValidationReport:
     return rep
 
 
+#: A GNSS row repeating the previous fix row's values within this time is a stale copy, s.
+STALE_FIX_S = 0.5
+
+
+def gnss_rows(t_s: np.ndarray, lat_deg: np.ndarray, lon_deg: np.ndarray, speed_mps: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which rows carry a usable GNSS position / speed.
+
+    Some loggers copy the last fix onto every row; a row whose lat, lon and speed all equal
+    those of the previous GNSS row less than :data:`STALE_FIX_S` earlier is such a copy and is
+    not a new fix. Speeds that are negative (spec: invalid) or above :data:`MAX_SPEED_MPS`
+    are not usable.
+
+    Parameters
+    ----------
+    t_s, lat_deg, lon_deg, speed_mps : numpy.ndarray, shape (n,)
+
+    Returns
+    -------
+    position_fix, speed_fix, stale : numpy.ndarray of bool, shape (n,)
+    """
+    any_gnss = np.isfinite(lat_deg) | np.isfinite(lon_deg) | np.isfinite(speed_mps)
+    idx = np.flatnonzero(any_gnss)
+    stale = np.zeros(t_s.size, dtype=bool)
+    if idx.size > 1:
+        same = np.ones(idx.size - 1, dtype=bool)
+        for v in (lat_deg, lon_deg, speed_mps):
+            a, b = v[idx[1:]], v[idx[:-1]]
+            same &= (a == b) | (np.isnan(a) & np.isnan(b))
+        same &= (t_s[idx[1:]] - t_s[idx[:-1]]) < STALE_FIX_S
+        stale[idx[1:][same]] = True
+    pos = np.isfinite(lat_deg) & np.isfinite(lon_deg) & ~stale
+    with np.errstate(invalid="ignore"):
+        spd = np.isfinite(speed_mps) & (speed_mps >= 0) & (speed_mps <= MAX_SPEED_MPS) & ~stale
+    return pos, spd, stale
+
+
 def _validate_gnss(df: pd.DataFrame, ln: np.ndarray, t: np.ndarray, acc: np.ndarray, fs: float,
                    rep: ValidationReport) -> None:
     err, warn, facts = rep.errors, rep.warnings, rep.facts
@@ -744,13 +781,15 @@ def _validate_gnss(df: pd.DataFrame, ln: np.ndarray, t: np.ndarray, acc: np.ndar
         i = int(np.argmax(one_sided))
         warn.append(f"{int(one_sided.sum())} fix(es) with only one of lat_deg/lon_deg (first at line {ln[i]}) "
                     "are ignored")
-    pos_fix = np.isfinite(lat) & np.isfinite(lon)
-    # Spec: empty or negative = invalid. Absurd speeds are invalid too.
+    pos_fix, spd_ok, stale = gnss_rows(t, lat, lon, spd)
     too_fast = np.isfinite(spd) & (spd > MAX_SPEED_MPS)
     if too_fast.any():
         warn.append(f"{int(too_fast.sum())} GNSS speed(s) above {MAX_SPEED_MPS:.0f} m/s are ignored "
                     f"(first at line {ln[int(np.argmax(too_fast))]})")
-    spd_ok = np.isfinite(spd) & (spd >= 0) & ~too_fast
+    if stale.any():
+        warn.append(f"GNSS values are repeated on {int(stale.sum())} rows less than {STALE_FIX_S} s after "
+                    f"the same values (first at line {ln[int(np.argmax(stale))]}): only rows where they "
+                    "change are used as fixes")
     n_pos, n_spd = int(pos_fix.sum()), int(spd_ok.sum())
     facts["n_fix"] = int((pos_fix | spd_ok).sum())
     facts["n_position_fix"] = n_pos
