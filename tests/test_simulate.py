@@ -170,3 +170,17 @@ def test_defect_seen_by_the_vehicle_where_the_truth_puts_it(tmp_path):
     assert truth["distance_m"][int(np.argmin(truth["vertical_mm"]))] == pytest.approx(300.0)
     assert truth["vertical_mm"].min() == pytest.approx(-10.0, abs=1e-4)  # truth rows sit on profile grid points
     assert np.allclose(truth["lateral_mm"], 0.0)
+
+
+def test_varying_speed_callable_and_longitudinal_acceleration():
+    model = build_model(PARAMS, "4dof-vertical")
+    x = np.arange(0, 600, 0.25)
+    r = simulate_responses(model, x, np.zeros_like(x), lambda t: 5.0 + 0.5 * t, 100.0, length_m=300.0,
+                           start_m=20.0, noise_pct=0.0)
+    travelled = r["distance_m"][-1] - r["distance_m"][0]
+    assert 300.0 <= travelled < 300.0 + 0.5
+    # 5 t + 0.25 t^2 = 300 -> t = 26.06 s
+    assert r["t_s"][-1] == pytest.approx(26.06, abs=0.02)
+    np.testing.assert_allclose(r["acc_long_mps2"][1:-1], 0.5, atol=1e-9)
+    dev = device_signals(r, None, acc_convention="android")
+    assert dev["acc_y_g"][10] == pytest.approx(0.5 / G0_MPS2)  # forward specific force
