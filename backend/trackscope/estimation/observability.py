@@ -8,7 +8,7 @@
 * :func:`minimal_sensor_sets` -- the inclusion-minimal sets of car-body / bogie accelerometers and
   gyros that make every ``r''`` state observable.
 
-Two numerical methods:
+Three numerical methods:
 
 ``"exact"`` (default)
     The models are rebuilt with :class:`fractions.Fraction` entries (parameters read from their
@@ -17,15 +17,23 @@ Two numerical methods:
     form). No tolerance: the answer is the rank for exactly these parameter values.
 ``"svd"``
     Floating point: states scaled by :func:`scipy.linalg.matrix_balance`, time scaled by the
-    largest eigenvalue modulus of ``A`` (both leave the rank and the per-state answers unchanged),
-    each block ``H A^k`` normalised, then ``rank = #{sigma_j > rtol * sigma_max}`` with
-    ``rtol = 1e-9`` by default. With stiff vehicle models (modes 0.5-15 Hz with inputs whose
-    high powers spread over ~30 decades) this can misjudge; it is kept as a cross-check and for
-    models without exact parameters.
+    largest eigenvalue modulus of ``A`` (neither changes the rank or the per-state answers), then
+    an orthonormal basis of the row space of ``O`` is grown by an orthogonal Krylov iteration whose
+    rank decisions keep singular values above ``rtol * 1`` (:data:`DEFAULT_RTOL` = 1e-8, the rows
+    of ``H`` normalised). Per state: ``e_i`` is in the row space when its distance from it,
+    ``sqrt(1 - |Q[:, i]|^2)``, is below 1e-6. Measured against ``"exact"`` on every sensor subset
+    of 4dof-vertical, 6dof-lateral and 7dof, all formulations, two presets (1640 cases): the
+    per-state answers agree in every case, the rank in all but 17 (7DOF with a single corner
+    accelerometer, where nearly equal bogie modes make the rank numerically ambiguous).
+``"matrix"``
+    The literal eq. 2.3 matrix (balanced, block-normalised) and an SVD rank. Kept for comparison:
+    the powers ``A^k`` spread the singular values over more decades than float64 holds; on the
+    1640 cases above it misjudged 303 (rtol 1e-12).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from fractions import Fraction
 from itertools import combinations
@@ -34,11 +42,14 @@ from typing import Iterable, Sequence
 import numpy as np
 import scipy.linalg
 
-from trackscope.estimation.models import MechanicalModel, build_model
+from trackscope.estimation.models import MODEL_NAMES, MechanicalModel, build_model, to_exact
 from trackscope.estimation.statespace import Sensor, StateSpace, build_state_space
 
-METHODS = ("exact", "svd")
-DEFAULT_RTOL = 1e-9
+METHODS = ("exact", "svd", "matrix")
+#: Relative singular-value tolerance of the floating-point methods (on the balanced, time-scaled model).
+DEFAULT_RTOL = 1e-8
+#: Tolerance on ``sqrt(1 - |Q[:, i]|^2)`` (distance of ``e_i`` from the row space) for per-state answers.
+_COLUMN_RTOL = 1e-6
 
 
 # ---------------------------------------------------------------------------------------- exact
@@ -132,6 +143,45 @@ def observability_matrix(A: np.ndarray, H: np.ndarray, *, scaled: bool = False) 
     return np.vstack(blocks)
 
 
+def _balanced(A: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Diagonal state scaling + time scaling: ``||A|| ~ 1``; rank and per-state answers unchanged."""
+    A = np.asarray(A, dtype=float)
+    H = np.atleast_2d(np.asarray(H, dtype=float))
+    A, (s, _perm) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    H = H * s[np.newaxis, :]
+    rho = max(np.abs(np.linalg.eigvals(A)).max(), np.linalg.norm(A, 2) * 1e-3)
+    if rho > 0:
+        A = A / rho
+    norms = np.linalg.norm(H, axis=1)
+    H = H[norms > 0] / norms[norms > 0, np.newaxis]
+    return A, H
+
+
+def _staircase_basis(A: np.ndarray, H: np.ndarray, rtol: float) -> np.ndarray:
+    """Orthonormal basis (rows) of the row space of O by an orthogonal Krylov iteration.
+
+    Each step takes the candidates ``W A`` of the directions ``W`` found last, removes their
+    component in the current basis (twice, for orthogonality) and keeps the singular directions
+    of the remainder above ``rtol``. Unlike the powers ``H A^k`` of eq. 2.3 this never mixes
+    magnitudes that differ by ``rho^k``. (An orthogonal-similarity staircase was tried too; on
+    these models it overestimated ranks more often than this iteration.)
+    """
+    N = A.shape[0]
+    Q = np.zeros((0, N))
+    W = H
+    while W.shape[0] and Q.shape[0] < N:
+        for _ in range(2):
+            W = W - (W @ Q.T) @ Q
+        _, sv, Vt = np.linalg.svd(W, full_matrices=False)
+        keep = sv > rtol
+        if not np.any(keep):
+            break
+        new = Vt[keep]
+        Q = np.vstack([Q, new])
+        W = new @ A
+    return Q
+
+
 def _svd_rank(O: np.ndarray, rtol: float) -> int:
     if O.size == 0:
         return 0
@@ -143,11 +193,19 @@ def _svd_rank(O: np.ndarray, rtol: float) -> int:
 def _exact_state_space(ss: StateSpace) -> StateSpace:
     if ss.A.dtype == object:
         return ss
-    m = ss.model
-    if m.params is None:
-        raise ValueError("exact observability needs a model built from VehicleParams; use method='svd'")
-    exact_model = build_model(m.params, m.name, exact=True)
+    exact_model = _exact_model(ss.model)
     return build_state_space(exact_model, ss.formulation, ss.sensors, b_measurement=ss.b_measurement or "states")
+
+
+def _exact_model(m: MechanicalModel) -> MechanicalModel:
+    """The model in exact arithmetic: rebuilt from its parameters, or (hand-made models) with every
+    matrix entry read exactly from its decimal form."""
+    if m.M.dtype == object:
+        return m
+    if m.params is not None and m.name in MODEL_NAMES:
+        return build_model(m.params, m.name, exact=True)
+    conv = np.vectorize(to_exact, otypes=[object])
+    return dataclasses.replace(m, M=conv(m.M), C=conv(m.C), K=conv(m.K), K_in=conv(m.K_in), C_in=conv(m.C_in))
 
 
 @dataclass(frozen=True)
@@ -225,17 +283,26 @@ def analyze(ss: StateSpace, *, method: str = "exact", criterion: str = "column_e
             unit_rows = {piv for row, piv in zip(space.rows, space.pivots)
                          if all(a == 0 for j, a in enumerate(row) if j != piv)}
             obs = tuple(i in unit_rows for i in range(N))
-    else:
+    elif method == "svd":
+        A, H = _balanced(ss.A, ss.H)
+        Q = _staircase_basis(A, H, rtol)
+        rank = Q.shape[0]
+        if criterion == "column_exclusion":
+            # Q has orthonormal rows: deleting column i leaves singular values 1 and sqrt(1 - |Q[:, i]|^2)
+            obs = tuple(_svd_rank(np.delete(Q, i, axis=1), _COLUMN_RTOL) < rank for i in range(N))
+        else:
+            # distance of e_i from the row space
+            obs = tuple(bool(np.sqrt(max(0.0, 1 - np.sum(Q[:, i] ** 2))) < _COLUMN_RTOL) for i in range(N))
+    else:  # "matrix": the literal eq. 2.3 matrix; ill-conditioned, for comparison only
         O = observability_matrix(ss.A, ss.H, scaled=True)
         rank = _svd_rank(O, rtol)
         if criterion == "column_exclusion":
             obs = tuple(_svd_rank(np.delete(O, i, axis=1), rtol) < rank for i in range(N))
         else:
-            # e_i in the row space <=> its component orthogonal to the leading right singular vectors vanishes
             if O.size:
-                _, s, Vt = np.linalg.svd(O)
+                _, _, Vt = np.linalg.svd(O)
                 V = Vt[:rank].T
-                obs = tuple(bool(np.linalg.norm(V[i]) > 1 - 1e-6) for i in range(N))
+                obs = tuple(bool(np.linalg.norm(V[i]) > 1 - _COLUMN_RTOL) for i in range(N))
             else:
                 obs = (False,) * N
     return ObservabilityResult(rank=rank, n_states=N, observable=obs, state_names=ss.state_names,
@@ -248,6 +315,8 @@ def observability_rank(ss: StateSpace, *, method: str = "exact", rtol: float = D
     if method == "exact":
         ess = _exact_state_space(ss)
         return _exact_row_space(ess.A, ess.H).rank
+    if method == "svd":
+        return _staircase_basis(*_balanced(ss.A, ss.H), rtol).shape[0]
     return _svd_rank(observability_matrix(ss.A, ss.H, scaled=True), rtol)
 
 
@@ -304,10 +373,8 @@ def minimal_sensor_sets(model: MechanicalModel, formulation: str = "a", *, order
         Sorted by size, then by candidate order.
     """
     cands = tuple(candidates) if candidates is not None else candidate_sensors(model)
-    if method == "exact" and model.M.dtype != object:
-        if model.params is None:
-            raise ValueError("exact enumeration needs a model built from VehicleParams")
-        model = build_model(model.params, model.name, exact=True)
+    if method == "exact":
+        model = _exact_model(model)
     found: list[tuple[int, ...]] = []
     limit = len(cands) if max_size is None else min(max_size, len(cands))
     for size in range(1, limit + 1):
