@@ -1,0 +1,77 @@
+"""End to end: simulate a run log, analyse it with the one pipeline function, score against the truth.
+
+The accuracy bounds are stated targets for a short constant-speed run (FRA class 4, 90 km/h,
+5 % noise, car-body phone above the front bogie), scored over the run less 50 m at each end against
+the simulator's truth under the sensor, band-limited with the spec's 6-60 m filter. They are not tuned
+to the output: the seed-study targets of issue 2 are RMSD <= 20 % and CC >= 0.97 for vertical from
+car-body sensors, which this end-to-end path (ingest, orientation, distance fusion included) must meet.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from trackscope.pipeline import PROFILE_COLUMNS, analyze_run, profile_to_csv, read_sidecar
+from trackscope.simulate.run import simulate_run
+from trackscope.track.stats import cc, rmsd_pct
+
+
+def _join_truth(result, truth_path):
+    truth = pd.read_csv(truth_path, comment="#")
+    est = result.profile.assign(k=np.round(result.profile["distance_m"] / 0.25).astype(int))
+    tru = truth.assign(k=np.round(truth["distance_m"] / 0.25).astype(int))
+    joined = est.merge(tru, on="k", suffixes=("", "_true"))
+    span = joined["distance_m"]
+    return joined[(span >= 50.0) & (span <= span.max() - 50.0)]
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pipe") / "run.csv.gz"
+    simulate_run(out, length_m=1500.0, speed_kmh=90.0, fra_class=4, noise_pct=5.0, seed=11, tilt_deg=(2.0, -1.5))
+    return out
+
+
+def test_profile_matches_truth(simulated):
+    result = analyze_run(simulated, read_sidecar(simulated))
+    assert list(result.profile.columns) == list(PROFILE_COLUMNS)
+    grid = np.diff(result.profile["distance_m"].to_numpy())
+    assert np.allclose(grid, 0.25)
+    joined = _join_truth(result, str(simulated).replace(".csv.gz", ".truth.csv"))
+    assert len(joined) > 4000
+    for ch, rmsd_max, cc_min in (("vertical", 20.0, 0.97), ("lateral", 20.0, 0.97)):
+        truth = joined[f"{ch}_bandpassed_mm"].to_numpy()
+        est = joined[f"{ch}_mm"].to_numpy()
+        assert rmsd_pct(truth, est) <= rmsd_max, ch
+        assert cc(truth, est) >= cc_min, ch
+    assert set(result.timings_s) >= {"parse", "orient", "distance", "filter", "sections"}
+
+
+def test_profile_csv_empty_cells_not_zero(simulated):
+    result = analyze_run(simulated, read_sidecar(simulated))
+    text = profile_to_csv(result.profile)
+    header, first = text.splitlines()[:2]
+    assert header == ",".join(PROFILE_COLUMNS)
+    # The ends of the run cannot be band-limited: they are empty, never zero.
+    assert ",," in first or first.endswith(",")
+
+
+def test_sign_flip_of_track_flips_estimate(tmp_path):
+    """A physically mirrored track (all irregularities negated) must give the negated estimate."""
+    from trackscope.track.generator import generate_profile
+
+    x, v = generate_profile(1400.0, 0.25, fra_class=4, kind="vertical", seed=5)
+    _, l = generate_profile(1400.0, 0.25, fra_class=4, kind="lateral", seed=6)
+    outs = []
+    for sign in (1.0, -1.0):
+        path = tmp_path / f"s{int(sign)}.csv"
+        simulate_run(path, length_m=1000.0, speed_kmh=70.0, noise_pct=0.0, seed=2,
+                     vertical_profile=(x, sign * v), lateral_profile=(x, sign * l))
+        outs.append(analyze_run(path, read_sidecar(path)).profile)
+    a, b = outs
+    for ch in ("vertical_mm", "lateral_mm"):
+        ok = np.isfinite(a[ch]) & np.isfinite(b[ch])
+        assert ok.sum() > 2000
+        assert np.corrcoef(a[ch][ok], -b[ch][ok])[0, 1] > 0.99
