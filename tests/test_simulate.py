@@ -184,3 +184,16 @@ def test_varying_speed_callable_and_longitudinal_acceleration():
     np.testing.assert_allclose(r["acc_long_mps2"][1:-1], 0.5, atol=1e-9)
     dev = device_signals(r, None, acc_convention="android")
     assert dev["acc_y_g"][10] == pytest.approx(0.5 / G0_MPS2)  # forward specific force
+
+
+def test_front_bogie_sensor(tmp_path):
+    body = simulate_run(tmp_path / "cb.csv", length_m=300.0, speed_kmh=72.0, seed=3)
+    bog = simulate_run(tmp_path / "bg.csv", length_m=300.0, speed_kmh=72.0, seed=3, sensor_on="front_bogie")
+    assert json.loads(bog["metadata"].read_text())["sensor"]["on"] == "front_bogie"
+    lb = pd.read_csv(bog["log"], comment="#")
+    lc = pd.read_csv(body["log"], comment="#")
+    rv = bog["responses"]["vertical"]
+    # the bogie's own (noisy) pitch rate is what the device reports, and it is far livelier
+    np.testing.assert_allclose(lb["gyro_x_rps"], rv["rate_front_bogie_rps"], atol=1e-6)
+    assert lb["gyro_x_rps"].std() > 3 * lc["gyro_x_rps"].std()
+    assert lb["acc_z_g"].std() > 2 * lc["acc_z_g"].std()

@@ -65,6 +65,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--tilt-deg", type=_pair, default=(0.0, 0.0), help="mounting tilt about x,y in degrees [0,0]")
     p.add_argument("--convention", choices=("ios", "android"), default="ios", help="accelerometer sign convention")
     p.add_argument("--sensor-x-m", type=float, default=None, help="sensor forward of car-body centre [l_c]")
+    p.add_argument("--sensor-on", choices=("car_body", "front_bogie"), default="car_body",
+                   help="body carrying the device [car_body]")
     p.add_argument("--heading-deg", type=float, default=0.0, help="GNSS course (straight line) [0 = north]")
     p.add_argument("--start", type=_pair, default=(35.0, 135.0), help="start lat,lon [35,135]")
     p.add_argument("--defect", type=_defect, action="append", default=[],
@@ -87,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
             fra_class=args.fra_class, convention=args.psd_convention, fs_hz=args.fs_hz,
             noise_pct=args.noise_pct, seed=args.seed, tilt_deg=args.tilt_deg, acc_convention=args.convention,
             defects=args.defect, model=args.model, sensor_x_m=args.sensor_x_m, heading_deg=args.heading_deg,
+            sensor_on=args.sensor_on,
             start_lat_lon=args.start,
         )
     except (ValueError, ParameterError) as exc:

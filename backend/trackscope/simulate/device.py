@@ -66,7 +66,7 @@ def _series(value, n, default=0.0):
 
 def device_signals(vertical=None, lateral=None, *, tilt_deg=(0.0, 0.0), acc_convention="ios",
                    extra_lateral_acc_mps2=None, extra_vertical_acc_mps2=None, extra_yaw_rate_rps=None,
-                   roll_rad=None, roll_rate_rps=None):
+                   roll_rad=None, roll_rate_rps=None, sensor_on="car_body", bogie_offset_m=0.0):
     """Raw device accelerometer (g) and gyro (rad/s) samples from vertical and lateral responses.
 
     Parameters
@@ -85,6 +85,13 @@ def device_signals(vertical=None, lateral=None, *, tilt_deg=(0.0, 0.0), acc_conv
         Added yaw rate, nose-right positive (turning right).
     roll_rad, roll_rate_rps : array_like, shape (n,), optional
         Car-body roll angle and rate, right side down positive (gravity is projected with the angle).
+    sensor_on : {"car_body", "front_bogie"}
+        Body carrying the device.  On the front bogie the device sees the bogie's (noisy)
+        translation acceleration plus ``bogie_offset_m`` times its rotational acceleration, the
+        bogie's pitch/yaw rates (zero for the 4DOF models, whose bogies do not rotate) and gravity
+        projected with the bogie pitch.
+    bogie_offset_m : float
+        Device position forward of the front bogie centre, m (only for ``sensor_on="front_bogie"``).
 
     Returns
     -------
@@ -104,17 +111,25 @@ def device_signals(vertical=None, lateral=None, *, tilt_deg=(0.0, 0.0), acc_conv
         if other is not None and other["t_s"].size != n:
             raise ValueError("vertical and lateral responses must share the time base")
 
+    if sensor_on not in ("car_body", "front_bogie"):
+        raise ValueError("sensor_on must be 'car_body' or 'front_bogie'")
+    zeros = np.zeros(n)
+
     def _acc(resp):
         if resp is None:
-            return np.zeros(n)
-        return resp.get("sensor_acc_mps2", resp["acc_car_body_mps2"])
+            return zeros
+        if sensor_on == "car_body":
+            return resp.get("sensor_acc_mps2", resp["acc_car_body_mps2"])
+        return resp["acc_front_bogie_mps2"] + bogie_offset_m * resp.get("rot_acc_front_bogie_rps2", zeros)
 
+    body = sensor_on
     a_vert = _acc(vertical) + _series(extra_vertical_acc_mps2, n)
     a_lat = _acc(lateral) + _series(extra_lateral_acc_mps2, n)
     a_long = base["acc_long_mps2"]
-    pitch = vertical["angle_car_body_rad"] if vertical is not None else np.zeros(n)
-    pitch_rate = vertical["rate_car_body_rps"] if vertical is not None else np.zeros(n)
-    yaw_rate = (lateral["rate_car_body_rps"] if lateral is not None else np.zeros(n)) + _series(extra_yaw_rate_rps, n)
+    pitch = vertical.get(f"angle_{body}_rad", zeros) if vertical is not None else zeros
+    pitch_rate = vertical.get(f"rate_{body}_rps", zeros) if vertical is not None else zeros
+    yaw_rate = (lateral.get(f"rate_{body}_rps", zeros) if lateral is not None else zeros) \
+        + _series(extra_yaw_rate_rps, n)
     roll = _series(roll_rad, n)
     roll_rate = _series(roll_rate_rps, n)
 
@@ -261,8 +276,16 @@ def write_run_log(path, responses, sensor, *, gnss_rate_hz=1.0, tilt_deg=(0.0, 0
     if use_gzip is None:
         use_gzip = path.suffix == ".gz"
     conv = sensor.get("acc_convention", "ios")
+    on = sensor.get("on", "car_body")
+    if on == "front_bogie" and "bogie_offset_m" not in extras:
+        bogie_x_m = None
+        for r in (responses.get("vertical"), responses.get("lateral")):
+            if r is not None and "front_bogie_centre_x_m" in r:
+                bogie_x_m = r["front_bogie_centre_x_m"]
+        if bogie_x_m is not None and "x_m" in sensor:
+            extras["bogie_offset_m"] = float(sensor["x_m"]) - float(bogie_x_m)
     sig = device_signals(responses.get("vertical"), responses.get("lateral"), tilt_deg=tilt_deg,
-                         acc_convention=conv, **extras)
+                         acc_convention=conv, sensor_on=on, **extras)
     rng = np.random.default_rng(seed)
     idx, lat, lon, spd = gnss_track(sig["t_s"], sig["distance_m"], sig["speed_mps"], gnss_rate_hz=gnss_rate_hz,
                                     start_lat_lon=start_lat_lon, heading_deg=heading_deg, lat_lon_deg=lat_lon_deg,

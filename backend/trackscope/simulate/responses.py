@@ -270,6 +270,7 @@ def simulate_responses(model, x_profile_m, profile_m, speed_mps, fs_hz=100.0, du
         "input_names": tuple(model.input_names),
         "input_offsets_m": np.asarray(model.input_offsets_m, dtype=float),
         "model": model.name,
+        "front_bogie_centre_x_m": float(model.params.half_car_body_base_m),
         "direction": model.direction,
         "noise_pct": float(noise_pct),
         "oversample": ovs,

@@ -139,7 +139,7 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
                  convention="dissertation", wavelength_range_m=(0.5, 300.0), fs_hz=100.0, noise_pct=5.0,
                  seed=None, tilt_deg=(0.0, 0.0), acc_convention="ios", gzip=None, defects=(), model="6dof",
                  sensor_x_m=None, start_lat_lon=(35.0, 135.0), heading_deg=0.0, lead_in_m=100.0,
-                 gnss_rate_hz=1.0, gnss_speed_noise_mps=0.05, gnss_position_noise_m=1.5,
+                 gnss_rate_hz=1.0, gnss_speed_noise_mps=0.05, gnss_position_noise_m=1.5, sensor_on="car_body",
                  vertical_profile=None, lateral_profile=None, extras=None, metadata=None):
     """Simulate one run and write log + sidecar metadata + truth CSV.
 
@@ -173,7 +173,10 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
     model : {"6dof", "4dof"}
         Response model (both planes).  The dissertation simulates responses with the 6DOF model.
     sensor_x_m : float, optional
-        Sensor position forward of the car-body centre; default ``l_c`` (above the front bogie).
+        Sensor position forward of the car-body centre; default ``l_c`` (above / at the front bogie).
+    sensor_on : {"car_body", "front_bogie"}
+        Body carrying the device (metadata ``sensor.on``); on the bogie, ``sensor_x_m - l_c`` is the
+        offset from the bogie centre.
     start_lat_lon, heading_deg, gnss_rate_hz, gnss_speed_noise_mps, gnss_position_noise_m
         GNSS rows (straight line on a heading unless ``extras["lat_lon_deg"]``/``heading_deg`` array).
     lead_in_m : float
@@ -254,7 +257,7 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
 
     ex = dict(extras or {})
     gnss_kw = {k: ex.pop(k) for k in ("lat_lon_deg", "heading_deg") if k in ex}
-    sensor = {"on": "car_body", "x_m": xs, "axes": {"lateral": "+x", "longitudinal": "+y", "vertical": "+z"},
+    sensor = {"on": sensor_on, "x_m": xs, "axes": {"lateral": "+x", "longitudinal": "+y", "vertical": "+z"},
               "acc_convention": acc_convention}
     base = out_path.name
     for suffix in (".csv.gz", ".csv"):
