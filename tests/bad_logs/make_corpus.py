@@ -48,6 +48,7 @@ def synthetic_frame(
     gnss: bool = True,
     t0_s: float = 1000.0,
     jitter_s: float = 0.0,
+    stop_s: float = 5.0,
 ) -> pd.DataFrame:
     """A plausible log v1 recording as a DataFrame (device axes = default flat mounting, tilted).
 
@@ -62,7 +63,7 @@ def synthetic_frame(
         t = t + rng.uniform(-jitter_s, jitter_s, n)
         t[0] = 0.0
         t = np.maximum.accumulate(t)
-    v = speed_profile(t, v_max=v_max)
+    v = speed_profile(t, v_max=v_max, stop_s=stop_s)
     a_lon = np.gradient(v, t)
     moving = (v > 0.1).astype(float)
 
@@ -204,6 +205,28 @@ def _cases() -> list[tuple[str, str, str, object]]:
     f = good.copy()
     f[["lat_deg", "lon_deg", "speed_mps"]] = f[["lat_deg", "lon_deg", "speed_mps"]].ffill()
     add("gnss_copied_on_every_row.csv", "warning", "GNSS values are repeated on", log_bytes(f))
+    add("long_stop.csv", "warning", "long stops of 2.1 min at line 2; 2.1 min at line",
+        log_bytes(synthetic_frame(duration_s=300.0, stop_s=125.0)))
+    f = _good(duration_s=120.0)
+    rel = f["time_s"] - f["time_s"].iloc[0]
+    f.loc[f["speed_mps"].notna() & rel.between(20, 100), ["lat_deg", "lon_deg", "speed_mps"]] = np.nan
+    add("gnss_outage_82s.csv", "warning", "exceeds 60 s: only the first and last 30 s are analysed", log_bytes(f))
+    f = good.copy()
+    rel = f["time_s"] - f["time_s"].iloc[0]
+    f.loc[rel.between(10, 30), "gyro_z_rps"] -= 0.07  # a right-hand curve (20 m/s on R 300 m) ...
+    for c in ["gyro_x_rps", "gyro_y_rps", "gyro_z_rps"]:
+        f[c] = np.degrees(f[c])  # ... logged in deg/s
+    add("gyro_deg_per_s.csv", "warning", "they look like deg/s, not rad/s", log_bytes(f))
+    f = good.copy()
+    f["acc_z_g"] += 1.0  # an iOS "user acceleration" export: gravity removed
+    f[["acc_x_g", "acc_y_g"]] -= f[["acc_x_g", "acc_y_g"]].mean()
+    add("gravity_removed.csv", "error", "the acceleration looks gravity-free", log_bytes(f))
+    f = good.copy()
+    f.loc[f["lat_deg"].notna().idxmax(), "lat_deg"] = 135.0
+    add("lat_out_of_range.csv", "error", "lat_deg 135 is out of range at line 2", log_bytes(f))
+    f = good.copy()
+    f.loc[f.index[f["lon_deg"].notna()][3], "lon_deg"] = np.nan
+    add("lat_without_lon.csv", "warning", "1 fix(es) with only one of lat_deg/lon_deg", log_bytes(f))
     return cases
 
 
