@@ -1,24 +1,30 @@
 """End-to-end tests of the dashboard in headless Chromium against the real server.
 
-One simulated run (1.5 km at 70 km/h on a 1.8 km test line, with a 25 mm vertical dip built in at
-600 m) is uploaded through the upload page; the tests then read the pages the way an engineer
-would: run list, run detail, lines overview, section view, exports, and a rejected file.
+A 1.5 km test line (three stations, one curve, the illustrative 10 m versine tolerances) gets a
+simulated track-recording-car reference and two simulated runs over the same true track with a
+vertical dip built in at chainage 450 m: an older one (day 0, uploaded through the API) and a newer
+one (day 40, the dip has grown) uploaded through the upload page. The tests then read the pages the
+way an engineer would: run list, run detail, lines overview, section view with reference and
+history, exports, a rejected file, the viewer role and the tablet layout.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 import re
 
+import httpx
 import pytest
 
 from .conftest import ENGINEER, LINE_CODE, VIEWER, login, plot_traces, screenshot
 
 pytestmark = pytest.mark.browser
 
-DEFECT_AT_M = 600.0          # chainage of the built-in dip (the log starts at chainage 0 of the line)
-DEFECT_DEPTH_MM = 25.0
+DEFECT_AT_M = 450.0           # centre of the built-in dip, line chainage
+DEFECT_DEPTH_MM = 25.0        # on day 0; grows 1 %/day
+TRACK_SEED = 21               # the line's fixed true track (same for every run)
 PROFILE_COLUMNS = ["distance_m", "speed_kmh", "vertical_mm", "lateral_mm", "vertical_versine_mm", "lateral_versine_mm"]
 EXCEEDANCE_COLUMNS = ["channel", "kind", "level", "threshold_mm", "start_m", "end_m", "peak_m", "peak_mm", "length_m",
                       "section"]
@@ -27,35 +33,65 @@ HOSTILE_TRAIN = '<img src=x onerror="window.__xss=1">EMU-1'
 
 
 # ------------------------------------------------------------------------------------------ fixtures
-@pytest.fixture(scope="module")
-def line(server):
-    """A straight 1.8 km line heading north, stations S1 (0 m), S2 (900 m), S3 (1800 m), demo tolerances."""
+def _line_definition() -> dict:
     from trackscope.track.tolerances import ILLUSTRATIVE
 
     lat0, lon0 = 35.0, 139.0
-    deg_per_m = 1.0 / 111_195.0  # metres of latitude per degree on the mean sphere (small line)
-    definition = {
-        "format": "trackscope-line-v1", "code": LINE_CODE, "name": "Browser test line", "max_speed_kmh": 80,
+    deg_per_m = 1.0 / 111_195.0  # degrees of latitude per metre on the mean sphere (a short line)
+    return {
+        "format": "trackscope-line-v1", "code": LINE_CODE, "name": "Browser test line", "max_speed_kmh": 90,
         "stations": [{"code": c, "name": n, "chainage_m": ch, "lat_deg": lat0 + ch * deg_per_m, "lon_deg": lon0}
-                     for c, n, ch in (("S1", "Alpha", 0.0), ("S2", "Bravo", 900.0), ("S3", "Charlie", 1800.0))],
-        "curves": [], "speed_limits": [],
+                     for c, n, ch in (("S1", "Alpha", 0.0), ("S2", "Bravo", 750.0), ("S3", "Charlie", 1500.0))],
+        "curves": [{"start_m": 950.0, "end_m": 1250.0, "radius_m": 600.0, "transition_in_m": 40.0,
+                    "transition_out_m": 40.0, "cant_mm": 50.0}],
+        "speed_limits": [],
         "tolerances": ILLUSTRATIVE["demo-illustrative-10m-versine"].to_dict(),
     }
+
+
+def _defects():
+    from trackscope.simulate.line_run import Defect
+
+    return [Defect(kind="dip", start_m=DEFECT_AT_M - 5.0, end_m=DEFECT_AT_M + 5.0, amplitude_mm=DEFECT_DEPTH_MM,
+                   growth_per_day=0.01)]
+
+
+@pytest.fixture(scope="module")
+def line(server, tmp_path_factory):
+    """The test line, its recording-car reference, and an older run (day 0) uploaded with the API key."""
+    from trackscope.ingest.line import Line
+    from trackscope.simulate.line_run import recording_car_reference, simulate_line_run, true_track
+
+    definition = _line_definition()
     status, body = server.request("POST", "/api/v1/lines", definition)
     assert status == 201, body
-    return body
+    ln = Line.from_dict(definition)
+    work = tmp_path_factory.mktemp("line")
+    ref = recording_car_reference(work / "reference.csv", ln,
+                                  true_track(ln, day=0, seed=TRACK_SEED, fra_class=5, defects=_defects()))
+    headers = {"X-API-Key": server.api_key}
+    r = httpx.post(f"{server.base_url}/api/v1/lines/{LINE_CODE}/references", headers=headers, timeout=60,
+                   files={"file": ("reference.csv", ref.read_bytes(), "text/csv")})
+    assert r.status_code == 201, r.text
+    old = simulate_line_run(work / "day0.csv", ln, direction="up", seed=4, track_seed=TRACK_SEED, fra_class=5,
+                            defects=_defects(), day=0.0, stops=False, cruise_kmh=85.0,
+                            metadata={"started_at": "2026-11-01T08:00:00+09:00", "device": "phone-03"})
+    meta = json.loads(old["metadata"].read_text())
+    r = httpx.post(f"{server.base_url}/api/v1/runs", headers=headers, timeout=60,
+                   files={"file": ("day0.csv", old["log"].read_bytes(), "text/csv")},
+                   data={"metadata": json.dumps(meta)})
+    assert r.status_code == 201, r.text
+    return {"definition": definition, "line": ln, "old_run_id": r.json()["id"]}
 
 
 @pytest.fixture(scope="module")
 def sim_run(tmp_path_factory, line):
-    """A simulated log with a vertical dip at DEFECT_AT_M (77 s of 100 Hz data)."""
-    from trackscope.simulate import simulate_run
+    """The newer run (day 40: the dip has grown by 40 %), about two minutes of 100 Hz data."""
+    from trackscope.simulate.line_run import simulate_line_run
 
-    out = tmp_path_factory.mktemp("sim") / "bt1_run.csv"
-    res = simulate_run(out, length_m=1500.0, speed_kmh=70.0, fra_class=5, seed=11, start_lat_lon=(35.0, 139.0),
-                       heading_deg=0.0, defects=[{"at_m": DEFECT_AT_M, "channel": "vertical",
-                                                  "amplitude_mm": -DEFECT_DEPTH_MM, "length_m": 10.0}])
-    return res
+    out = tmp_path_factory.mktemp("sim") / "bt1_day40.csv"
+    return simulate_line_run(out, line["line"], direction="up", seed=5, track_seed=TRACK_SEED, fra_class=5,
+                             defects=_defects(), day=40.0, stops=False, cruise_kmh=85.0)
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +104,7 @@ def bad_log(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def uploaded_run(browser_context, server, sim_run):
-    """Upload the simulated run through the upload page and watch it to the end.
+    """Upload the newer simulated run through the upload page and watch it to the end.
 
     Returns the run id and what the page showed on the way (transfer and analysis labels).
     """
@@ -86,6 +122,7 @@ def uploaded_run(browser_context, server, sim_run):
         page.select_option("#meta-direction", "up")
         page.select_option("#meta-from", "S1")
         page.select_option("#meta-to", "S3")
+        page.fill("#meta-started", "2026-12-10T08:15:00")
         page.fill("#meta-device", "phone-07")
         page.fill("#meta-train", HOSTILE_TRAIN)
         # Record every label the two progress bars show.
@@ -197,7 +234,22 @@ def test_section_view_lists_the_defect_and_zooms_to_it(page, server, uploaded_ru
     page.wait_for_selector("#history-plot .main-svg")
     assert page.inner_text("#section-title") == "Alpha → Bravo"
     status = page.locator("#window-status")
-    assert status.get_attribute("data-downsampled") == "true"  # 900 m at 0.25 m is more than the chart needs
+    assert status.get_attribute("data-downsampled") == "true"  # 750 m at 0.25 m is more than the chart needs
+    # The recording-car reference is overlaid on both charts and scored.
+    for chart in ("versine-plot", "profile-plot"):
+        refs = {t["channel"]: t["n"] for t in plot_traces(page, chart) if t["role"] == "reference"}
+        assert set(refs) == {"vertical", "lateral"} and min(refs.values()) > 100, (chart, refs)
+    score_rows = page.eval_on_selector_all("#scores-table tbody tr", "rs => rs.map(r => r.innerText)")
+    assert any(r.startswith("vertical") for r in score_rows) and any(r.startswith("lateral") for r in score_rows)
+    for r in score_rows:  # RMSD %, CC, RMSE mm and the sample count are all numbers
+        cells = r.split("\t")
+        assert all(re.match(r"^-?\d+(\.\d+)?$", c.strip()) for c in cells[1:]), r
+    # History: both runs, the newer one with the deeper dip.
+    hist = page.evaluate("""() => document.getElementById('history-plot').data
+        .filter(t => t.name === 'worst |versine| vertical')[0]""")
+    assert len(hist["x"]) == 2
+    older, newer = (hist["y"][i] for i in sorted(range(2), key=lambda i: hist["x"][i]))
+    assert newer > older, hist
     rows = page.query_selector_all("#exceedance-table tbody tr.clickable")
     assert rows, "no exceedance listed for the section with the built-in dip"
     near = [r for r in rows if r.get_attribute("data-channel") == "vertical"
@@ -246,7 +298,7 @@ def test_exports_have_the_spec_columns(page, server, uploaded_run):
     srows = list(csv.reader(io.StringIO(open(dl.value.path(), encoding="utf-8").read())))
     assert srows[0] == PROFILE_COLUMNS
     dist = [float(r[0]) for r in srows[1:]]
-    assert min(dist) >= -0.01 and max(dist) <= 900.01 and len(dist) > 1000
+    assert min(dist) >= -0.01 and max(dist) <= 750.01 and len(dist) > 1000
 
 
 def test_rejected_file_shows_the_validator_message(page, server, bad_log):
