@@ -186,8 +186,12 @@ def test_admin_users_and_api_key_lifecycle(client):
     assert client.delete("/api/v1/admin/apikeys/424242", headers=h).status_code == 404
 
 
-def test_openapi_documents_the_api(client):
-    spec = client.get("/api/v1/openapi.json").json()
+def test_openapi_documents_the_api_for_logged_in_users(client):
+    assert client.get("/api/v1/openapi.json").status_code == 401
+    assert client.get("/api/docs", follow_redirects=False).status_code == 302
+    spec = client.get("/api/v1/openapi.json", headers={"X-API-Key": client.view_key}).json()
     for path in ("/api/v1/runs", "/api/v1/runs/{run_id}/profile", "/api/v1/lines/{code}/sections/{section}"):
         assert path in spec["paths"]
-    assert client.get("/api/docs").status_code == 200
+    login(client, "view", "view-pass")
+    page = client.get("/api/docs")
+    assert page.status_code == 200 and "swagger" in page.text.lower()

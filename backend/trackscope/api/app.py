@@ -44,9 +44,9 @@ def create_app(db_url: str | None = None) -> FastAPI:
         version=__version__,
         description="Track geometry from in-service vehicle responses. Authenticate with the session cookie "
                     "(POST /api/v1/auth/login) or the X-API-Key header.",
-        docs_url="/api/docs",
+        docs_url=None,
         redoc_url=None,
-        openapi_url="/api/v1/openapi.json",
+        openapi_url=None,
     )
     app.state.db_url = db_url or settings.db_url
     app.include_router(routes.router, prefix="/api/v1")
@@ -65,8 +65,27 @@ def create_app(db_url: str | None = None) -> FastAPI:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return JSONResponse({"detail": "internal server error"}, status_code=500)
 
+    _add_docs(app)
     _add_pages(app, settings.frontend_dir)
     return app
+
+
+def _add_docs(app: FastAPI) -> None:
+    """The OpenAPI page and schema, for logged-in users and API keys only."""
+    from fastapi import Depends
+    from fastapi.openapi.docs import get_swagger_ui_html
+
+    from trackscope.api.security import Principal, current_principal
+
+    @app.get("/api/v1/openapi.json", include_in_schema=False)
+    def openapi_schema(p: Principal = Depends(current_principal)):
+        return JSONResponse(app.openapi())
+
+    @app.get("/api/docs", include_in_schema=False)
+    def docs_page(request: Request):
+        if not _has_session(request):
+            return RedirectResponse("/login?next=%2Fapi%2Fdocs", status_code=302)
+        return get_swagger_ui_html(openapi_url="/api/v1/openapi.json", title="TrackScope API")
 
 
 def _has_session(request: Request) -> bool:

@@ -326,6 +326,17 @@ def execute_in_child(run_id: int, trigger: str, allow_from: tuple[str, ...], env
     return execute(run_id, trigger=trigger, allow_from=allow_from)
 
 
+def warm_up() -> None:
+    """Import the analysis code (and load numba's cached kernels) in a fresh worker process."""
+    import trackscope.pipeline  # noqa: F401
+
+    try:
+        import trackscope.estimation.estimator  # noqa: F401
+        import trackscope.estimation.kalman  # noqa: F401
+    except ImportError:
+        pass
+
+
 def settings_env() -> dict[str, str]:
     """The TRACKSCOPE_* environment a child process needs to see the same database and data dir."""
     s = get_settings()

@@ -54,6 +54,9 @@ def use_process_pool(n: int) -> None:
     with _pool_lock:
         if _pool is None and n > 0:
             _pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
+            # Start the children now and let them import the numerics, so the first upload does not wait.
+            for _ in range(n):
+                _pool.submit(jobs.warm_up)
 
 
 def shutdown_pool() -> None:
