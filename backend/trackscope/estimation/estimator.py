@@ -111,6 +111,11 @@ class EstimatorOptions:
     edge_trim_s : float
         Time dropped at both ends of every moving stretch (per input, before resampling): the
         smoothed ``r''`` is poorly determined there and the double integration amplifies it.
+    edge_taper_s : float
+        When several inputs cover a track point, an input's weight ramps up linearly over this
+        time from its own record start (and down towards its end): near a record end the
+        smoother has little data for that input, while another input saw the point well inside
+        its record.
     b_measurement : str
         Formulation ``"b"``: ``"states"`` (default; the raw accelerations and rates are components
         of the derivative state vector) or ``"derivative"`` (eq. 2.11 read literally: the
@@ -138,6 +143,7 @@ class EstimatorOptions:
     transient_steps: int = 20000
     b_measurement: str = "states"
     edge_trim_s: float = 0.0
+    edge_taper_s: float = 5.0
 
     def __post_init__(self) -> None:
         if self.formulation not in FORMULATIONS:
@@ -460,6 +466,7 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     g1 = math.ceil((np.max(d_fin) + max(0.0, levers.max())) / grid) * grid
     grid_d = g0 + grid * np.arange(int(round((g1 - g0) / grid)) + 1)
     per_input = np.full((p, grid_d.size), np.nan)
+    taper = np.zeros((p, grid_d.size))  # edge taper of each input's weight (0 where absent)
 
     diag = {
         "formulation": opts.formulation,
@@ -569,13 +576,23 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
             if not order_ok:
                 keep = np.concatenate(([True], np.diff(pos) > 0))
                 pos, r_i = pos[keep], r_i[keep]
-            gd, gv = _resample(pos, r_i, grid_d, grid)
+            # trust of this input near its own record ends: the smoother has less data there
+            nt = r_i.size
+            k = np.arange(nt)
+            n_taper = max(opts.edge_taper_s * fs, 1.0)
+            tp = np.clip(np.minimum(k + 1, nt - k) / n_taper, 1e-3, 1.0)
+            if not order_ok:
+                tp = tp[keep] if tp.size != r_i.size else tp
+            gd, gv2 = _resample(pos, np.column_stack([r_i, tp]), grid_d, grid)
+            gv = gv2[:, 0] if gv2.size else gv2
+            tpg = gv2[:, 1] if gv2.size else gv2
             sel = np.isfinite(gv)
             tgt = np.searchsorted(grid_d, gd[sel] - 1e-9 * grid)
             per_input[i, tgt] = gv[sel]
+            taper[i, tgt] = tpg[sel]
         diag["pieces"].append(piece_info)
 
-    # --- combine inputs, undo the wheelbase average, band-limit ------------------------------
+    # --- undo the wheelbase average, band-limit, combine inputs ------------------------------
     t0 = time.perf_counter()
     # inverse-variance weights from the smoothed r'' error variance of each input (steady state)
     if var_n > 0 and np.all(var_sum > 0):
@@ -583,13 +600,18 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     else:
         weights = np.full(p, 1.0 / p)
     diag["input_weights"] = weights.tolist()
-    combined = _combine(per_input, weights, opts)
-    if opts.model == "4dof" and opts.wheelbase_deconvolution:
-        combined = _deconvolve_wheelbase(combined, grid, vehicle.half_wheelbase_m, opts.band_m)
     from trackscope.track.filters import bandpass_distance
 
-    profile = bandpass_distance(combined, grid, opts.band_m)
-    inputs_bp = [bandpass_distance(per_input[i], grid, opts.band_m) for i in range(p)]
+    # each input is deconvolved and band-limited on its own, then combined: combining first would
+    # put a step wherever an input starts or ends (the ends of the record), and the band-pass
+    # rings on it
+    inputs_bp = []
+    for i in range(p):
+        r_i = per_input[i]
+        if opts.model == "4dof" and opts.wheelbase_deconvolution:
+            r_i = _deconvolve_wheelbase(r_i, grid, vehicle.half_wheelbase_m, opts.band_m)
+        inputs_bp.append(bandpass_distance(r_i, grid, opts.band_m))
+    profile = _combine(np.array(inputs_bp), weights[:, None] * taper, opts)
     diag["timings_s"] = {"filter": t_filter, "kalman": t_kalman, "model_setup": t_setup,
                          "post": time.perf_counter() - t0}
     diag["inputs_mm"] = {name: arr * 1e3 for name, arr in zip(mech.input_names, inputs_bp)}
@@ -642,7 +664,8 @@ def _combine(per_input, weights, opts):
     if not opts.combine_axles:
         return per_input[0]
     ok = np.isfinite(per_input)
-    w = np.where(ok, np.asarray(weights)[:, None], 0.0)
+    w = np.where(ok, np.broadcast_to(np.asarray(weights, dtype=float).reshape(len(per_input), -1),
+                                     per_input.shape), 0.0)
     wsum = w.sum(axis=0)
     total = (w * np.where(ok, per_input, 0.0)).sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
