@@ -718,8 +718,11 @@ class Placement:
         Stations passed by the placed run, in running order.
     warnings : list of str
     details : dict
-        Diagnostics: anchors (distance, chainage correction, correlation), GNSS residual RMS,
-        number of fixes used, curvature residual.
+        Diagnostics: anchors (distance, chainage correction, sigma, residual), GNSS residual RMS,
+        number of fixes used, median / max chainage sigma.
+    chainage_sigma_m : ndarray, shape (n,) or None
+        Standard deviation of ``chainage_m`` from the least-squares fit (its weights: GNSS
+        sigma inflated for correlation, anchor sigma from the correlation fit), m.
     """
 
     chainage_m: np.ndarray
@@ -731,6 +734,7 @@ class Placement:
     matched_stations: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     details: dict[str, Any] = field(default_factory=dict)
+    chainage_sigma_m: np.ndarray | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary (without the per-sample chainage)."""
@@ -742,6 +746,8 @@ class Placement:
             "method": self.method,
             "matched_stations": list(self.matched_stations),
             "n_anchors": int(self.details.get("n_anchors", 0)),
+            "chainage_sigma_median_m": self.details.get("chainage_sigma_median_m"),
+            "chainage_sigma_max_m": self.details.get("chainage_sigma_max_m"),
             "warnings": list(self.warnings),
         }
 
@@ -789,7 +795,7 @@ def _hat_basis(x: np.ndarray, knots: np.ndarray) -> np.ndarray:
     return B
 
 
-def _fit_mapping(knots, d_obs, c_obs, w_obs, smooth_sigma_m, prior=None):
+def _fit_mapping(knots, d_obs, c_obs, w_obs, smooth_sigma_m, prior=None, return_cov=False):
     """Weighted LS of chainage(distance) on a hat basis with a second-difference penalty.
 
     ``smooth_sigma_m`` is a scalar or one value per interior knot (shape (nk - 2,)).
@@ -814,7 +820,17 @@ def _fit_mapping(knots, d_obs, c_obs, w_obs, smooth_sigma_m, prior=None):
     Am = np.vstack(A)
     ym = np.concatenate(y)
     coef, *_ = np.linalg.lstsq(Am, ym, rcond=None)
+    if return_cov:
+        return coef, np.linalg.pinv(Am.T @ Am)
     return coef
+
+
+def _mapping_sigma(x, knots, cov):
+    """Standard deviation of the hat-basis mapping at x from the knot covariance."""
+    j = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, len(knots) - 2)
+    u = np.clip((x - knots[j]) / (knots[j + 1] - knots[j]), 0.0, 1.0)
+    var = (1 - u) ** 2 * cov[j, j] + u**2 * cov[j + 1, j + 1] + 2 * u * (1 - u) * cov[j, j + 1]
+    return np.sqrt(np.maximum(var, 0.0))
 
 
 def _lowpass_distance(x: np.ndarray, step_m: float, cutoff_wavelength_m: float) -> np.ndarray:
@@ -1045,7 +1061,6 @@ def place_run(
     step = 0.5
     grid_d = np.arange(d_lo, d_hi + step / 2, step)
     anchors: list[tuple[float, float, float]] = []
-    curv_residual = float("nan")
     if len(grid_d) > 400 and (line.curves or reference_curvature is not None):
         k_meas = _measured_curvature(t, d, yaw, v, grid_d, v_min_mps=2.0)
         k_meas_f = _lowpass_distance(k_meas, step, curvature_lowpass_m)
@@ -1112,8 +1127,8 @@ def place_run(
             resid = km0 - gain * (kd - kd.mean())
             slope = np.gradient(kd, step)
             # LS shift variance sigma_n^2 / sum(slope^2), inflated by the noise's correlation length
-            # (about half the low-pass wavelength, in grid steps)
-            corr_steps = max(1.0, 0.5 * curvature_lowpass_m / step)
+            # (about the low-pass wavelength, in grid steps; calibrated on simulated runs)
+            corr_steps = max(1.0, 1.0 * curvature_lowpass_m / step)
             sig = math.sqrt(float(np.mean(resid**2)) * corr_steps / max(float(np.sum(slope**2 * gain**2)), 1e-30))
             sig = max(sig, 0.05)
             cmid = 0.5 * (fa + fb)
@@ -1134,8 +1149,9 @@ def place_run(
             ww = np.concatenate([np.full(len(d_fix), 1.0 / gnss_sigma_m**2), aw])
         else:
             dd, cc, ww = ad, ac, aw
-        coef = _fit_mapping(knots, dd, cc, ww, smooth_sigma_m,
-                            prior=(offset, gnss_slope if have_gnss else sign * scale0, prior_sigma_m))
+        coef, cov = _fit_mapping(knots, dd, cc, ww, smooth_sigma_m,
+                                 prior=(offset, gnss_slope if have_gnss else sign * scale0, prior_sigma_m),
+                                 return_cov=True)
         res = ac - _hat_basis(ad, knots) @ coef
         residual = float(np.sqrt(np.mean(res**2))) if len(res) > 1 else float(anchors[0][2])
         details["anchors"] = [
@@ -1145,7 +1161,10 @@ def place_run(
         method = "gnss+curvature" if have_gnss else "curvature"
     else:
         coef = coef0
+        cov = None
         if have_gnss:
+            _, cov = _fit_mapping(knots, d_fix, c_fix, np.full(len(d_fix), 1.0 / gnss_sigma_m**2),
+                                  smooth_sigma_m, prior=(offset, gnss_slope, prior_sigma_m), return_cov=True)
             res = c_fix - _hat_basis(d_fix, knots) @ coef
             residual = float(np.sqrt(np.mean(res**2)) / math.sqrt(max(len(res) / 12.0, 1.0)))
             details["gnss_residual_rms_m"] = float(np.sqrt(np.mean(res**2)))
@@ -1157,7 +1176,10 @@ def place_run(
         res_g = c_fix - _hat_basis(d_fix, knots) @ coef
         details["gnss_residual_rms_m"] = float(np.sqrt(np.mean(res_g**2)))
     chain = _hat_basis(d, knots) @ coef
-    details["curvature_residual_1pm"] = curv_residual
+    sigma = _mapping_sigma(d, knots, cov) if cov is not None else np.full(n, np.nan)
+    if np.isfinite(sigma).any():
+        details["chainage_sigma_median_m"] = float(np.nanmedian(sigma))
+        details["chainage_sigma_max_m"] = float(np.nanmax(sigma))
     slope = np.diff(coef) / np.diff(knots)
     scale = float(np.mean(np.abs(slope)))
     off = float((_hat_basis(np.array([0.0]), knots) @ coef)[0]) if d_lo <= 0 <= d_hi else float(coef[0])
@@ -1177,6 +1199,7 @@ def place_run(
         matched_stations=[s.code for s in passed],
         warnings=warnings,
         details=details,
+        chainage_sigma_m=sigma,
     )
 
 
