@@ -17,11 +17,6 @@ export function chainage(chainageM, decimals = 1) {
   return `${sign}${km}+${mText}`;
 }
 
-/** Chainage range "a – b". */
-export function chainageRange(fromM, toM) {
-  return `${chainage(fromM)} – ${chainage(toM)}`;
-}
-
 /** Millimetres with unit: 3.456 -> "3.5 mm" (signed when `signed`). */
 export function mm(value, decimals = 1, signed = false) {
   if (value === null || value === undefined || !Number.isFinite(value)) return '–';
@@ -73,12 +68,6 @@ export function dateTime(iso) {
 export function date(iso) {
   const s = dateTime(iso);
   return s.length > 10 && /^\d{4}-/.test(s) ? s.slice(0, 10) : s;
-}
-
-/** "V 3 / L 4" style pair for {vertical, lateral} objects. */
-export function pair(obj, fmt = (v) => (v === null || v === undefined ? '–' : String(v))) {
-  if (!obj) return '–';
-  return `V ${fmt(obj.vertical)} · L ${fmt(obj.lateral)}`;
 }
 
 // ---------------------------------------------------------------- chainage axis ticks

@@ -102,7 +102,12 @@ startPage('runs', async (user, main) => {
     ]);
     let tol = parseTolerances(null);
     let stationName = stationNamer(null);
+    let hasReference = false;
     if (run.line) {
+      try {
+        const refs = await api('/api/v1/references');
+        hasReference = (Array.isArray(refs) ? refs : []).some((r) => r.line === run.line && r.is_current !== false);
+      } catch { /* overlay is optional */ }
       try {
         const line = await api(`/api/v1/lines/${encodeURIComponent(run.line)}`);
         tol = parseTolerances(line.tolerances);
@@ -134,6 +139,9 @@ startPage('runs', async (user, main) => {
     const viewer = new ChainageViewer({
       versineEl, profileEl, statusEl: status, extent: null, tolerances: flatTol, order, exceedances: exceedances || [],
       fetchRun: (kind, params) => api(`/api/v1/runs/${encodeURIComponent(id)}/profile`, { params: { ...params, kind } }),
+      fetchRef: hasReference
+        ? (kind, params) => api(`/api/v1/lines/${encodeURIComponent(run.line)}/reference/profile`, { params: { ...params, kind } })
+        : null,
     });
     await viewer.load();
     await renderPsd(psdEl, psd);

@@ -1,8 +1,8 @@
 // Building blocks shared by the section and run pages.
 
 import { el, table, emptyRow } from './dom.js';
-import { chainage, mm, length, num, dateTime, kmh } from './format.js';
-import { chip, statusChip, statusLabel, severity } from './levels.js';
+import { chainage, mm, length, num } from './format.js';
+import { chip, statusLabel, severity } from './levels.js';
 
 /** A definition list of key facts: [[label, value|Node], ...]; empty values are skipped. */
 export function facts(pairs, id) {
@@ -144,7 +144,6 @@ export function runProgress(run) {
   return el('div', { class: 'run-progress' }, bar, el('div', { class: 'progress-label' }, label));
 }
 
-export { statusChip, dateTime, kmh };
 
 /** One line naming the line's tolerance table; illustrative (demo) tables are flagged as such. */
 export function toleranceNote(tol) {

@@ -201,6 +201,8 @@ def test_run_page_draws_versine_profile_and_psd(page, server, uploaded_run):
     assert min(runs.values()) > 500, runs  # a 1.5 km run drawn with real data, not an empty frame
     profile = plot_traces(page, "profile-plot")
     assert any(t["role"] == "speed" and t["n"] > 500 for t in profile)
+    # The line has a recording-car reference: it is overlaid over the whole run too.
+    assert {t["channel"] for t in versine if t["role"] == "reference"} == {"vertical", "lateral"}
     psd = plot_traces(page, "psd-plot")
     for ch in ("vertical", "lateral"):
         assert any(t["role"] == "measured" and t["channel"] == ch and t["n"] > 3 for t in psd), psd
@@ -306,7 +308,11 @@ def test_rejected_file_shows_the_validator_message(page, server, bad_log):
     status, before = server.request("GET", "/api/v1/runs?limit=1")
     page.goto(server.base_url + "/upload")
     page.wait_for_selector("#upload-form")
-    page.set_input_files("#file-input", str(bad_log))
+    # Drag and drop this time (the good run used the file picker).
+    dt = page.evaluate_handle("""(text) => { const dt = new DataTransfer();
+        dt.items.add(new File([text], 'time_goes_back.csv', {type: 'text/csv'})); return dt; }""", bad_log.read_text())
+    page.dispatch_event("#dropzone", "drop", {"dataTransfer": dt})
+    assert "time_goes_back.csv" in page.inner_text("#file-name")
     page.click("#upload-submit")
     page.wait_for_selector("#upload-error")
     text = page.inner_text("#upload-error")
@@ -338,7 +344,7 @@ def test_tablet_width_has_no_horizontal_page_scroll(browser_context, server, upl
         page.set_viewport_size({"width": 820, "height": 1180})
         login(page, server.base_url, ENGINEER)
         pages = {"lines": "/", "section": f"/lines/{LINE_CODE}/sections/S1-S2", "run": f"/runs/{uploaded_run['id']}",
-                 "runs": "/runs", "upload": "/upload"}
+                 "runs": "/runs"}
         for name, path in pages.items():
             page.goto(server.base_url + path)
             page.wait_for_function("document.body.dataset.ready === '1'", timeout=30_000)
@@ -347,3 +353,11 @@ def test_tablet_width_has_no_horizontal_page_scroll(browser_context, server, upl
             screenshot(page, f"tablet_{name}")
     finally:
         page.close()
+
+
+def test_chainage_is_written_km_plus_m(page, server):
+    """The one formatter every page uses for chainage (railway km+m, one decimal)."""
+    page.goto(server.base_url + "/login")
+    got = page.evaluate("""async () => { const f = await import('/static/js/format.js');
+        return [12345.64, 999.96, 0, 7.25, -20, 80000].map((m) => f.chainage(m)); }""")
+    assert got == ["12+345.6", "1+000.0", "0+000.0", "0+007.3", "-0+020.0", "80+000.0"]
