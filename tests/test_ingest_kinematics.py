@@ -118,3 +118,38 @@ def test_speed_from_positions():
     tm, vm, sm = speed_from_positions(t, lat, np.full(t.size, 139.0), window=5)
     np.testing.assert_allclose(vm, 15.0, rtol=2e-3)
     assert np.all(sm == pytest.approx(np.sqrt(2) * 3.0 / 5.0))
+
+
+def _stations(duration_s=1200.0, fs=100.0):
+    """Station to station every 200 s: accelerate 0.6 m/s², cruise 22 m/s, brake 0.8 m/s², stand."""
+    from scipy.ndimage import gaussian_filter1d
+
+    t = np.arange(int(duration_s * fs)) / fs
+    c = t % 200.0
+    v = np.clip(np.minimum(np.minimum(0.6 * (c - 10), 22.0), 0.8 * (190 - c)), 0, None)
+    v = gaussian_filter1d(v, fs)  # finite jerk
+    a = np.gradient(v, t)
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    return t, a, v, s
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 1.0])
+def test_gnss_lag_estimated_and_removed(lag_s):
+    from trackscope.ingest.kinematics import estimate_gnss_lag
+
+    t, a, v, s = _stations()
+    for seed in (0, 1):
+        rng = np.random.default_rng(seed)
+        tf = np.arange(0.3, t[-1] - 3, 1.0)
+        vf = np.abs(np.interp(tf - lag_s, t, v) + rng.normal(0, 0.15, tf.size))
+        acc = a + rng.normal(0, 0.3, a.size) + 0.05
+        est, info = estimate_gnss_lag(t, acc, tf, vf)
+        if lag_s == 0.0:
+            assert est == 0.0, info  # no false latency
+        else:
+            assert est == pytest.approx(lag_s, abs=0.25), info
+            raw = fuse_speed_distance(t, acc, tf, vf, stationary=v == 0)
+            fixed = fuse_speed_distance(t, acc, tf - est, vf, stationary=v == 0)
+            # Uncorrected, the lag moves the distance by ~lag × 22 m/s, beyond its stated sigma.
+            assert np.max(np.abs(raw.distance_m - s)) > 3 * raw.distance_sigma_m.max()
+            assert np.all(np.abs(fixed.distance_m - s) < 3 * fixed.distance_sigma_m + 0.5)

@@ -83,7 +83,8 @@ def run(args) -> int:
         print(f"  tilt: roll {o['tilt_roll_deg']:+.2f}°, pitch {o['tilt_pitch_deg']:+.2f}° "
               f"(from {o['method']} samples), gravity {o['gravity_g']:.4f} g")
         print(f"  distance {s['distance_total_m'] / 1000:.3f} km ± {s['distance_sigma_end_m']:.1f} m (1σ at the end), "
-              f"max speed {s['max_speed_mps'] * 3.6:.1f} km/h, {len(s['stops'])} stop(s)")
+              f"max speed {s['max_speed_mps'] * 3.6:.1f} km/h, {len(s['stops'])} stop(s), "
+              f"GNSS speed lag {s.get('gnss_lag_s', 0.0):.2f} s")
     for w in out["warnings"]:
         print(f"  warning: {w}")
     return code

@@ -119,6 +119,101 @@ def speed_from_positions(
     return t_mid[ok], d[ok] / dur[ok], np.sqrt(2.0) * position_sigma_m / dur[ok]
 
 
+#: Searched GNSS speed latencies, s (a fix row is logged after the speed it reports).
+LAG_SEARCH_S = (-0.5, 2.0)
+LAG_STEP_S = 0.05
+
+
+def estimate_gnss_lag(
+    t_s: np.ndarray,
+    acc_long_mps2: np.ndarray,
+    gnss_t_s: np.ndarray,
+    gnss_speed_mps: np.ndarray,
+    *,
+    gap_s: float = GAP_SPLIT_S,
+    window: int = 11,
+    min_improvement: float | None = None,
+) -> tuple[float, dict]:
+    """Latency of the GNSS speed relative to the accelerometer.
+
+    For each candidate lag ``tau`` the GNSS speeds are compared with the integrated
+    acceleration at ``t_fix - tau``; their difference is the speed's constant of
+    integration plus the integrated bias, which is smooth, so a local straight-line fit over
+    ``window`` fixes is removed and the residual variance is measured. Acceleration onsets and
+    ends make a wrong lag visible as residual steps of ``jerk * error``. The lag with the
+    smallest residual variance wins if it beats ``tau = 0`` by at least ``min_improvement``
+    (relative); otherwise 0 is returned.
+
+    Parameters
+    ----------
+    t_s, acc_long_mps2 : numpy.ndarray, shape (n,)
+        Sample times (s) and longitudinal acceleration (m/s^2).
+    gnss_t_s, gnss_speed_mps : numpy.ndarray, shape (m,)
+        Fix times (s) and speeds (m/s), valid only, increasing time.
+    gap_s : float
+        Time step treated as a gap, s.
+    window : int
+        Fixes per local detrending fit (odd).
+    min_improvement : float, optional
+        Required relative reduction of the residual variance; default ``max(0.01, 10 / n)``
+        for ``n`` usable fixes (chance improvements of the best of the 51 candidates are of
+        order a few ``/ n``).
+
+    Returns
+    -------
+    lag_s : float
+        Estimated latency (fix row time minus measurement time), s; 0 when not identifiable.
+    info : dict
+        ``{"lag_s", "candidate_s", "improvement", "n_fix"}``.
+    """
+    from scipy.signal import savgol_filter
+
+    t = np.asarray(t_s, float)
+    a = np.asarray(acc_long_mps2, float)
+    gt = np.asarray(gnss_t_s, float)
+    gv = np.asarray(gnss_speed_mps, float)
+    info = {"lag_s": 0.0, "candidate_s": None, "improvement": 0.0, "n_fix": 0}
+    if t.size < 2 or gt.size < 4 * window:
+        return 0.0, info
+    dt = np.diff(t)
+    gap = dt >= gap_s
+    dv = 0.5 * (a[1:] + a[:-1]) * dt
+    dv[gap] = 0.0
+    A = np.concatenate([[0.0], np.cumsum(dv)])
+    piece = np.concatenate([[0], np.cumsum(gap)])
+    lags = np.arange(LAG_SEARCH_S[0], LAG_SEARCH_S[1] + 1e-9, LAG_STEP_S)
+    # Fixes usable for every candidate: moving (no rectified noise), inside the data.
+    ok = (gv > 1.0) & (gt - lags[-1] >= t[0]) & (gt - lags[0] <= t[-1])
+    # Work per run of consecutive usable fixes within one piece, 1-s-ish spacing.
+    idx = np.flatnonzero(ok)
+    if idx.size < 4 * window:
+        return 0.0, info
+    pc = piece[np.clip(np.searchsorted(t, gt[idx]), 0, t.size - 1)]
+    brk = np.flatnonzero((np.diff(idx) > 1) | (np.diff(gt[idx]) > 1.5) | (np.diff(pc) != 0)) + 1
+    runs = [r for r in np.split(idx, brk) if r.size >= window]
+    n_fix = int(sum(r.size for r in runs))
+    info["n_fix"] = n_fix
+    if n_fix < 4 * window:
+        return 0.0, info
+    var = np.zeros(lags.size)
+    for k, tau in enumerate(lags):
+        total = 0.0
+        for r in runs:
+            res = gv[r] - np.interp(gt[r] - tau, t, A)
+            res = res - savgol_filter(res, window, 1, mode="interp")
+            total += float(np.sum(res * res))
+        var[k] = total / n_fix
+    k0 = int(np.argmin(np.abs(lags)))
+    kb = int(np.argmin(var))
+    improvement = 1.0 - var[kb] / var[k0] if var[k0] > 0 else 0.0
+    info.update(candidate_s=round(float(lags[kb]), 3), improvement=round(float(improvement), 4))
+    if min_improvement is None:
+        min_improvement = max(0.01, 10.0 / n_fix)
+    if improvement >= min_improvement:
+        info["lag_s"] = round(float(lags[kb]), 3)
+    return float(info["lag_s"]), info
+
+
 def _q_matrix(T: float, q_a: float, q_b: float) -> np.ndarray:
     """Exact process-noise covariance over ``T`` for the (s, v, b) model."""
     T2, T3 = T * T, T * T * T

@@ -23,7 +23,12 @@ from typing import Any, BinaryIO, Callable
 import numpy as np
 from scipy import signal
 
-from trackscope.ingest.kinematics import Kinematics, fuse_speed_distance, speed_from_positions
+from trackscope.ingest.kinematics import (
+    Kinematics,
+    estimate_gnss_lag,
+    fuse_speed_distance,
+    speed_from_positions,
+)
 from trackscope.ingest.orientation import Orientation, estimate_orientation, to_vehicle_axes
 from trackscope.ingest.reader import (
     ACC_COLUMNS,
@@ -289,7 +294,12 @@ def prepare_run(
     tell("distance", 0.0)
     t0 = time.perf_counter()
     stationary = _stationary(acc_v, bounds, fs_hz)
-    kin = fuse_speed_distance(t, acc_v[:, 1], g_t, g_v, gnss_sigma_mps=g_sigma, stationary=stationary)
+    lag_s, lag_info = 0.0, {"lag_s": 0.0}
+    if source_kind != "positions":
+        # Phones log a fix after the speed it reports; a lag left in shifts distance by lag × speed.
+        lag_s, lag_info = estimate_gnss_lag(t, acc_v[:, 1], g_t, g_v)
+    kin = fuse_speed_distance(t, acc_v[:, 1], g_t - lag_s, g_v, gnss_sigma_mps=g_sigma,
+                              stationary=stationary)
     warnings.extend(kin.warnings)
     lat_i, lon_i = _interp_positions(t, t_pos, lat_f, lon_f)
     timings["distance"] = time.perf_counter() - t0
@@ -318,6 +328,8 @@ def prepare_run(
                     "distance1_m": float(p.distance_m[-1])} for p in pieces],
         "orientation": orientation.to_dict(),
         "speed_source": source_kind,
+        "gnss_lag_s": float(lag_s),
+        "gnss_lag": lag_info,
         "n_fix": report.facts.get("n_fix"),
         "distance_total_m": round(total_m, 3),
         "distance_sigma_end_m": round(float(kin.distance_sigma_m[-1]), 3),
