@@ -46,6 +46,8 @@ def test_first_serve_creates_admin_and_loads_demo_once(service_env, service_db, 
         assert r.status_code == 200 and r.json()["role"] == "admin"
         assert c.get("/").status_code in (200, 404)  # logged in: the page itself (404 only without frontend/)
     h = {"X-API-Key": key}
+    wait_for(lambda: httpx.get(f"{base}/api/v1/runs", headers=h).json()["total"] == 1, 60, 0.3,
+             "the demo run to be stored")
     assert [ln["code"] for ln in httpx.get(f"{base}/api/v1/lines", headers=h).json()] == ["DEMO"]
     runs = httpx.get(f"{base}/api/v1/runs", headers=h).json()
     assert runs["total"] == 1 and runs["items"][0]["train"] == "DEMO-1"
@@ -58,7 +60,9 @@ def test_first_serve_creates_admin_and_loads_demo_once(service_env, service_db, 
     srv.stop()
     srv2 = spawn(["serve", "--port", str(port)], env, "serve2")
     wait_http(base, srv2)
+    wait_for(lambda: "Demo data" in srv2.output(), 60, 0.3, "the demo loader to finish")
     assert "password:" not in srv2.output()
+    assert "Demo data: nothing new to load" in srv2.output()
     assert httpx.get(f"{base}/api/v1/runs", headers=h).json()["total"] == 1
     with session_scope(service_db) as db:
         assert db.scalar(select(func.count()).select_from(m.User)) == 1

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import threading
 
 
 def add_parser(subparsers) -> None:
@@ -33,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from trackscope.db.demo import bootstrap_admin, load_demo
     from trackscope.db.session import migrate
 
+    logging.getLogger("alembic").setLevel(logging.WARNING)
     migrate()
     first = bootstrap_admin()
     if first:
@@ -50,10 +52,16 @@ def run(args: argparse.Namespace) -> int:
         worker = EmbeddedWorker(workers=args.workers)
         worker.start()
     if not args.no_demo:
-        added = load_demo(enqueue=queue.enqueue)
-        if any(added.values()):
-            print(f"Demo data loaded: {added['lines']} line(s), {added['references']} reference(s), "
-                  f"{added['runs']} run(s)", flush=True)
+        # In the background: the service answers at once while the demo line, reference and runs are stored.
+        def _demo() -> None:
+            added = load_demo(enqueue=queue.enqueue)
+            if any(added.values()):
+                print(f"Demo data loaded: {added['lines']} line(s), {added['references']} reference(s), "
+                      f"{added['runs']} run(s)", flush=True)
+            else:
+                print("Demo data: nothing new to load", flush=True)
+
+        threading.Thread(target=_demo, name="demo-loader", daemon=True).start()
 
     from trackscope.api.app import create_app
 

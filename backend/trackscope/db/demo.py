@@ -39,16 +39,32 @@ def bootstrap_admin(url: str | None = None) -> dict[str, str] | None:
         return {"username": "admin", "password": password, "api_key": key}
 
 
+def _is_log(p: Path) -> bool:
+    # results and truth files of the simulator sit next to the logs
+    return not any(tag in p.name for tag in (".profile.", ".truth.", "_profile.", "_truth."))
+
+
+def _line_code_of_reference(p: Path) -> str:
+    stem = p.name.split(".")[0]
+    if stem.lower().startswith("reference_"):
+        return stem[len("reference_"):]
+    return stem.split("_reference")[0]
+
+
 def _manifest(root: Path) -> dict[str, Any]:
+    """``manifest.json`` if present; otherwise found by name: ``*.json`` lines at the top, ``*reference*.csv[.gz]``
+    references (line code from the name), ``runs/*.csv[.gz]`` logs with ``<base>.json`` sidecars."""
     path = root / "manifest.json"
     if path.is_file():
         return json.loads(path.read_text())
     lines = sorted(p.name for p in root.glob("*.json") if p.name != "manifest.json")
     runs = []
-    for p in sorted((root / "runs").glob("*.csv.gz")) + sorted((root / "runs").glob("*.csv")):
+    logs = sorted(p for pattern in ("*.csv.gz", "*.csv") for p in (root / "runs").glob(pattern) if _is_log(p))
+    for p in logs:
         side = p.with_name(p.name.split(".")[0] + ".json")
         runs.append({"path": str(p.relative_to(root)), "metadata": str(side.relative_to(root)) if side.is_file() else None})
-    refs = [{"line": p.stem.split("_", 1)[-1], "path": p.name} for p in sorted(root.glob("reference_*.csv"))]
+    refs = [{"line": _line_code_of_reference(p), "path": p.name}
+            for p in sorted(root.glob("*reference*.csv*"))]
     return {"lines": lines, "references": refs, "runs": runs}
 
 
