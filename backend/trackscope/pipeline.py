@@ -203,6 +203,10 @@ def analyze_run(
     sensor_on = sensor_meta.get("on", "car_body")
     sensor_x_m = sensor_meta.get("x_m")
     direction = metadata.get("direction")
+    # Sensor position forward of the car-body centre (spec: default above the front bogie, l_c).
+    lever_m = float(sensor_x_m) if sensor_x_m is not None else float(vehicle.half_car_body_base_m)
+    if sensor_on != "car_body":
+        lever_m = float(vehicle.half_car_body_base_m) + (float(sensor_x_m) if sensor_x_m is not None else 0.0)
     est_options = EstimatorOptions(
         formulation=options.formulation,
         model=options.model,
@@ -236,6 +240,11 @@ def analyze_run(
                 from_station=metadata.get("from_station"),
                 to_station=metadata.get("to_station"),
                 reference_curvature=_reference_curvature(reference),
+                # The yaw gyro sees the curvature averaged over the bogie base around the body
+                # centre, which lies sensor_x_m behind the GNSS antenna (the phone).
+                sensor_x_m=lever_m,
+                half_base_m=vehicle.half_car_body_base_m,
+                distance_sigma_m=getattr(piece, "distance_sigma_m", None),
             )
             placements.append(placement)
             warnings.extend(getattr(placement, "warnings", []) or [])
@@ -278,7 +287,7 @@ def analyze_run(
     _add_versines(profile)
     result.psd = _run_psd(profile, options.band_m)
     tables = _tolerance_tables(line)
-    result.exceedances = _find_all_exceedances(profile, tables)
+    result.exceedances = _find_all_exceedances(profile, tables, line)
     if referenced:
         result.sections = _section_results(profile, line, reference, result.exceedances, options.band_m)
     result.summary = {
@@ -434,19 +443,30 @@ def _tolerance_tables(line: Any) -> list[Any]:
     return tables
 
 
-def _find_all_exceedances(profile: pd.DataFrame, tables: list[Any]) -> list[Exceedance]:
-    from trackscope.track.tolerances import find_exceedances
+def _find_all_exceedances(profile: pd.DataFrame, tables: list[Any], line: Any = None) -> list[Exceedance]:
+    """Exceedances of every chord-based tolerance row (10 m versine, 31 ft / 62 ft mid-chord offsets).
+
+    Rows of other kinds (e.g. ``sd_200m``) are evaluated per section, not per point.
+    """
+    from trackscope.track.tolerances import KIND_CHORD_M, find_exceedances
+    from trackscope.track.versine import mid_chord_offset
 
     found: list[Exceedance] = []
     pos = profile["distance_m"].to_numpy()
+    speed_kmh = profile["speed_kmh"].to_numpy()
+    in_curve = None
+    if line is not None and len(pos):
+        in_curve = np.abs(np.asarray(line.curvature_at(pos), dtype=float)) > 0.0
     for table in tables:
-        kinds = {lvl.kind for lvl in table.levels}
-        for ch in CHANNELS:
-            for kind in kinds:
-                if kind != "versine_10m":
-                    continue  # other kinds (e.g. sd_200m) are evaluated per section
+        kinds = {lvl.kind for lvl in table.levels if lvl.kind in KIND_CHORD_M}
+        for kind in sorted(kinds):
+            for ch in CHANNELS:
+                if kind == "versine_10m":
+                    values = profile[f"{ch}_versine_mm"].to_numpy()
+                else:
+                    values = mid_chord_offset(profile[f"{ch}_mm"].to_numpy(), GRID_M, KIND_CHORD_M[kind])
                 found.extend(
-                    find_exceedances(pos, profile[f"{ch}_versine_mm"].to_numpy(), table, ch, kind)
+                    find_exceedances(pos, values, table, ch, kind, speed_kmh=speed_kmh, in_curve=in_curve)
                 )
     found.sort(key=lambda e: (e.start_m, e.channel))
     return found
@@ -504,10 +524,11 @@ def _section_results(profile, line, reference, exceedances, band_m) -> list[Sect
 
 
 def _level_ranks(tables) -> dict[str, int]:
+    """Severity rank of every level name (1 = least severe), from each table's ``level_order``."""
     ranks: dict[str, int] = {}
     for table in tables:
-        for i, lvl in enumerate(sorted(table.levels, key=lambda l: l.limit_mm)):
-            ranks[lvl.name] = max(ranks.get(lvl.name, 0), i + 1)
+        for lvl in table.levels:
+            ranks[lvl.name] = max(ranks.get(lvl.name, 0), table.rank(lvl.name) + 1)
     return ranks
 
 
