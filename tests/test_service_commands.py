@@ -121,3 +121,36 @@ def test_reanalyze_command_spreads_over_processes(service_env, service_db, monke
             assert list(db.scalars(select(m.Analysis.status).where(m.Analysis.run_id == i))) == ["done"]
     # nothing changed since: the stale selection is empty
     assert json.loads(run_cli(service_env, "reanalyze", "--json").stdout)["n_selected"] == 0
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in __import__("pathlib").Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(d.name))
+            except (OSError, ValueError, IndexError):
+                pass
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = __import__("pathlib").Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_analysis_processes_do_not_outlive_a_killed_server(service_env, spawn):
+    import os
+    import signal
+
+    port = free_port()
+    srv = spawn(["serve", "--port", str(port), "--no-demo"], service_env, "serve")
+    wait_http(f"http://127.0.0.1:{port}", srv)
+    kids = wait_for(lambda: _children(srv.p.pid), 30, 0.2, "the analysis process pool")
+    os.kill(srv.p.pid, signal.SIGKILL)  # the server alone, not its process group
+    srv.p.wait(timeout=10)
+    wait_for(lambda: not any(_alive(k) for k in kids), 15, 0.2, "the analysis processes to exit")

@@ -326,6 +326,20 @@ def execute_in_child(run_id: int, trigger: str, allow_from: tuple[str, ...], env
     return execute(run_id, trigger=trigger, allow_from=allow_from)
 
 
+def watch_parent(parent_pid: int, interval_s: float = 1.0) -> None:
+    """Initializer of analysis child processes: exit when the parent process is gone (even after SIGKILL),
+    so no orphaned analysis process outlives the service. The run's heartbeat then stops and the sweep
+    hands the run to another worker."""
+
+    def _watch() -> None:
+        while True:
+            time.sleep(interval_s)
+            if os.getppid() != parent_pid:
+                os._exit(0)
+
+    threading.Thread(target=_watch, name="watch-parent", daemon=True).start()
+
+
 def warm_up() -> None:
     """Import the analysis code (and load numba's cached kernels) in a fresh worker process."""
     import trackscope.pipeline  # noqa: F401

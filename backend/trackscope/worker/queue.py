@@ -10,6 +10,7 @@ The Huey instance is created from the settings at import time, so set ``TRACKSCO
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
 
@@ -53,7 +54,8 @@ def use_process_pool(n: int) -> None:
 
     with _pool_lock:
         if _pool is None and n > 0:
-            _pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
+            _pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=jobs.watch_parent, initargs=(os.getpid(),))
             # Start the children now and let them import the numerics, so the first upload does not wait.
             for _ in range(n):
                 _pool.submit(jobs.warm_up)
@@ -63,7 +65,14 @@ def shutdown_pool() -> None:
     global _pool
     with _pool_lock:
         if _pool is not None:
+            # Stop analyses in progress too: their runs' heartbeats stop and the sweep re-queues them.
+            procs = list((getattr(_pool, "_processes", None) or {}).values())
             _pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                if proc.is_alive():
+                    proc.terminate()
+            for proc in procs:
+                proc.join(timeout=5)
             _pool = None
 
 
