@@ -227,6 +227,10 @@ def _cases() -> list[tuple[str, str, str, object]]:
     f = good.copy()
     f.loc[f.index[f["lon_deg"].notna()][3], "lon_deg"] = np.nan
     add("lat_without_lon.csv", "warning", "1 fix(es) with only one of lat_deg/lon_deg", log_bytes(f))
+    add("utf16.csv", "error", "the file is UTF-16 text", text[:5000].decode().encode("utf-16"))
+    f = good.copy()
+    f["time_s"] = (f["time_s"] * 1e9).round()
+    add("time_in_ns.csv", "error", "time_s looks like nanoseconds", log_bytes(f))
     return cases
 
 

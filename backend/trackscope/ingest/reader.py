@@ -290,6 +290,8 @@ def _read_prelude(stream: io.BufferedIOBase) -> tuple[list[str], dict[str, str],
             )
         if line_no == 1 and raw_line.startswith(_BOM):
             raw_line = raw_line[len(_BOM):]
+        if line_no == 1 and raw_line.startswith((b"\xff\xfe", b"\xfe\xff")):
+            raise LogError("the file is UTF-16 text; log v1 is UTF-8 (save it as UTF-8 CSV)")
         text = _decode_line(raw_line, line_no).strip()
         if not text:
             pass
@@ -641,8 +643,10 @@ def validate_log(raw: RawLog, metadata: dict | None = None) -> ValidationReport:
     facts["fs_hz"] = round(fs, 3)
     if fs < MIN_FS_HZ:
         hint = ""
-        if MIN_FS_HZ <= fs * 1000.0 <= MAX_FS_HZ:
-            hint = f" (time_s looks like milliseconds: that would be {fs * 1000:.4g} Hz in seconds)"
+        for factor, unit in ((1e3, "milliseconds"), (1e6, "microseconds"), (1e9, "nanoseconds")):
+            if MIN_FS_HZ <= fs * factor <= MAX_FS_HZ:
+                hint = f" (time_s looks like {unit}: that would be {fs * factor:.4g} Hz in seconds)"
+                break
         err.append(f"sample rate {fs:.3g} Hz is below the {MIN_FS_HZ:.0f} Hz minimum{hint}")
     elif fs > MAX_FS_HZ:
         err.append(f"sample rate {fs:.4g} Hz is above the {MAX_FS_HZ:.0f} Hz maximum")
