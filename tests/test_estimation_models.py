@@ -253,3 +253,55 @@ def test_exact_model_equals_float_model():
 def test_unknown_model():
     with pytest.raises(ValueError, match="unknown model"):
         build_model(LOCAL, "8dof")
+
+
+def test_6dof_lateral_matrices_match_eq_2_31_to_2_33():
+    p = LOCAL
+    m = build_model(p, "6dof-lateral")
+    ksh, kph = p.secondary_lateral_stiffness_n_per_m, p.primary_lateral_stiffness_n_per_m
+    csh, cph = p.secondary_lateral_damping_n_s_per_m, p.primary_lateral_damping_n_s_per_m
+    lb, lr = p.half_car_body_base_m, p.half_wheelbase_m
+
+    def printed(s, q):  # eq. 2.31 / 2.32
+        return np.array([
+            [2 * s, 0, -s, 0, -s, 0],
+            [0, 2 * s * lb**2, -s * lb, 0, s * lb, 0],
+            [-s, -s * lb, 2 * q + s, 0, 0, 0],
+            [0, 0, 0, 2 * q * lr**2, 0, 0],
+            [-s, s * lb, 0, 0, 2 * q + s, 0],
+            [0, 0, 0, 0, 0, 2 * q * lr**2],
+        ])
+
+    assert m.K == pytest.approx(printed(ksh, kph))
+    assert m.C == pytest.approx(printed(csh, cph))
+    assert m.K_in[3] == pytest.approx([lr * kph, -lr * kph, 0, 0])
+    assert m.C_in[4] == pytest.approx([0, 0, cph, cph])
+
+
+def test_7dof_matrices_match_corrected_eq_2_45():
+    """Eq. 2.45 with its typos corrected (symmetric; front a, rear b, half-spacings d front /
+    c rear) and roll taken right side down + (eq. 2.45 has left side down +)."""
+    p = LOCAL
+    m = build_model(p, "7dof")
+    k = p.secondary_vertical_stiffness_n_per_m / 2
+    kt = p.primary_vertical_stiffness_n_per_m
+    a = b = p.half_car_body_base_m
+    c = d = p.lateral_wheel_half_distance_m
+    kL1 = kR1 = kL2 = kR2 = k
+    # columns 5-7: z, phi (right side down +), theta; car point of corner (x, y): z - y phi + x theta
+    K = np.zeros((7, 7))
+    corner = [(kL1, d, a), (kR1, -d, a), (kL2, c, -b), (kR2, -c, -b)]  # (k, phi coefficient, theta coefficient)
+    for i, (ki, fphi, fth) in enumerate(corner):
+        K[i, i] = kt + ki
+        K[i, 4:] = K[4:, i] = [-ki, -ki * fphi, -ki * fth]
+    K[4, 4] = kL1 + kR1 + kL2 + kR2                                     # a*
+    K[4, 5] = K[5, 4] = kL1 * d - kR1 * d + kL2 * c - kR2 * c             # b* (= 0 here)
+    K[4, 6] = K[6, 4] = kL1 * a + kR1 * a - kL2 * b - kR2 * b             # c1* = c2*
+    K[5, 5] = kL1 * d**2 + kR1 * d**2 + kL2 * c**2 + kR2 * c**2           # d*
+    K[5, 6] = K[6, 5] = kL1 * a * d - kR1 * a * d - kL2 * b * c + kR2 * b * c  # e1* = e2*
+    K[6, 6] = kL1 * a**2 + kR1 * a**2 + kL2 * b**2 + kR2 * b**2           # f*
+    assert m.K == pytest.approx(K)
+    assert m.K_in == pytest.approx(np.vstack([kt * np.eye(4), np.zeros((3, 4))]))  # eq. 2.46 D
+    assert m.C_in == pytest.approx(np.vstack([p.primary_vertical_damping_n_s_per_m * np.eye(4), np.zeros((3, 4))]))
+    assert np.diag(m.M) == pytest.approx([p.bogie_mass_kg / 2] * 4 + [
+        p.car_body_mass_kg, p.car_body_roll_inertia_kg_m2, p.car_body_pitch_inertia_kg_m2])
