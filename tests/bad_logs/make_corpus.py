@@ -231,6 +231,7 @@ def _cases() -> list[tuple[str, str, str, object]]:
     f = good.copy()
     f["time_s"] = (f["time_s"] * 1e9).round()
     add("time_in_ns.csv", "error", "time_s looks like nanoseconds", log_bytes(f))
+    add("cr_line_ends.csv", "error", "not CR alone", text[:20000].replace(b"\n", b"\r"))
     return cases
 
 

@@ -292,6 +292,9 @@ def _read_prelude(stream: io.BufferedIOBase) -> tuple[list[str], dict[str, str],
             raw_line = raw_line[len(_BOM):]
         if line_no == 1 and raw_line.startswith((b"\xff\xfe", b"\xfe\xff")):
             raise LogError("the file is UTF-16 text; log v1 is UTF-8 (save it as UTF-8 CSV)")
+        if b"\r" in raw_line.rstrip(b"\r\n"):
+            raise LogError(f"line {line_no} holds a carriage return inside it: log v1 lines end in LF "
+                           "or CRLF, not CR alone")
         text = _decode_line(raw_line, line_no).strip()
         if not text:
             pass
