@@ -143,8 +143,10 @@ function toleranceShapes(thresholds, yref, x0, x1, order) {
 }
 
 function toleranceLabels(thresholds, yref, order) {
-  return thresholds.map((t) => ({
-    xref: 'paper', x: 1, xanchor: 'right', yref, y: t.threshold_mm, yanchor: 'bottom', showarrow: false,
+  // Staggered along x so that close levels do not print over each other.
+  const sorted = [...thresholds].sort((a, b) => a.threshold_mm - b.threshold_mm);
+  return sorted.map((t, i) => ({
+    xref: 'paper', x: 1 - 0.11 * i, xanchor: 'right', yref, y: t.threshold_mm, yanchor: 'bottom', showarrow: false,
     text: `${t.level} ±${t.threshold_mm} mm`, font: { size: 9, color: color(t.level, order) },
   }));
 }
@@ -371,9 +373,11 @@ export function renderPsd(node, psd) {
         hovertemplate: `FRA class ${cls}<br>%{x:.3g} cycle/m (λ %{customdata:.1f} m)<br>%{y:.3g}<extra></extra>`,
         meta: { role: 'fra', cls },
       });
-      // Label each class curve at its low-frequency end.
+      // Label each class curve at its low-frequency end (just inside the axis: plotly drops
+      // annotations that fall outside the range, even by a rounding error).
       const y0 = curves[cls].find((v) => v !== null && v > 0);
-      if (y0) annotations.push({ xref: xa, yref: ya, x: Math.log10(f[0]), y: Math.log10(y0), text: cls, showarrow: false, xanchor: 'left', yanchor: 'bottom', font: { size: 9, color: '#7a828f' } });
+      const xLab = Math.log10(f[0]) + 0.01 * (Math.log10(f[f.length - 1]) - Math.log10(f[0]));
+      if (y0) annotations.push({ xref: xa, yref: ya, x: xLab, y: Math.log10(y0), text: cls, showarrow: false, xanchor: 'left', yanchor: 'bottom', font: { size: 9, color: assigned ? '#1d2330' : '#7a828f' } });
     }
     traces.push({
       x: f, y: d.psd, xaxis: xa, yaxis: ya, type: 'scatter', mode: 'lines', line: { color: col, width: 2.2 },

@@ -228,7 +228,7 @@ def test_lines_overview_strip_marks_the_defect(page, server, uploaded_run):
     screenshot(page, "lines")
 
 
-def test_section_view_lists_the_defect_and_zooms_to_it(page, server, uploaded_run):
+def test_section_view_lists_the_defect_and_zooms_to_it(page, server, line, uploaded_run):
     login(page, server.base_url, ENGINEER)
     page.goto(f"{server.base_url}/lines/{LINE_CODE}/sections/S1-S2")
     page.wait_for_selector("#versine-plot .main-svg")
@@ -275,6 +275,15 @@ def test_section_view_lists_the_defect_and_zooms_to_it(page, server, uploaded_ru
     # The largest exceedance is negative: a dip.
     assert float(cells[4].inner_text()) < 0
     screenshot(page, "section")
+    # The older run can be shown instead (its own exceedances, the same section).
+    page.select_option("#run-select", str(line["old_run_id"]))
+    page.wait_for_function("""(id) => [...document.querySelectorAll('#section-body a')]
+        .some(a => a.getAttribute('href') === '/runs/' + id)""", arg=line["old_run_id"])
+    page.wait_for_selector("#versine-plot .main-svg")
+    old_rows = page.query_selector_all("#exceedance-table tbody tr.clickable")
+    old_near = [r for r in old_rows if r.get_attribute("data-channel") == "vertical"
+                and abs(float(r.get_attribute("data-peak")) - DEFECT_AT_M) < 15]
+    assert old_near, "the older run does not list the dip"
 
 
 def test_exports_have_the_spec_columns(page, server, uploaded_run):
@@ -361,3 +370,12 @@ def test_chainage_is_written_km_plus_m(page, server):
     got = page.evaluate("""async () => { const f = await import('/static/js/format.js');
         return [12345.64, 999.96, 0, 7.25, -20, 80000].map((m) => f.chainage(m)); }""")
     assert got == ["12+345.6", "1+000.0", "0+000.0", "0+007.3", "-0+020.0", "80+000.0"]
+
+
+def test_section_address_with_chainage_opens_zoomed_there(page, server, uploaded_run):
+    """Links from the lines strip carry #at=<chainage>: the section opens zoomed to that point."""
+    login(page, server.base_url, ENGINEER)
+    page.goto(f"{server.base_url}/lines/{LINE_CODE}/sections/S1-S2#at={DEFECT_AT_M}")
+    page.wait_for_function("""(at) => { const s = document.getElementById('window-status');
+        return s && s.dataset.downsampled === 'false' && +s.dataset.from < at && +s.dataset.to > at
+               && (+s.dataset.to - +s.dataset.from) <= 200; }""", arg=DEFECT_AT_M)
