@@ -144,7 +144,7 @@ def _cases() -> list[tuple[str, str, str, object]]:
     add("non_numeric.csv", "error", "non-numeric value 'abc' in column acc_x_g at line 1235", log_bytes(f))
     f = good.copy()
     f.loc[500, "gyro_y_rps"] = np.nan
-    add("nan_cell.csv", "error", "gyro_y_rps is empty at line 502", log_bytes(f))
+    add("nan_cell.csv", "error", "gyro_y_rps has no value (empty or NaN) at line 502", log_bytes(f))
     lines = text.split(b"\n")
     lines[301] = lines[301].replace(lines[301].split(b",")[2], b"inf", 1)
     add("inf_cell.csv", "error", "acc_y_g is infinite at line 302", b"\n".join(lines))

@@ -609,10 +609,10 @@ def validate_log(raw: RawLog, metadata: dict | None = None) -> ValidationReport:
         bad = ~np.isfinite(v)
         if bad.any():
             i = int(np.argmax(bad))
-            what = "empty" if np.isnan(v[i]) else "infinite"
+            what = "has no value (empty or NaN)" if np.isnan(v[i]) else "is infinite"
             cnt = int(bad.sum())
             more = f" ({cnt} cells)" if cnt > 1 else ""
-            bad_cols.append(f"{c} is {what} at line {ln[i]}{more}")
+            bad_cols.append(f"{c} {what} at line {ln[i]}{more}")
     if bad_cols:
         err.append(bad_cols[0] + ("" if len(bad_cols) == 1 else f"; also {len(bad_cols) - 1} other column(s)"))
         return rep
