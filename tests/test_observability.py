@@ -182,13 +182,15 @@ def test_column_exclusion_equals_row_space_and_svd(name):
             assert observability_rank(ss) == ce.rank
 
 
-def test_sensor_position_matters():
-    """A car-body accelerometer away from the centre also sees pitch; the dissertation's centred
-    sensors cannot tell the front and rear bogie inputs apart with one accelerometer alone."""
-    centre = observed("4dof-vertical", "a", "car_body:acc")
-    front = observed("4dof-vertical", "a", "car_body:acc@7.2")
-    assert not {"r_1_ddot", "r_2_ddot"} <= centre
-    assert "r_1_ddot" in front or "r_2_ddot" in front or front != centre
+def test_single_accelerometer_position():
+    """One car-body accelerometer makes r'' of a bogie observable only exactly above that bogie
+    (x = +-l_c); at the centre or slightly off it, no r'' is observable (4DOF models)."""
+    for name, r in (("4dof-vertical", "r"), ("4dof-lateral", "s")):
+        assert observed(name, "a", "car_body:acc@7.2") == {f"{r}_1_ddot"}
+        assert observed(name, "a", "car_body:acc@-7.2") == {f"{r}_2_ddot"}
+        assert not observed(name, "a", "car_body:acc@7.1") & {f"{r}_1_ddot", f"{r}_2_ddot"}
+        assert not observed(name, "a", "car_body:acc") & {f"{r}_1_ddot", f"{r}_2_ddot"}
+        assert observed(name, "a", "car_body:acc@7.2", method="svd") == {f"{r}_1_ddot"}
 
 
 # ------------------------------------------------------------------------- minimal sets
@@ -237,6 +239,12 @@ def test_cli_text_and_errors(capsys):
     assert main(["observability", "--model", "4dof-vertical", "--sensors", "car_body:acc@7.2",
                  "--formulation", "a"]) == 0
     assert "z_c''@7.2" in capsys.readouterr().out
+    assert main(["observability", "--model", "4dof-vertical", "--formulation", "a", "--minimal", "--json",
+                 "--candidates", "car_body:acc@7.2,car_body:acc@-7.2,car_body:rate"]) == 0
+    found = json.loads(capsys.readouterr().out)["models"][0]["minimal_sensor_sets"]["a"]
+    assert sorted(map(sorted, found)) == sorted(map(sorted, [
+        ["car_body:acc@x=7.2", "car_body:acc@x=-7.2"], ["car_body:acc@x=7.2", "car_body:rate"],
+        ["car_body:acc@x=-7.2", "car_body:rate"]]))
     assert main(["observability", "--model", "9dof"]) == 2
     assert main(["observability", "--model", "4dof-vertical", "--sensors", "front_bogie:rate"]) == 2
     assert main(["observability", "--vehicle", "no-such-train"]) == 2

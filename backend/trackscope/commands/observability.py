@@ -69,6 +69,9 @@ def add_parser(subparsers) -> None:
                         "(repeatable; default the dissertation's rows)")
     p.add_argument("--minimal", action="store_true",
                    help="also enumerate the minimal sensor sets that make every r'' observable (a and b)")
+    p.add_argument("--candidates", metavar="SET",
+                   help="sensors --minimal chooses from, e.g. car_body:acc@7.2,car_body:rate,front_bogie:acc "
+                        "(default: one accelerometer and one gyro at the centre of every body)")
     p.add_argument("--method", choices=("exact", "svd"), default="exact",
                    help="exact rational arithmetic (default) or floating-point SVD")
     p.add_argument("--json", action="store_true", help="machine-readable output")
@@ -143,7 +146,10 @@ def run(args: argparse.Namespace) -> int:
             exact_model = build_model(vehicle, name, exact=True) if args.method == "exact" else model
             set_texts = args.sensors or _default_rows(name)
             sets = [[Sensor.parse(s) for s in st.split(",") if s.strip()] for st in set_texts]
-            for st in sets:
+            candidates = None
+            if args.candidates:
+                candidates = [Sensor.parse(s) for s in args.candidates.split(",") if s.strip()]
+            for st in sets + [candidates or []]:
                 for s in st:
                     build_state_space(model, "a", [s])  # validates the sensor against this model
         except (ParameterError, ValueError) as exc:
@@ -162,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
             for f in formulations:
                 if f not in ("a", "b"):
                     continue
-                found = minimal_sensor_sets(exact_model, f, method=args.method)
+                found = minimal_sensor_sets(exact_model, f, method=args.method, candidates=candidates)
                 entry["minimal_sensor_sets"][f] = [[s.label for s in st] for st in found]
         doc["models"].append(entry)
 
