@@ -126,9 +126,14 @@ def test_worker_killed_mid_analysis_completes_once(service_env, service_db, spaw
     base, _ = start_server(spawn, service_env, "--no-worker")
     key = cli(service_env, "apikey", "create", "--name", "logger").strip()
     worker = spawn(["worker"], service_env, "worker")
-    r = upload(base, key, make_log(180, seed=23))
+    r = upload(base, key, make_log(300, seed=23))
     run_id = r.json()["id"]
-    wait_status(base, key, run_id, statuses=("running",), timeout_s=60)
+
+    def running():
+        with session_scope(service_db) as db:
+            return db.get(m.Run, run_id).status == "running"
+
+    wait_for(running, 60, 0.02, "the worker to start the analysis")
     worker.kill()
     with session_scope(service_db) as db:
         row = db.get(m.Run, run_id)
@@ -163,5 +168,22 @@ def test_database_restart_during_operation(service_env, service_db, spawn):
     assert httpx.get(f"{base}/api/v1/runs", headers=h).status_code == 200
     assert httpx.get(f"{base}/api/v1/health").json()["database"] is True
     r = upload(base, key, make_log(15, seed=24))
+    assert r.status_code == 201
+    assert wait_status(base, key, r.json()["id"], timeout_s=90)["status"] == "done"
+
+
+def test_redis_queue_with_standalone_worker(service_env, service_db, spawn):
+    """Scale-out set-up: web app without worker, a stand-alone worker, Huey on Redis (TEST_REDIS_URL)."""
+    import os
+    import secrets
+
+    redis_url = os.environ.get("TEST_REDIS_URL")
+    if not redis_url:
+        pytest.skip("TEST_REDIS_URL not set")
+    env = {**service_env, "TRACKSCOPE_QUEUE_URL": redis_url, "TRACKSCOPE_QUEUE_NAME": f"ts-test-{secrets.token_hex(4)}"}
+    base, _ = start_server(spawn, env, "--no-worker")
+    key = cli(env, "apikey", "create", "--name", "logger").strip()
+    spawn(["worker", "--no-periodic"], env, "worker")
+    r = upload(base, key, make_log(15, seed=25))
     assert r.status_code == 201
     assert wait_status(base, key, r.json()["id"], timeout_s=90)["status"] == "done"

@@ -9,6 +9,7 @@ variable                           meaning                                      
 ``TRACKSCOPE_DATA_DIR``            SQLite file, queue file, raw uploads, secret key             ``./data``
 ``TRACKSCOPE_DATABASE_URL``        SQLAlchemy URL; ``postgresql+psycopg://...`` in production   SQLite in the data dir
 ``TRACKSCOPE_QUEUE_URL``           ``sqlite:///path`` (Huey SqliteHuey) or ``redis://...``      ``queue.db`` in data dir
+``TRACKSCOPE_QUEUE_NAME``          Huey queue name (several installations on one Redis)         ``trackscope``
 ``TRACKSCOPE_MAX_UPLOAD_MB``       upload limit, MB (413 above it)                              500
 ``TRACKSCOPE_NIGHTLY_CRON``        crontab (local time) of the nightly re-analysis              ``0 3 * * *``
 ``TRACKSCOPE_NIGHTLY_PARALLELISM`` processes the nightly job analyses with                      2
@@ -45,6 +46,7 @@ class Settings(BaseSettings):
     data_dir: Path = Path("./data")
     database_url: str | None = None
     queue_url: str | None = None
+    queue_name: str = "trackscope"
     max_upload_mb: float = 500.0
     nightly_cron: str = "0 3 * * *"
     nightly_parallelism: int = 2

@@ -22,12 +22,12 @@ from trackscope.worker import jobs
 log = logging.getLogger("trackscope.queue")
 
 
-def make_huey(url: str):
+def make_huey(url: str, name: str = "trackscope"):
     """A Huey for a queue URL (``sqlite:///path`` or ``redis://host:port/db``)."""
     if url.startswith(("redis://", "rediss://", "unix://")):
-        return RedisHuey("trackscope", url=url, utc=False)
+        return RedisHuey(name, url=url, utc=False)
     if url.startswith("sqlite:///"):
-        return SqliteHuey("trackscope", filename=url[len("sqlite:///"):], utc=False)
+        return SqliteHuey(name, filename=url[len("sqlite:///"):], utc=False)
     raise ValueError(f"unsupported TRACKSCOPE_QUEUE_URL {url!r} (sqlite:///path or redis://...)")
 
 
@@ -40,7 +40,7 @@ def parse_cron(expr: str):
     return crontab(minute=minute, hour=hour, day=day, month=month, day_of_week=dow)
 
 
-huey = make_huey(get_settings().queue)
+huey = make_huey(get_settings().queue, get_settings().queue_name)
 
 # Embedded mode: analyses run in child processes so that the web app in the same process stays responsive.
 _pool: ProcessPoolExecutor | None = None
