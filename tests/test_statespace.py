@@ -166,32 +166,32 @@ def test_van_loan_matches_quadrature():
         discrete_process_noise(ss, dt, np.eye(3))
 
 
-def test_discrete_model_reproduces_harmonic_response():
-    """Propagating the discrete formulation-a model with the exact harmonic profile gives the
-    frequency response of the second-order equations (-w^2 M + i w C + K) q = (K_in + i w C_in) r."""
+def test_harmonic_solution_obeys_formulation_a():
+    """The steady harmonic response of (-w^2 M + i w C + K) q = (K_in + i w C_in) r, with the
+    profile chain r, r', r'' and the jerk -i w^3 r entering through B_w, satisfies
+    x' = A x + B_w jerk and gives the accelerometer reading -w^2 (q_z + x q_theta)."""
     m = build_model(LOCAL, "4dof-vertical")
     ss = build_state_space(m, "a", [Sensor("acc", "car_body", x_m=7.2)])
-    n, p = m.ndof, m.ninputs
     w = 2 * np.pi * 1.5  # rad/s
-    R = np.array([1.0, np.exp(-1j * 0.8)]) * 1e-3  # front/rear with a phase lag
+    R = np.array([1.0, np.exp(-0.8j)]) * 1e-3  # front/rear inputs with a phase lag
     Q = np.linalg.solve(-w**2 * m.M + 1j * w * m.C + m.K, (m.K_in + 1j * w * m.C_in) @ R)
+    x = np.concatenate([Q, 1j * w * Q, R, 1j * w * R, -w**2 * R])
+    dx = 1j * w * x
+    assert dx == pytest.approx(ss.A @ x + ss.B_w @ (-1j * w**3 * R), rel=1e-9, abs=1e-15)
+    assert (ss.H @ x)[0] == pytest.approx(-w**2 * (Q[0] + 7.2 * Q[1]))
 
-    def state(t):
-        e = np.exp(1j * w * t)
-        x = np.concatenate([Q * e, 1j * w * Q * e, R * e, 1j * w * R * e, -w**2 * R * e])
-        return x
 
-    dt = 0.01
+@pytest.mark.parametrize("formulation", ["conventional", "a", "b"])
+def test_discrete_propagation_matches_ode(formulation):
+    """Without driving noise, x_{k+1} = F x_k reproduces the solution of dx/dt = A x."""
+    m = build_model(LOCAL, "6dof-vertical")
+    ss = build_state_space(m, formulation, [Sensor("acc", "car_body")])
+    dt, steps = 0.01, 50
     F, _ = discretize(ss, dt)
-    # the harmonic solution obeys x' = A x except for r''' (= -i w^3 r), which enters through B_w
-    x0 = state(0.0)
-    Gfull = discretize(ss, dt)[1]
-    # exact propagation of a harmonic r''' input: integrate numerically over one step
-    def rhs(t, y):
-        jerk = (-1j * w**3 * R * np.exp(1j * w * t))
-        return ss.A @ y + ss.B_w @ jerk
-    sol = scipy.integrate.solve_ivp(rhs, (0, dt), x0.astype(complex), rtol=1e-11, atol=1e-14)
-    assert sol.y[:, -1] == pytest.approx(state(dt), rel=1e-6, abs=1e-12)
-    assert Gfull.shape == (ss.n_states, p)
-    assert (ss.H @ x0)[0] == pytest.approx((-w**2 * Q)[0] + 7.2 * (-w**2 * Q)[1])
-    assert F.shape == (2 * n + 3 * p,) * 2
+    x0 = RNG.normal(size=ss.n_states) * 1e-3
+    sol = scipy.integrate.solve_ivp(lambda t, y: ss.A @ y, (0, dt * steps), x0, method="Radau",
+                                    t_eval=[dt * steps], rtol=1e-10, atol=1e-14)
+    x = x0.copy()
+    for _ in range(steps):
+        x = F @ x
+    assert x == pytest.approx(sol.y[:, -1], rel=1e-6, abs=1e-10)

@@ -31,7 +31,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import MISSING, asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -150,6 +150,8 @@ class VehicleParams:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ParameterError("vehicle parameter 'name' must be a non-empty string")
+        if not isinstance(self.source, str):
+            raise ParameterError("vehicle parameter 'source' must be a string")
         for fname in _POSITIVE_FIELDS + _NONNEGATIVE_FIELDS + _OPTIONAL_POSITIVE_FIELDS:
             value = getattr(self, fname)
             if value is None:
@@ -198,9 +200,7 @@ class VehicleParams:
             data = merged
         data.setdefault("name", name or "custom")
         for f in fields(cls):
-            if f.name not in data and f.default is not None and f.name != "source" and f.name not in (
-                _OPTIONAL_POSITIVE_FIELDS
-            ):
+            if f.default is MISSING and f.name not in data:
                 raise ParameterError(f"vehicle parameter '{f.name}' is missing")
         return cls(**data)
 
