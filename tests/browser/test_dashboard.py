@@ -208,6 +208,20 @@ def test_run_page_draws_versine_profile_and_psd(page, server, uploaded_run):
         assert any(t["role"] == "measured" and t["channel"] == ch and t["n"] > 3 for t in psd), psd
     assert sum(1 for t in psd if t["role"] == "fra") == 12  # FRA classes 1-6 for both channels
     assert "assigned FRA class" in page.inner_text("#psd-plot")
+    # A box zoom with the mouse on the versine chart moves the profile chart too and fetches detail.
+    status = page.locator("#window-status")
+    assert status.get_attribute("data-downsampled") == "true"
+    box = page.locator("#versine-plot .nsewdrag").first.bounding_box()
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(box["x"] + 0.40 * box["width"], y)
+    page.mouse.down()
+    page.mouse.move(box["x"] + 0.43 * box["width"], y, steps=5)
+    page.mouse.move(box["x"] + 0.45 * box["width"], y, steps=5)
+    page.mouse.up()
+    page.wait_for_function("document.getElementById('window-status').dataset.downsampled === 'false'")
+    rng = page.evaluate("document.getElementById('versine-plot').layout.xaxis.range")
+    assert 0 < rng[1] - rng[0] < 200
+    assert page.evaluate("document.getElementById('profile-plot').layout.xaxis.range") == pytest.approx(rng, abs=0.5)
     # Both sections of the line were analysed and link to their section pages.
     links = page.eval_on_selector_all("#run-sections-table a", "els => els.map(e => e.getAttribute('href'))")
     assert f"/lines/{LINE_CODE}/sections/S1-S2" in links and f"/lines/{LINE_CODE}/sections/S2-S3" in links
