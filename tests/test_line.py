@@ -168,3 +168,16 @@ def test_unplaceable_run_says_so():
     t = np.arange(0, 10, 0.01)
     p = place_run(t, t * 10, None, None, np.zeros_like(t), np.full_like(t, 10.0), line, None)
     assert p.method == "none" and np.isnan(p.chainage_m).all() and p.warnings
+
+
+def test_placement_with_a_recording_car_curvature_instead_of_the_design():
+    line = make_line()
+    run = synthetic_run(line, "down", 7)
+    g = np.arange(-500.0, 10_500.0, 0.25)
+    rng = np.random.default_rng(0)
+    measured = line.curvature_at(g) + rng.normal(0, 2e-5, len(g))  # a TRV's curvature channel
+    p = place_run(run["t"], run["d"], run["lat"], run["lon"], run["yaw"], run["speed"], line, "down",
+                  reference_curvature=(g, measured), sensor_x_m=7.0, half_base_m=6.95)
+    assert p.method == "gnss+curvature" and p.details["n_anchors"] >= 6
+    anchored = (run["v"] > 1) & (run["c"] > 1200) & (run["c"] < 9000)
+    assert np.abs(p.chainage_m - run["c"])[anchored].max() < 1.0

@@ -1089,9 +1089,9 @@ def place_run(
             g = np.abs(np.gradient(_lowpass_distance(np.interp(cg, rc, rk, left=0, right=0), step, curvature_lowpass_m), step))
             thr = 0.3 * g.max() if g.max() > 0 else np.inf
             on = g > thr
-            edges = np.flatnonzero(np.diff(on.astype(int)))
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
             for a, b in zip(edges[::2], edges[1::2]):
-                feats.append((cg[a], cg[b]))
+                feats.append((cg[a], cg[min(b, len(cg) - 1)]))
         c_run_lo, c_run_hi = min(c_init[0], c_init[-1]), max(c_init[0], c_init[-1])
         margin = 80.0
         nlag = int(round(search_m / step))

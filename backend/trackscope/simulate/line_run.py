@@ -197,9 +197,11 @@ def speed_profile(
     # monotone interpolation of distance in time (piecewise linear between 0.25 m knots)
     keep = np.concatenate([[True], np.diff(tk) > 0])
     s_t = np.interp(t, tk[keep], sk[keep])
-    speed = np.gradient(s_t, t)
-    speed = np.maximum(signal.savgol_filter(speed, 51, 2), 0.0) if len(speed) > 51 else np.maximum(speed, 0)
-    speed[np.gradient(s_t) == 0] = 0.0
+    # the planned speed at the position reached (zero while standing): consistent with s_t and
+    # free of the spikes a numerical derivative of the piecewise-linear s_t would have
+    speed = np.interp(s_t, s, v)
+    standing = np.concatenate([[True], np.diff(s_t) == 0]) & np.concatenate([np.diff(s_t) == 0, [True]])
+    speed[standing] = 0.0
     return t, c0 + sign * s_t, speed
 
 
