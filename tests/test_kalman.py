@@ -125,3 +125,17 @@ def test_steady_state_satisfies_riccati():
     P_next = Fo @ (P - P @ Ho.T @ np.linalg.solve(Ho @ P @ Ho.T + R, Ho @ P)) @ Fo.T + Qo
     d = np.sqrt(np.diag(P))
     assert np.max(np.abs(P_next - P) / np.outer(d, d)) < 1e-8
+
+
+def test_selected_outputs_in_place_equal_full_states():
+    """outputs= / filtered=False (the memory-lean path the estimator uses) = the full result."""
+    F, H, Q, R = _augmented_model(leak_rps=(0.0, 0.0, 0.0))
+    _, z = _simulate(F, H, Q, R, 2000, seed=5)
+    x0, P0 = np.zeros(5), np.diag([1e-4, 1e-4, 1e-4, 1e-4, 1.0])
+    _, xs_full = kalman_rts_fast(F, H, Q, R, z, x0, P0)
+    E = np.eye(5)[[4, 1]]
+    xf_sel, xs_sel, info = kalman_rts_fast(F, H, Q, R, z, x0, P0, outputs=E, filtered=False,
+                                           return_info=True)
+    assert xf_sel is None and xs_sel.shape == (2000, 2)
+    assert np.allclose(xs_sel, xs_full @ E.T, rtol=0, atol=1e-12 * np.max(np.abs(xs_full)))
+    assert np.allclose(info["x_last"], xs_full[-1], atol=1e-12 * np.max(np.abs(xs_full)))

@@ -87,6 +87,7 @@ class StudySetup:
     oversample: int = 10
     run_in_s: float = 10.0
     seed: int = 1
+    known_noise: bool = True  # R from the eq. 3.33 noise level ("sensor specification")
 
 
 @dataclass
@@ -210,7 +211,10 @@ def estimate_set(run: SimulatedRun, direction: str, model: str, set_name: str, f
     rate = run.signals["cb:rate"] if "cb:rate" in labels else None
     # R from the "sensor specification": the noise of eq. 3.33 is known by construction
     noise = {lab: setup.noise_pct / 100.0 * np.std(run.clean[lab]) for lab in labels}
-    extra = {lab: (run.signals[lab], noise[lab]) for lab in labels if not lab.startswith("cb:")}
+    if not setup.known_noise:  # R from each signal's high-frequency floor instead
+        noise = {}
+    extra = {lab: (run.signals[lab], noise[lab]) if lab in noise else run.signals[lab]
+             for lab in labels if not lab.startswith("cb:")}
     acc_n = noise.get("cb:acc")
     rate_n = noise.get("cb:rate")
     opts = EstimatorOptions(formulation=formulation, model=model, band_m=setup.band_m,

@@ -45,6 +45,27 @@ def _estimate(channel, arrays, vehicle, sensor_x_m, method):
     return est, time.perf_counter() - t0
 
 
+_ESTIMATOR_CHILD = r"""
+import json, resource, sys, time
+import numpy as np
+from trackscope.estimation.estimator import EstimatorOptions, estimate_channel
+from trackscope.estimation.params import load_vehicle
+baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+data = np.load(sys.argv[1])
+x_m = float(sys.argv[2])
+vehicle = load_vehicle(sys.argv[3])
+# warm-up (numba cache load) on a short slice
+estimate_channel("vertical", *[data[f"vertical_{i}"][:3000] for i in range(5)], vehicle, sensor_x_m=x_m)
+t0 = time.perf_counter()
+for ch in ("vertical", "lateral"):
+    est = estimate_channel(ch, *[data[f"{ch}_{i}"] for i in range(5)], vehicle, sensor_x_m=x_m,
+                           options=EstimatorOptions())
+    del est
+wall = time.perf_counter() - t0
+print(json.dumps({"wall_s": wall, "baseline_rss_mb": baseline,
+                  "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+"""
+
 _PIPELINE_CHILD = r"""
 import json, resource, sys, time
 t0 = time.perf_counter()
@@ -136,23 +157,38 @@ def run_speed_bench(duration_min: float = 60.0, slice_min: float = 2.0, speed_km
                 f"{slice_min:g} min; max profile difference {diff:.2e} mm")
         out["reference_vs_fast"] = ref_rows
 
-        # --- fast path on the whole run -------------------------------------------------------
-        tracemalloc.start()
+        # --- fast path on the whole run: time (no tracing), then memory ------------------------
         input_bytes = sum(a.nbytes for ch in chans.values() for a in ch)
-        t0 = time.perf_counter()
         walls = {}
         out_bytes = 0
+        t0 = time.perf_counter()
         for ch in ("vertical", "lateral"):
             est, wall = _estimate(ch, chans[ch], vehicle, sensor_x_m, "fast")
             walls[ch] = {"wall_s": wall, **{k: float(v) for k, v in est.diagnostics["timings_s"].items()}}
             out_bytes += est.profile_mm.nbytes + est.distance_m.nbytes + est.speed_mps.nbytes
             del est
         total = time.perf_counter() - t0
+        tracemalloc.start()
+        for ch in ("vertical", "lateral"):
+            est, _ = _estimate(ch, chans[ch], vehicle, sensor_x_m, "fast")
+            del est
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
+        # the same in a fresh child process: its peak resident set (interpreter + libraries included)
+        npz = base / "bench_speed_inputs.npz"
+        np.savez(npz, **{f"{ch}_{i}": a for ch, arrs in chans.items() for i, a in enumerate(arrs)})
+        proc = subprocess.run([sys.executable, "-c", _ESTIMATOR_CHILD, str(npz), str(sensor_x_m),
+                               sim["summary"]["vehicle"]], capture_output=True, text=True, timeout=900)
+        try:
+            child = json.loads(proc.stdout.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            child = {"error": (proc.stderr or "no output").strip().splitlines()[-1:]}
         out["fast_full_run"] = {"channels": walls, "wall_s": total, "peak_traced_mb": peak / 2**20,
-                                "input_arrays_mb": input_bytes / 2**20, "output_arrays_mb": out_bytes / 2**20}
-        say(f"fast path, whole run, both channels: {total:.2f} s, peak traced memory {peak / 2**20:.0f} MB")
+                                "input_arrays_mb": input_bytes / 2**20, "output_arrays_mb": out_bytes / 2**20,
+                                "child_process": child}
+        say(f"fast path, whole run, both channels: {total:.2f} s, peak traced memory {peak / 2**20:.0f} MB; "
+            f"child process: {child.get('wall_s', float('nan')):.2f} s, peak RSS {child.get('maxrss_mb', float('nan')):.0f} MB "
+            f"(baseline after imports {child.get('baseline_rss_mb', float('nan')):.0f} MB)")
 
         if pipeline:
             proc = subprocess.run([sys.executable, "-c", _PIPELINE_CHILD, str(sim["log"])],

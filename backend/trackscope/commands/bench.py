@@ -20,6 +20,11 @@ def add_parser(subparsers) -> None:
                    help="comma list of measurement sets: T,S (4DOF), M1..M6, A1..A6 (6DOF), or 'all'")
     s.add_argument("--formulations", default="conventional,a,b")
     s.add_argument("--length-m", type=float, default=1000.0)
+    s.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                   help="override an EstimatorOptions field for every row, e.g. --option regulariser=10 "
+                        "--option combine_axles=false (repeatable)")
+    s.add_argument("--noise-from-data", action="store_true",
+                   help="estimate R from each signal's high-frequency floor instead of the known 5 %% noise")
     s.add_argument("--json", dest="json_path", help="also write all rows (every seed) to this JSON file")
     s.set_defaults(func=_seed)
 
@@ -38,9 +43,35 @@ def _fmt(x, spec):
     return "   -  " if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
+def _parse_options(items):
+    import dataclasses
+
+    from trackscope.estimation.estimator import EstimatorOptions
+
+    types = {f.name: f.type for f in dataclasses.fields(EstimatorOptions)}
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in types:
+            raise SystemExit(f"--option {item!r}: expected NAME=VALUE with NAME one of {', '.join(types)}")
+        v = value.strip()
+        if v.lower() in ("none", "null"):
+            out[name] = None
+        elif v.lower() in ("true", "false"):
+            out[name] = v.lower() == "true"
+        else:
+            try:
+                out[name] = int(v) if v.lstrip("-").isdigit() else float(v)
+            except ValueError:
+                out[name] = v
+    return out
+
+
 def _seed(args) -> int:
     from trackscope.bench import seed as sb
 
+    option_changes = _parse_options(args.option)
     rows = sb.ROWS
     if args.rows != "all":
         wanted = [r.strip() for r in args.rows.split(",") if r.strip()]
@@ -52,9 +83,10 @@ def _seed(args) -> int:
     all_rows = []
     for k in range(args.seeds):
         setup = sb.StudySetup(seed=args.first_seed + k, length_m=args.length_m,
-                              score_to_m=args.length_m - 50.0)
+                              score_to_m=args.length_m - 50.0, known_noise=not args.noise_from_data)
         print(f"seed {setup.seed}: ", end="", flush=True)
-        res = sb.run_study(setup, rows=rows, formulations=forms, progress=lambda r: print(".", end="", flush=True))
+        res = sb.run_study(setup, rows=rows, formulations=forms,
+                           progress=lambda r: print(".", end="", flush=True), **option_changes)
         print()
         for r in res:
             r["seed"] = setup.seed
@@ -66,7 +98,8 @@ def _seed(args) -> int:
     print("Responses from the 6DOF model; estimate placed at the track point under the sensor (car body above the")
     print("front bogie); truth = point profile there (what the leading wheel runs over), same band-pass; uncorrected")
     print("(no Hilbert phase borrowing). 'avg' = against the bogie-average profile (r(x+l_t)+r(x-l_t))/2 instead.")
-    print("Values: mean over seeds [min..max of RMSD].")
+    print("Values: mean over seeds [min..max of RMSD]." +
+          (f" Option changes: {option_changes}" if option_changes else ""))
     print()
     hdr = (f"{'dir':8} {'model':5} {'set':3} {'form':12} | {'RMSD %':>22} {'CC':>6} {'RMSE mm':>8} | "
            f"{'avg RMSD':>8} {'avg CC':>6} | {'diss RMSD':>9} {'diss CC':>7} {'diss RMSE':>9} | target")
@@ -121,6 +154,10 @@ def _speed(args) -> int:
     f = res["fast_full_run"]
     print(f"  fast path, whole run, both channels: {f['wall_s']:.2f} s; peak traced memory {f['peak_traced_mb']:.0f} MB "
           f"(inputs {f['input_arrays_mb']:.0f} MB, outputs {f['output_arrays_mb']:.0f} MB)")
+    c = f.get("child_process") or {}
+    if "wall_s" in c:
+        print(f"  same in a fresh process: {c['wall_s']:.2f} s, peak RSS {c['maxrss_mb']:.0f} MB "
+              f"(of which {c['baseline_rss_mb']:.0f} MB interpreter + libraries after imports)")
     p = res.get("pipeline")
     if p:
         if p.get("available") and not p.get("error"):

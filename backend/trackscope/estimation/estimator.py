@@ -497,7 +497,8 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
             raise ValueError("measurements contain NaN inside a moving stretch")
         v_med = float(np.median(v))
         classes = _speed_classes(v, opts.speed_class_ratio, max(min_len // 2, 32))
-        xs = np.empty((b - a, nx))
+        xs = np.empty((b - a, len(idx)))  # the profile-derivative states of every input only
+        sel_rows = np.eye(nx)[np.asarray(idx)]
         x_prev, P_prev = np.zeros(nx), None
         piece_info = {"start_s": float(t[a]), "stop_s": float(t[b - 1]), "speed_classes": []}
         t0 = time.perf_counter()
@@ -531,9 +532,11 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
             t_k0 = time.perf_counter()
             t_setup += t_k0 - t_s0
             if method == "fast":
+                # the full smoothed state of the last sample seeds the next speed class
                 _, xs_c, info = kalman.kalman_rts_fast(F, ss.H, Q, R, z, x0, P0, reduced=rm,
                                                        transient_steps=opts.transient_steps,
-                                                       return_info=True)
+                                                       return_info=True, outputs=sel_rows,
+                                                       filtered=False)
             elif opts.formulation == "conventional":
                 # its profile state is unobservable: filterpy on the full model
                 _, xs_c = kalman.kalman_rts_reference(F, ss.H, Q, R, z, x0, P0)
@@ -546,8 +549,13 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
                 xs_c = xo @ V.T
                 info = {"n_unobservable": rm.n_unobservable}
             t_kalman += time.perf_counter() - t_k0
-            xs[ca:cb] = xs_c
-            x_prev, P_prev = (V @ (V.T @ xs_c[-1])), P0
+            if method == "fast":
+                xs[ca:cb] = xs_c
+                x_last = info.pop("x_last")
+            else:
+                xs[ca:cb] = xs_c[:, idx]
+                x_last = xs_c[-1]
+            x_prev, P_prev = V @ (V.T @ x_last), P0
             if opts.formulation != "conventional":
                 Ps = V @ kalman.smoothed_covariance(rm.steady) @ V.T
                 var_sum += np.diag(Ps)[idx] * (cb - ca)
@@ -563,7 +571,7 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
         fc_hz = v_med / opts.drift_highpass_m
         sos = _highpass_sos(fc_hz, fs)
         for i in range(p):
-            r_i = _integrate(xs[:, idx[i]], dt, sos, order, fc_hz)
+            r_i = _integrate(xs[:, i], dt, sos, order, fc_hz)
             # the smoother has little data beyond a record end (the car body answers an input
             # with a delay) and the double integration amplifies that: drop the ends
             n_edge = min(int(round(opts.edge_trim_s * fs)), (b - a) // 4)

@@ -472,6 +472,8 @@ def kalman_rts_fast(
     gain_rtol: float = 1e-9,
     reduced: ReducedModel | None = None,
     return_info: bool = False,
+    outputs=None,
+    filtered: bool = True,
 ):
     """Kalman filter + RTS smoother: exact start-up, then steady-state gains (fast path).
 
@@ -492,11 +494,17 @@ def kalman_rts_fast(
     return_info : bool, optional
         Also return a dict with ``n_transient``, ``gain_mismatch`` (relative gain difference at the
         switch), ``spectral_radius``, ``n_unobservable`` and ``compiled``.
+    outputs : array_like (m, nx), optional
+        Return ``x @ outputs.T`` (m functionals, e.g. selected states) instead of the full state:
+        saves memory on long records.
+    filtered : bool, optional
+        ``False``: do not return the filtered estimate (``x_filt`` is ``None``); the smoother then
+        runs in place, so one ``(n, no)`` array is the only per-sample storage.
 
     Returns
     -------
-    x_filt : ndarray (n, nx)
-    x_smooth : ndarray (n, nx)
+    x_filt : ndarray (n, nx) or (n, m), or None
+    x_smooth : ndarray (n, nx) or (n, m)
         Estimates projected on the observable subspace: ``c @ x`` equals the reference filter's
         ``c @ x`` for every observable functional ``c`` (``c`` orthogonal to the unobservable
         subspace, e.g. the profile's second derivative in Approach (a)).  The unobservable
@@ -527,18 +535,29 @@ def kalman_rts_fast(
     xo0 = V.T @ np.asarray(x0, dtype=float)
     Po0 = V.T @ np.asarray(P0, dtype=float) @ V
     xf_o, xs_o, info = _fast_observable(
-        rm.F, rm.H, rm.Q, rm.R, z, xo0, 0.5 * (Po0 + Po0.T), rm.steady, transient_steps, gain_rtol
+        rm.F, rm.H, rm.Q, rm.R, z, xo0, 0.5 * (Po0 + Po0.T), rm.steady, transient_steps, gain_rtol,
+        in_place=not filtered,
     )
-    V = np.ascontiguousarray(V)
-    x_filt = _map_rows(xf_o, V)
-    x_smooth = _map_rows(xs_o, V)
+    # outputs: rows of the full state to return (e.g. the r'' states), mapped through V
+    Vout = np.ascontiguousarray(V if outputs is None else np.asarray(outputs, dtype=float) @ V)
+    x_filt = _map_rows(xf_o, Vout) if filtered else None
+    x_smooth = _map_rows(xs_o, Vout)
     if return_info:
         info["n_unobservable"] = rm.n_unobservable
+        info["x_last"] = V @ xs_o[-1]  # full smoothed (= filtered) state of the last sample
         return x_filt, x_smooth, info
     return x_filt, x_smooth
 
 
-def _fast_observable(F, H, Q, R, z, x0, P0, ss, transient_steps, gain_rtol):
+def _flush_tiny(M: np.ndarray) -> np.ndarray:
+    """Zero entries below 1e-200 of the matrix's largest: they are round-off, and as subnormal
+    numbers (stiff models produce some in expm) they slow every multiplication ~100x."""
+    M = np.ascontiguousarray(M, dtype=float).copy()
+    M[np.abs(M) < 1e-200 * max(np.max(np.abs(M)), 1e-300)] = 0.0
+    return M
+
+
+def _fast_observable(F, H, Q, R, z, x0, P0, ss, transient_steps, gain_rtol, in_place=False):
     nx = F.shape[0]
     n = z.shape[0]
     I = np.eye(nx)
@@ -578,21 +597,24 @@ def _fast_observable(F, H, Q, R, z, x0, P0, ss, transient_steps, gain_rtol):
 
     # --- steady-state filter --------------------------------------------------------------------
     if n_tv < n:
-        Af = np.ascontiguousarray((I - ss.K @ H) @ F)
-        _forward_lti(Af, np.ascontiguousarray(ss.K), z, x_filt[n_tv - 1].copy(), x_filt, n_tv)
+        Af = _flush_tiny((I - ss.K @ H) @ F)
+        _forward_lti(Af, _flush_tiny(ss.K), z, x_filt[n_tv - 1].copy(), x_filt, n_tv)
 
     # --- smoother: steady part backwards from the end, then the time-varying start -----------
-    x_smooth = np.empty_like(x_filt)
+    # the backward recursion at k reads x_filt[k] and x_smooth[k + 1] only, so it may overwrite
+    # the filtered states (in_place: one (n, nx) array instead of two)
+    x_smooth = x_filt if in_place else np.empty_like(x_filt)
     x_smooth[n - 1] = x_filt[n - 1]
     if n - 1 > n_tv:
         # samples n-2 ... n_tv use the constant smoother gain
-        B = np.ascontiguousarray(I - ss.C @ F)
-        _backward_lti(B, np.ascontiguousarray(ss.C), x_filt, x_smooth[n - 1].copy(), x_smooth,
+        B = _flush_tiny(I - ss.C @ F)
+        _backward_lti(B, _flush_tiny(ss.C), x_filt, x_smooth[n - 1].copy(), x_smooth,
                       n - 1, n_tv)
     # start-up samples n_tv-1 ... 0 use the exact time-varying smoother gains
     for k in range(min(n_tv, n - 1) - 1, -1, -1):
         Ck = C_tv[k]
-        x_smooth[k] = x_filt[k] + Ck @ (x_smooth[k + 1] - F @ x_filt[k])
+        xf_k = x_filt[k].copy()
+        x_smooth[k] = xf_k + Ck @ (x_smooth[k + 1] - F @ xf_k)
     info = {
         "n_transient": int(n_tv),
         "gain_mismatch": mismatch,
