@@ -229,3 +229,26 @@ def test_gnss_copied_on_every_row_uses_only_the_real_fixes(frame):
     clean = prepare_run(log_bytes(frame))
     # Same information, same uncertainty: the copies are not counted as independent fixes.
     assert prepared.summary["distance_sigma_end_m"] == pytest.approx(clean.summary["distance_sigma_end_m"], rel=0.02)
+
+
+@pytest.mark.parametrize("yaw_deg", [90.0, 180.0, -20.0])
+def test_device_turned_on_the_floor_is_corrected(yaw_deg):
+    straight = prepare_run(log_bytes(synthetic_frame(duration_s=120.0, seed=4)))
+    f = synthetic_frame(duration_s=120.0, seed=4, yaw_deg=yaw_deg)
+    prepared = prepare_run(log_bytes(f))
+    o = prepared.orientation
+    assert o.yaw["applied"]
+    assert abs((o.yaw_offset_deg - yaw_deg + 180.0) % 360.0 - 180.0) < 2.0
+    assert any("forward axis is" in w for w in prepared.warnings)
+    a, b = straight.pieces[0], prepared.pieces[0]
+    for j in range(3):  # lateral, longitudinal, vertical all back where they belong
+        # (not 1: the sensor noise was drawn in device axes, so it lands differently)
+        assert np.corrcoef(a.acc_mps2[:, j], b.acc_mps2[:, j])[0, 1] > 0.97
+    assert _distance_error(f, prepared) < _distance_error(f, straight) + 0.2
+
+
+def test_no_yaw_correction_without_a_heading_offset():
+    for seed in (1, 2, 3):
+        prepared = prepare_run(log_bytes(synthetic_frame(duration_s=120.0, seed=seed)))
+        assert prepared.orientation.yaw["trusted"] and not prepared.orientation.yaw["applied"]
+        assert prepared.orientation.yaw_offset_deg == 0.0

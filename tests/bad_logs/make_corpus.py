@@ -49,6 +49,7 @@ def synthetic_frame(
     t0_s: float = 1000.0,
     jitter_s: float = 0.0,
     stop_s: float = 5.0,
+    yaw_deg: float = 0.0,
 ) -> pd.DataFrame:
     """A plausible log v1 recording as a DataFrame (device axes = default flat mounting, tilted).
 
@@ -81,7 +82,9 @@ def synthetic_frame(
     # then rolled right-side-down by r (about its forward axis).
     rp = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
     rr = np.array([[np.cos(r), 0, np.sin(r)], [0, 1, 0], [-np.sin(r), 0, np.cos(r)]])
-    dev_in_veh = rp @ rr  # columns: device axes in vehicle coordinates
+    y = np.radians(yaw_deg)  # device forward axis turned left (seen from above) by yaw_deg
+    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    dev_in_veh = rz @ rp @ rr  # columns: device axes in vehicle coordinates
     f_dev = f_veh @ dev_in_veh  # (vehicle -> device): f_dev = dev_in_veh.T @ f_veh
     sign = -1.0 if convention == "ios" else 1.0
     acc = sign * f_dev + rng.normal(0, 0.002, (n, 3))

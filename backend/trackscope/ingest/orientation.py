@@ -73,6 +73,12 @@ class Orientation:
         Device-axis rate bias measured in the reference (stopped/quiet) samples and
         removed; zeros for the ``"mean"`` method.
     warnings : list of str
+    yaw_offset_deg : float
+        Heading offset about the vertical removed from ``rotation`` (see
+        :func:`estimate_yaw_offset`), degrees; 0 when none was applied.
+    yaw : dict
+        The heading-offset estimate (``yaw_offset_deg``, ``sigma_deg``, ``gain``, ``n_pairs``,
+        ``trusted``, ``applied``), empty when not attempted.
     """
 
     rotation: np.ndarray
@@ -87,6 +93,8 @@ class Orientation:
     convention_inferred: bool = False
     gyro_bias_rps: np.ndarray = field(default_factory=lambda: np.zeros(3))
     warnings: list[str] = field(default_factory=list)
+    yaw_offset_deg: float = 0.0
+    yaw: dict = field(default_factory=dict)
 
     @property
     def sign(self) -> float:
@@ -106,6 +114,8 @@ class Orientation:
             "n_reference": int(self.n_reference),
             "gyro_bias_rps": [float(v) for v in self.gyro_bias_rps],
             "rotation": [[float(v) for v in row] for row in self.rotation],
+            "yaw_offset_deg": round(float(self.yaw_offset_deg), 3),
+            "yaw": dict(self.yaw),
         }
 
 
@@ -431,3 +441,114 @@ def to_vehicle_axes(
     # about longitudinal (forward) = right side down, about vertical (up) = nose LEFT.
     gyro = np.column_stack([w[:, 1], w[:, 0], -w[:, 2]])
     return acc, gyro
+
+
+#: Heading offset: apply only when at least this large, degrees, and 3 standard deviations.
+MIN_YAW_OFFSET_DEG = 1.0
+#: Heading offset: trusted only when its standard deviation is below this, degrees.
+MAX_YAW_SIGMA_DEG = 2.0
+
+
+def estimate_yaw_offset(
+    acc_vehicle_mps2: np.ndarray,
+    t_s: np.ndarray,
+    gnss_t_s: np.ndarray,
+    gnss_speed_mps: np.ndarray,
+    *,
+    gap_s: float = 0.5,
+) -> dict[str, Any]:
+    """Heading offset of the device about the vertical, from speed changes.
+
+    Gravity says nothing about the device's yaw. But when the train accelerates or brakes,
+    the horizontal acceleration points along the track: if the true forward acceleration
+    ``a`` appears as ``(a sin psi, a cos psi)`` on the (lateral, longitudinal) axes, the
+    device's forward axis is rotated by ``psi`` (to the left, seen from above, for psi > 0)
+    from the running direction. Over consecutive GNSS fixes (at most 1.5 s apart, no IMU gap
+    between, moving) the speed change ``dv`` is compared with the integrated horizontal
+    acceleration ``(x_lat, x_lon)``; ``(sin psi, cos psi)`` is the least-squares direction
+    ``∝ (sum x_lat dv, sum x_lon dv)``. Curving (lateral) and gradient (longitudinal)
+    accelerations are not related to ``dv`` and only add scatter, which the returned
+    ``sigma_deg`` accounts for.
+
+    Parameters
+    ----------
+    acc_vehicle_mps2 : numpy.ndarray, shape (n, 3)
+        Kinematic acceleration after the tilt correction, ``[lat, lon, vert]``, m/s^2.
+    t_s : numpy.ndarray, shape (n,)
+        Sample times, s.
+    gnss_t_s, gnss_speed_mps : numpy.ndarray, shape (m,)
+        Valid GNSS speed fixes (s, m/s), increasing time.
+    gap_s : float
+        Time step treated as a gap, s.
+
+    Returns
+    -------
+    dict
+        ``yaw_offset_deg`` (None if not identifiable), ``sigma_deg``, ``gain`` (acceleration
+        scale relative to GNSS, ~1), ``n_pairs``, ``trusted`` (bool).
+    """
+    out: dict[str, Any] = {"yaw_offset_deg": None, "sigma_deg": None, "gain": None, "n_pairs": 0,
+                           "trusted": False}
+    t = np.asarray(t_s, float)
+    a = np.asarray(acc_vehicle_mps2, float)
+    gt = np.asarray(gnss_t_s, float)
+    gv = np.asarray(gnss_speed_mps, float)
+    if t.size < 2 or gt.size < 40:
+        return out
+    dt = np.diff(t)
+    gap = dt >= gap_s
+    piece = np.concatenate([[0], np.cumsum(gap)])
+    cum = []
+    for j in (0, 1):
+        inc = 0.5 * (a[1:, j] + a[:-1, j]) * dt
+        inc[gap] = 0.0
+        cum.append(np.concatenate([[0.0], np.cumsum(inc)]))
+    inside = (gt >= t[0]) & (gt <= t[-1])
+    gt, gv = gt[inside], gv[inside]
+    if gt.size < 40:
+        return out
+    pc = piece[np.clip(np.searchsorted(t, gt), 0, t.size - 1)]
+    pair = (np.diff(gt) <= 1.5) & (np.diff(pc) == 0) & (np.maximum(gv[1:], gv[:-1]) > 1.0)
+    n = int(np.count_nonzero(pair))
+    out["n_pairs"] = n
+    if n < 40:
+        return out
+    y = np.diff(gv)[pair]
+    x_lat = (np.interp(gt[1:], t, cum[0]) - np.interp(gt[:-1], t, cum[0]))[pair]
+    x_lon = (np.interp(gt[1:], t, cum[1]) - np.interp(gt[:-1], t, cum[1]))[pair]
+    syy = float(np.dot(y, y))
+    if syy <= 0:
+        return out
+    s_lat, s_lon = float(np.dot(x_lat, y)), float(np.dot(x_lon, y))
+    psi = float(np.arctan2(s_lat, s_lon))
+    gain = float(np.hypot(s_lat, s_lon) / syy)
+    # Residual across the fitted direction -> standard deviation of the angle.
+    across = x_lat * np.cos(psi) - x_lon * np.sin(psi)
+    sigma = float(np.std(across) / np.sqrt(syy)) / max(gain, 1e-9)
+    out.update(yaw_offset_deg=float(np.degrees(psi)), sigma_deg=float(np.degrees(sigma)), gain=gain)
+    out["trusted"] = bool(0.7 <= gain <= 1.3 and np.degrees(sigma) <= MAX_YAW_SIGMA_DEG)
+    return out
+
+
+def with_yaw_offset(orientation: Orientation, yaw_offset_deg: float) -> Orientation:
+    """A copy of ``orientation`` whose rotation also removes a heading offset.
+
+    Parameters
+    ----------
+    orientation : Orientation
+    yaw_offset_deg : float
+        ``psi`` from :func:`estimate_yaw_offset`, degrees.
+
+    Returns
+    -------
+    Orientation
+        ``rotation = R_yaw @ rotation`` with ``R_yaw`` the rotation about the vertical that takes
+        the measured running direction ``(sin psi, cos psi, 0)`` onto ``(0, 1, 0)``.
+    """
+    import dataclasses
+
+    p = np.radians(yaw_offset_deg)
+    r_yaw = np.array([[np.cos(p), -np.sin(p), 0.0], [np.sin(p), np.cos(p), 0.0], [0.0, 0.0, 1.0]])
+    return dataclasses.replace(orientation, rotation=r_yaw @ orientation.rotation,
+                               yaw_offset_deg=float(yaw_offset_deg),
+                               warnings=list(orientation.warnings))

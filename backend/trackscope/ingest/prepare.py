@@ -29,7 +29,14 @@ from trackscope.ingest.kinematics import (
     fuse_speed_distance,
     speed_from_positions,
 )
-from trackscope.ingest.orientation import Orientation, estimate_orientation, to_vehicle_axes
+from trackscope.ingest.orientation import (
+    MIN_YAW_OFFSET_DEG,
+    Orientation,
+    estimate_orientation,
+    estimate_yaw_offset,
+    to_vehicle_axes,
+    with_yaw_offset,
+)
 from trackscope.ingest.reader import (
     ACC_COLUMNS,
     G0_MPS2,
@@ -288,6 +295,19 @@ def prepare_run(
     orientation = estimate_orientation(acc_g, gyro, fs_hz, sensor, speed_hint)
     warnings.extend(orientation.warnings)
     acc_v, gyro_v = to_vehicle_axes(acc_g, gyro, orientation)
+    if source_kind != "positions":
+        yaw = estimate_yaw_offset(acc_v, t, g_t, g_v)
+        psi = yaw["yaw_offset_deg"]
+        yaw["applied"] = bool(yaw["trusted"] and abs(psi) >= max(MIN_YAW_OFFSET_DEG, 3 * yaw["sigma_deg"]))
+        if yaw["applied"]:
+            orientation = with_yaw_offset(orientation, psi)
+            acc_v, gyro_v = to_vehicle_axes(acc_g, gyro, orientation)
+            if abs(psi) > 10.0:
+                warnings.append(
+                    f"the device's forward axis is {abs(psi):.0f}° {'left' if psi > 0 else 'right'} of the "
+                    "running direction given by sensor.axes (from acceleration vs GNSS speed changes): "
+                    "corrected; check sensor.axes")
+        orientation.yaw = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in yaw.items()}
     timings["orient"] = time.perf_counter() - t0
     tell("orient", 1.0)
 
