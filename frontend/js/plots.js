@@ -9,6 +9,14 @@ import { color, COLORS, severity } from './levels.js';
 
 const P = () => window.Plotly;
 
+/**
+ * Escape a server string for plotly's text fields. Plotly renders a small HTML subset (<b>, <br>,
+ * <a href>) in hover texts and annotations; names from line definitions must show as typed.
+ */
+export function plotText(s) {
+  return String(s ?? '').replace(/&/g, '&amp;').replace(/</g, '&lt;').replace(/>/g, '&gt;').replace(/"/g, '&quot;');
+}
+
 export const PLOT_CONFIG = {
   responsive: true,
   displaylogo: false,
@@ -147,7 +155,7 @@ function toleranceLabels(thresholds, yref, order) {
   const sorted = [...thresholds].sort((a, b) => a.threshold_mm - b.threshold_mm);
   return sorted.map((t, i) => ({
     xref: 'paper', x: 1 - 0.11 * i, xanchor: 'right', yref, y: t.threshold_mm, yanchor: 'bottom', showarrow: false,
-    text: `${t.level} ±${t.threshold_mm} mm`, font: { size: 9, color: color(t.level, order) },
+    text: `${plotText(t.level)} ±${t.threshold_mm} mm`, font: { size: 9, color: color(t.level, order) },
   }));
 }
 
@@ -157,7 +165,7 @@ function exceedanceTrace(list, channel, yaxis, order) {
     x: items.map((e) => e.peak_m), y: items.map((e) => e.peak_mm), yaxis, type: 'scatter', mode: 'markers',
     marker: { size: 10, symbol: 'diamond', color: items.map((e) => color(e.level, order)), line: { color: '#1d2330', width: 1 } },
     name: 'exceedances', legendgroup: 'exc', showlegend: channel === 'vertical' && items.length > 0,
-    text: items.map((e) => `${e.level} (${e.kind}) at ${chainage(e.peak_m)}<br>peak ${e.peak_mm.toFixed(1)} mm, `
+    text: items.map((e) => `${plotText(e.level)} (${plotText(e.kind)}) at ${chainage(e.peak_m)}<br>peak ${e.peak_mm.toFixed(1)} mm, `
       + `threshold ±${e.threshold_mm} mm, length ${e.length_m.toFixed(1)} m`),
     hovertemplate: '%{text}<extra>exceedance</extra>',
     meta: { role: 'exceedance', channel },
@@ -429,7 +437,7 @@ export function renderHistory(node, history, order, onPick) {
     {
       x, y: rows.map(() => 0), yaxis: 'y3', type: 'scatter', mode: 'markers', name: 'worst level', showlegend: false,
       marker: { size: 11, symbol: 'square', color: rows.map((r) => (r.worst_level ? color(r.worst_level, order) : COLORS.ok)) },
-      customdata: ids, text: rows.map((r) => r.worst_level || 'ok'),
+      customdata: ids, text: rows.map((r) => plotText(r.worst_level || 'ok')),
       hovertemplate: 'run %{customdata}: %{text}<extra></extra>',
     },
   ];
@@ -485,12 +493,12 @@ export function renderStrip(node, line, exceedancesIn, order, onPick) {
       // Invisible hover targets over each section's bar.
       x: sections.map((s) => (s.start_m + s.end_m) / 2), y: sections.map(() => 0.5), type: 'scatter', mode: 'markers',
       marker: { size: 1, opacity: 0 }, name: 'sections', showlegend: false,
-      text: sections.map((s) => `${stationName(s.from_station)} → ${stationName(s.to_station)} (${s.code}): ${chainage(s.start_m)} – ${chainage(s.end_m)}<br>`
-        + (s.latest ? `worst level: ${s.latest.worst_level || 'ok'}` : 'no analysed run')),
+      text: sections.map((s) => `${plotText(stationName(s.from_station))} → ${plotText(stationName(s.to_station))} (${plotText(s.code)}): ${chainage(s.start_m)} – ${chainage(s.end_m)}<br>`
+        + (s.latest ? `worst level: ${plotText(s.latest.worst_level || 'ok')}` : 'no analysed run')),
       hovertemplate: '%{text}<extra></extra>',
     },
     {
-      x: stationX, y: stationX.map(() => -0.35), type: 'scatter', mode: 'text+markers', text: stationText,
+      x: stationX, y: stationX.map(() => -0.35), type: 'scatter', mode: 'text+markers', text: stationText.map(plotText),
       textposition: 'bottom center', marker: { symbol: 'line-ns-open', size: 14, color: '#1d2330' },
       textfont: { size: 11 }, name: 'stations', showlegend: false, hoverinfo: 'skip', cliponaxis: false,
     },
@@ -498,8 +506,8 @@ export function renderStrip(node, line, exceedancesIn, order, onPick) {
       x: exceedances.map((e) => e.peak_m), y: exceedances.map((e) => 1.2 + 0.2 * severity(e.level, order)), type: 'scatter', mode: 'markers',
       marker: { symbol: 'triangle-down', size: 11, color: exceedances.map((e) => color(e.level, order)), line: { color: '#1d2330', width: 0.8 } },
       name: 'exceedances', showlegend: false,
-      text: exceedances.map((e) => `${e.level}: ${e.channel} ${e.kind} ${e.peak_mm.toFixed(1)} mm at ${chainage(e.peak_m)}`
-        + (e.section ? ` (${e.section})` : '')),
+      text: exceedances.map((e) => `${plotText(e.level)}: ${plotText(e.channel)} ${plotText(e.kind)} ${e.peak_mm.toFixed(1)} mm at ${chainage(e.peak_m)}`
+        + (e.section ? ` (${plotText(e.section)})` : '')),
       hovertemplate: '%{text}<extra></extra>', customdata: exceedances.map((_, i) => i),
       meta: { role: 'exceedance' },
     },
