@@ -252,3 +252,40 @@ def test_no_yaw_correction_without_a_heading_offset():
         prepared = prepare_run(log_bytes(synthetic_frame(duration_s=120.0, seed=seed)))
         assert prepared.orientation.yaw["trusted"] and not prepared.orientation.yaw["applied"]
         assert prepared.orientation.yaw_offset_deg == 0.0
+
+
+def test_prepare_run_fuzz_only_log_errors():
+    """Damaged-but-parsable logs either analyse or raise LogError, never anything else."""
+    rng = np.random.default_rng(0)
+    base = synthetic_frame(duration_s=30.0)
+    for k in range(40):
+        f = base.copy()
+        for op in rng.integers(0, 7, 3):
+            n = len(f)
+            if op == 0:  # a gap of random length
+                a = int(rng.integers(0, n - 1))
+                f = f.drop(index=f.index[a: a + int(rng.integers(1, 2000))])
+            elif op == 1:  # lose most GNSS
+                idx = f.sample(frac=rng.uniform(0.5, 1.0), random_state=k).index
+                f.loc[idx, ["lat_deg", "lon_deg", "speed_mps"]] = np.nan
+            elif op == 2:  # a column scaled or sign-flipped
+                c = rng.choice(["acc_x_g", "acc_y_g", "acc_z_g", "gyro_x_rps", "speed_mps", "lat_deg"])
+                f[c] = f[c] * rng.uniform(-3, 3)
+            elif op == 3:  # cut short
+                f = f.iloc[: int(rng.integers(2, n + 1))]
+            elif op == 4:  # a stuck channel
+                f[rng.choice(["acc_x_g", "acc_z_g", "gyro_z_rps"])] = rng.uniform(-2, 2)
+            elif op == 5:  # many small gaps
+                t = f["time_s"].to_numpy().copy()
+                for i in rng.integers(0, len(t), 10):
+                    t[i:] += rng.uniform(0.4, 3.0)
+                f["time_s"] = t
+            else:  # repeated rows
+                f = f.loc[f.index.repeat(rng.integers(1, 3, len(f)))]
+        try:
+            prepared = prepare_run(log_bytes(f.reset_index(drop=True)))
+        except LogError as exc:
+            assert str(exc) and "\n" not in str(exc)
+            continue
+        for p in prepared.pieces:
+            assert np.all(np.isfinite(p.speed_mps)) and np.all(np.diff(p.distance_m) >= 0)
