@@ -221,7 +221,14 @@ export class ChainageViewer {
     const [lo, hi] = r === 'auto' ? this.extent : r;
     // Move the other chart at once; fetch detail when the user stops zooming.
     this.sync(lo, hi);
-    this.timer = setTimeout(() => this.show(lo, hi), 180);
+    this.timer = setTimeout(() => this.show(lo, hi).catch((err) => this.fail(err)), 180);
+  }
+
+  /** A window could not be fetched (network, session expired...): say so under the charts. */
+  fail(err) {
+    if (!this.statusEl) return;
+    this.statusEl.textContent = `Could not load this window: ${err.message}`;
+    this.statusEl.dataset.error = '1';
   }
 
   sync(lo, hi) {
@@ -234,7 +241,7 @@ export class ChainageViewer {
   /** Show chainage window [lo, hi] (m): fetch and redraw both charts. */
   async zoomTo(lo, hi) {
     this.sync(lo, hi);
-    await this.show(lo, hi);
+    await this.show(lo, hi).catch((err) => this.fail(err));
   }
 
   maxPoints() {
@@ -278,6 +285,7 @@ export class ChainageViewer {
     this.statusEl.textContent = `Window ${chainage(this.range[0])} – ${chainage(this.range[1])} · ${n} points`
       + (resp.downsampled ? ` (downsampled; min–max envelope shaded; zoom in for the ${grid} detail)` : ` at ${grid} spacing (full detail)`);
     this.statusEl.dataset.downsampled = String(!!resp.downsampled);
+    delete this.statusEl.dataset.error;
     this.statusEl.dataset.from = String(this.range[0]);
     this.statusEl.dataset.to = String(this.range[1]);
   }

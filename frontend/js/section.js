@@ -84,7 +84,8 @@ startPage('lines', async (user, main) => {
     const psdEl = el('div', { class: 'plot plot-psd', id: 'psd-plot' });
     const histEl = el('div', { class: 'plot plot-history', id: 'history-plot' });
     const status = el('div', { class: 'plot-note', id: 'window-status' });
-    const scores = result.scores || reference.scores || null;
+    // Scores belong to the run shown (the API's reference.scores are the newest run's).
+    const scores = result.scores || null;
 
     replace(body,
       el('section', { class: 'panel' },
@@ -106,8 +107,10 @@ startPage('lines', async (user, main) => {
         el('span', { class: 'plot-note' }, 'band-limited 6–60 m; zoom is linked with the versine chart')), profileEl),
       el('div', { class: 'grid-2' },
         el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Reference (track recording car)')),
-          reference.available || scores ? scoresTable(scores)
-            : el('p', { class: 'muted', id: 'no-reference' }, 'No recording-car reference for this section.'),
+          scores ? scoresTable(scores)
+            : el('p', { class: 'muted', id: 'no-reference' }, reference.available
+              ? 'This run was analysed without the current reference; re-analyse it to score it.'
+              : 'No recording-car reference for this line.'),
           el('p', { class: 'plot-note' }, 'RMSD in % of the reference RMS, CC = correlation coefficient, RMSE in mm (dissertation ch. 5).')),
         el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'History of this section'),
           el('span', { class: 'plot-note' }, 'per run: largest 200 m SD and worst versine peak; click a point to show that run')), histEl)),
