@@ -289,3 +289,24 @@ def test_prepare_run_fuzz_only_log_errors():
             continue
         for p in prepared.pieces:
             assert np.all(np.isfinite(p.speed_mps)) and np.all(np.diff(p.distance_m) >= 0)
+
+
+def test_long_gap_placed_by_positions():
+    f = synthetic_frame(duration_s=120.0, seed=3)
+    g = f.drop(index=range(4000, 7000)).reset_index(drop=True)  # 30 s without samples mid-cruise
+    prepared = prepare_run(log_bytes(g))
+    (bridge,) = prepared.summary["position_bridges"]
+    assert bridge["gap_s"] == pytest.approx(30.01, abs=0.02)
+    a, b = prepared.pieces
+    truth = true_distance_m(f)
+    t_truth = f["time_s"].to_numpy() - f["time_s"].iloc[0]
+    err_b = np.abs(b.distance_m - np.interp(b.t_s, t_truth, truth))
+    assert np.all(err_b < 3 * b.distance_sigma_m)
+    assert b.distance_sigma_m[0] >= bridge["sigma_m"]
+    # Without positions the GNSS speeds carry the gap inside one fusion, with more doubt.
+    g2 = g.copy()
+    g2[["lat_deg", "lon_deg"]] = np.nan
+    by_speed = prepare_run(log_bytes(g2))
+    assert by_speed.summary["position_bridges"] == []
+    b2 = by_speed.pieces[1]
+    assert np.all(np.abs(b2.distance_m - np.interp(b2.t_s, t_truth, truth)) < 3 * b2.distance_sigma_m)

@@ -188,6 +188,84 @@ def _stationary(acc_mps2: np.ndarray, bounds: list[tuple[int, int]], fs_hz: floa
     return out
 
 
+#: Gaps at least this long are bridged with the GNSS positions on both sides (when there), s.
+POSITION_BRIDGE_MIN_S = 10.0
+#: A bridging fix must lie within this time of the gap's edge, s.
+BRIDGE_FIX_MAX_S = 2.0
+#: Position noise of one fix, m, and relative chord-vs-path uncertainty of a bridge.
+BRIDGE_POSITION_SIGMA_M = 3.0
+BRIDGE_RELATIVE_SIGMA = 0.02
+
+
+def _fuse_with_position_bridges(t, acc_lon, g_t, g_v, g_sigma, stationary, bounds, t_pos, lat, lon):
+    """Fuse speed/distance; across long gaps with fixes on both sides, place the next pieces by position.
+
+    Short gaps are carried by the GNSS speeds inside one fusion (see kinematics). For a gap of at
+    least :data:`POSITION_BRIDGE_MIN_S` with a position fix within :data:`BRIDGE_FIX_MAX_S` of both
+    edges, the run is fused in separate groups and the later group is offset by the great-circle
+    distance between those two fixes (minus the travel between each fix and its edge). The
+    chord is a lower bound of the path on a curve; its uncertainty is taken as
+    ``hypot(sqrt(2) * 3 m, 2 % of the chord)``, added in quadrature to the later distances.
+
+    Returns
+    -------
+    kinematics : Kinematics
+        Concatenated over all samples.
+    bridges : list of dict
+        ``{"t0_s", "t1_s", "gap_s", "chord_m", "sigma_m"}`` per position bridge.
+    """
+    from trackscope.ingest.reader import haversine_m
+
+    cuts = []
+    for (a0, a1), (b0, _) in zip(bounds[:-1], bounds[1:]):
+        ta, tb = t[a1 - 1], t[b0]
+        if tb - ta < POSITION_BRIDGE_MIN_S or t_pos.size == 0:
+            continue
+        ia = np.searchsorted(t_pos, ta, side="right") - 1
+        ib = np.searchsorted(t_pos, tb, side="left")
+        if ia < 0 or ib >= t_pos.size:
+            continue
+        if ta - t_pos[ia] <= BRIDGE_FIX_MAX_S and t_pos[ib] - tb <= BRIDGE_FIX_MAX_S:
+            cuts.append((a1, int(ia), int(ib)))
+    if not cuts:
+        return fuse_speed_distance(t, acc_lon, g_t, g_v, gnss_sigma_mps=g_sigma, stationary=stationary), []
+    edges = [0] + [c[0] for c in cuts] + [t.size]
+    parts = []
+    for i0, i1 in zip(edges[:-1], edges[1:]):
+        sel = (g_t >= t[i0] - 0.5) & (g_t <= t[i1 - 1] + 0.5)
+        parts.append(fuse_speed_distance(t[i0:i1], acc_lon[i0:i1], g_t[sel], g_v[sel],
+                                         gnss_sigma_mps=np.asarray(g_sigma)[sel],
+                                         stationary=stationary[i0:i1]))
+    dist = [parts[0].distance_m]
+    sig2 = [parts[0].distance_sigma_m ** 2]
+    bridges = []
+    for k, (a1, ia, ib) in enumerate(cuts):
+        prev, cur = parts[k], parts[k + 1]
+        i_prev0, i_cur0 = edges[k], edges[k + 1]
+        t_prev, t_cur = t[i_prev0:a1], t[i_cur0:edges[k + 2]]
+        chord = float(haversine_m(lat[ia], lon[ia], lat[ib], lon[ib]))
+        # travel from the last fix to the end of the earlier group, and from the start of the later one
+        after = prev.distance_m[-1] - np.interp(t_pos[ia], t_prev, prev.distance_m)
+        before = np.interp(t_pos[ib], t_cur, cur.distance_m)
+        jump = max(chord - after - before, 0.0)
+        s_bridge = float(np.hypot(np.sqrt(2.0) * BRIDGE_POSITION_SIGMA_M, BRIDGE_RELATIVE_SIGMA * chord))
+        offset = dist[-1][-1] + jump
+        dist.append(offset + cur.distance_m)
+        sig2.append(sig2[-1][-1] + s_bridge ** 2 + cur.distance_sigma_m ** 2)
+        bridges.append({"t0_s": float(t_prev[-1]), "t1_s": float(t_cur[0]),
+                        "gap_s": float(t_cur[0] - t_prev[-1]), "chord_m": round(chord, 2),
+                        "jump_m": round(float(jump), 2), "sigma_m": round(s_bridge, 2)})
+    cat = lambda name: np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
+    kin = Kinematics(
+        speed_mps=cat("speed_mps"), distance_m=np.maximum.accumulate(np.concatenate(dist)),
+        distance_sigma_m=np.sqrt(np.concatenate(sig2)), speed_sigma_mps=cat("speed_sigma_mps"),
+        moving=cat("moving"), speed_valid=cat("speed_valid"), bias_mps2=cat("bias_mps2"),
+        stops=[s_ for p in parts for s_ in p.stops], outages=[o for p in parts for o in p.outages],
+        warnings=list(dict.fromkeys(w for p in parts for w in p.warnings)),
+    )
+    return kin, bridges
+
+
 def prepare_run(
     source: str | os.PathLike | bytes | BinaryIO,
     metadata: dict | None = None,
@@ -318,8 +396,8 @@ def prepare_run(
     if source_kind != "positions":
         # Phones log a fix after the speed it reports; a lag left in shifts distance by lag × speed.
         lag_s, lag_info = estimate_gnss_lag(t, acc_v[:, 1], g_t, g_v)
-    kin = fuse_speed_distance(t, acc_v[:, 1], g_t - lag_s, g_v, gnss_sigma_mps=g_sigma,
-                              stationary=stationary)
+    kin, bridges = _fuse_with_position_bridges(
+        t, acc_v[:, 1], g_t - lag_s, g_v, g_sigma, stationary, bounds, t_pos, lat_f, lon_f)
     warnings.extend(kin.warnings)
     lat_i, lon_i = _interp_positions(t, t_pos, lat_f, lon_f)
     timings["distance"] = time.perf_counter() - t0
@@ -349,6 +427,7 @@ def prepare_run(
         "orientation": orientation.to_dict(),
         "speed_source": source_kind,
         "gnss_lag_s": float(lag_s),
+        "position_bridges": bridges,
         "gnss_lag": lag_info,
         "n_fix": report.facts.get("n_fix"),
         "distance_total_m": round(total_m, 3),
