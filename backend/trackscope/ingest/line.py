@@ -819,9 +819,11 @@ def _fit_mapping(knots, d_obs, c_obs, w_obs, smooth_sigma_m, prior=None, return_
         y.append((c0 + slope * knots) / sigma)
     Am = np.vstack(A)
     ym = np.concatenate(y)
-    coef, *_ = np.linalg.lstsq(Am, ym, rcond=None)
+    # normal equations: small (knots x knots) and well conditioned thanks to the prior / penalty
+    N = Am.T @ Am
+    coef = np.linalg.solve(N + 1e-12 * np.eye(nk), Am.T @ ym)
     if return_cov:
-        return coef, np.linalg.pinv(Am.T @ Am)
+        return coef, np.linalg.inv(N + 1e-12 * np.eye(nk))
     return coef
 
 
@@ -1064,7 +1066,7 @@ def place_run(
     if len(grid_d) > 400 and (line.curves or reference_curvature is not None):
         k_meas = _measured_curvature(t, d, yaw, v, grid_d, v_min_mps=2.0)
         k_meas_f = _lowpass_distance(k_meas, step, curvature_lowpass_m)
-        c_init = _hat_basis(grid_d, knots) @ coef0
+        c_init = np.interp(grid_d, knots, coef0)
         # design curvature as the body's yaw sees it, in the running frame, on a chainage grid
         c_lo, c_hi = float(min(c_init.min(), c_init.max())) - 2 * search_m - 100, float(max(c_init.min(), c_init.max())) + 2 * search_m + 100
         cg = np.arange(c_lo, c_hi + step / 2, step)
@@ -1142,7 +1144,7 @@ def place_run(
     # ---- 3. final mapping ------------------------------------------------------------------------
     if anchors:
         ad = np.array([a[0] for a in anchors])
-        ac = _hat_basis(ad, knots) @ coef0 + np.array([a[1] for a in anchors])
+        ac = np.interp(ad, knots, coef0) + np.array([a[1] for a in anchors])
         aw = 1.0 / np.array([a[2] for a in anchors]) ** 2
         if have_gnss:
             dd, cc = np.concatenate([d_fix, ad]), np.concatenate([c_fix, ac])
@@ -1152,7 +1154,7 @@ def place_run(
         coef, cov = _fit_mapping(knots, dd, cc, ww, smooth_sigma_m,
                                  prior=(offset, gnss_slope if have_gnss else sign * scale0, prior_sigma_m),
                                  return_cov=True)
-        res = ac - _hat_basis(ad, knots) @ coef
+        res = ac - np.interp(ad, knots, coef)
         residual = float(np.sqrt(np.mean(res**2))) if len(res) > 1 else float(anchors[0][2])
         details["anchors"] = [
             {"distance_m": float(a[0]), "correction_m": float(a[1]), "sigma_m": float(a[2]), "residual_m": float(r)}
@@ -1165,7 +1167,7 @@ def place_run(
         if have_gnss:
             _, cov = _fit_mapping(knots, d_fix, c_fix, np.full(len(d_fix), 1.0 / gnss_sigma_m**2),
                                   smooth_sigma_m, prior=(offset, gnss_slope, prior_sigma_m), return_cov=True)
-            res = c_fix - _hat_basis(d_fix, knots) @ coef
+            res = c_fix - np.interp(d_fix, knots, coef)
             residual = float(np.sqrt(np.mean(res**2)) / math.sqrt(max(len(res) / 12.0, 1.0)))
             details["gnss_residual_rms_m"] = float(np.sqrt(np.mean(res**2)))
             warnings.append("no curvature features matched: placement from GNSS only (a few metres)")
@@ -1173,16 +1175,16 @@ def place_run(
             residual = float("nan")
             warnings.append("placement from the station and the travelled distance only")
     if have_gnss:
-        res_g = c_fix - _hat_basis(d_fix, knots) @ coef
+        res_g = c_fix - np.interp(d_fix, knots, coef)
         details["gnss_residual_rms_m"] = float(np.sqrt(np.mean(res_g**2)))
-    chain = _hat_basis(d, knots) @ coef
+    chain = np.interp(d, knots, coef)
     sigma = _mapping_sigma(d, knots, cov) if cov is not None else np.full(n, np.nan)
     if np.isfinite(sigma).any():
         details["chainage_sigma_median_m"] = float(np.nanmedian(sigma))
         details["chainage_sigma_max_m"] = float(np.nanmax(sigma))
     slope = np.diff(coef) / np.diff(knots)
     scale = float(np.mean(np.abs(slope)))
-    off = float((_hat_basis(np.array([0.0]), knots) @ coef)[0]) if d_lo <= 0 <= d_hi else float(coef[0])
+    off = float(np.interp(0.0, knots, coef)) if d_lo <= 0 <= d_hi else float(coef[0])
     c_lo_run, c_hi_run = float(chain.min()), float(chain.max())
     passed = [s for s in line.stations if c_lo_run - 50 <= s.chainage_m <= c_hi_run + 50]
     if direction == "down":
