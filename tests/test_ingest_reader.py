@@ -98,19 +98,31 @@ def test_incomplete_last_line_dropped_with_warning(good):
 def test_header_cap_reads_only_what_it_needs(tmp_path):
     p = long_header_file(tmp_path / "long_header.csv", size_bytes=4 * 1024 * 1024)
 
-    class Counting(io.FileIO):
-        read_bytes = 0
+    class Counting(io.RawIOBase):
+        """A binary stream that counts what the reader takes from it."""
+
+        def __init__(self, fh):
+            self.fh, self.read_bytes = fh, 0
+
+        def readable(self):
+            return True
+
+        def read(self, n=-1):
+            data = self.fh.read(n)
+            self.read_bytes += len(data)
+            return data
 
         def readinto(self, b):
-            n = super().readinto(b)
-            Counting.read_bytes += n or 0
-            return n
+            data = self.read(len(b))
+            b[: len(data)] = data
+            return len(data)
 
-    with Counting(p, "rb") as fh:
+    with open(p, "rb") as raw:
+        counting = Counting(raw)
         with pytest.raises(LogError, match=r"line 1 is longer than 64 KiB"):
-            read_log(fh)
-    # The reader gave up long before the end of the 4 MiB line.
-    assert Counting.read_bytes <= 2 * 1024 * 1024
+            read_log(counting)
+    # The reader gave up long before the end of the 4 MiB line (one 1 MiB buffer fill at most).
+    assert 0 < counting.read_bytes <= 1024 * 1024 + 2
     assert MAX_LINE_BYTES == 64 * 1024
 
 
