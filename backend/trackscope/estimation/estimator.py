@@ -659,6 +659,14 @@ def _resample(pos, values, grid_d, grid):
     hi = math.floor((pos[-1] - grid_d[0]) / grid + 1e-9) * grid + grid_d[0]
     if hi < lo:
         return np.zeros(0), np.zeros(0)
+    if np.all(np.diff(pos) > 0) and np.all(np.isfinite(values)):
+        # strictly increasing positions (a moving stretch): plain linear interpolation, the same
+        # result as resample_to_grid without its duplicate handling
+        gd = lo + grid * np.arange(int(math.floor((hi - lo) / grid + 1e-9)) + 1)
+        v = np.asarray(values, dtype=float)
+        if v.ndim == 1:
+            return gd, np.interp(gd, pos, v)
+        return gd, np.column_stack([np.interp(gd, pos, v[:, j]) for j in range(v.shape[1])])
     return resample_to_grid(pos, values, grid, start_m=lo, end_m=hi)
 
 
