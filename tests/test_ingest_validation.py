@@ -310,3 +310,20 @@ def test_long_gap_placed_by_positions():
     assert by_speed.summary["position_bridges"] == []
     b2 = by_speed.pieces[1]
     assert np.all(np.abs(b2.distance_m - np.interp(b2.t_s, t_truth, truth)) < 3 * b2.distance_sigma_m)
+
+
+def test_noisy_gnss_speed_is_measured_and_used():
+    f = synthetic_frame(duration_s=300.0, seed=5)
+    clean = prepare_run(log_bytes(f))
+    assert clean.summary["gnss_speed_sigma_used_mps"] == 0.2
+    assert clean.summary["gnss_speed_scatter_mps"] < 0.2
+    rng = np.random.default_rng(9)
+    m = f["speed_mps"].notna()
+    f.loc[m, "speed_mps"] = np.clip(f.loc[m, "speed_mps"] + rng.normal(0, 0.8, int(m.sum())), 0, None)
+    noisy = prepare_run(log_bytes(f))
+    assert any("the GNSS speed scatters by" in w for w in noisy.warnings)
+    assert 0.6 < noisy.summary["gnss_speed_sigma_used_mps"] < 1.0
+    p = noisy.pieces[0]
+    err = np.abs(p.distance_m - true_distance_m(f)[: p.n])
+    assert np.all(err < 3 * p.distance_sigma_m + 0.5)
+    assert p.distance_sigma_m[-1] > 2 * clean.pieces[0].distance_sigma_m[-1]

@@ -24,6 +24,7 @@ import numpy as np
 from scipy import signal
 
 from trackscope.ingest.kinematics import (
+    GNSS_SIGMA_MPS,
     Kinematics,
     estimate_gnss_lag,
     fuse_speed_distance,
@@ -197,6 +198,19 @@ BRIDGE_POSITION_SIGMA_M = 3.0
 BRIDGE_RELATIVE_SIGMA = 0.02
 
 
+#: Re-fuse when the GNSS speed scatter exceeds this multiple of the assumed sigma.
+GNSS_SCATTER_REFIT = 1.5
+
+
+def _gnss_scatter(t, speed_mps, g_t, g_v) -> float | None:
+    """Robust scatter (1.4826 MAD) of moving GNSS speed fixes around the fused speed, m/s."""
+    inside = (g_t >= t[0]) & (g_t <= t[-1]) & (g_v > 1.0)
+    if np.count_nonzero(inside) < 20:
+        return None
+    r = g_v[inside] - np.interp(g_t[inside], t, speed_mps)
+    return float(1.4826 * np.median(np.abs(r - np.median(r))))
+
+
 def _fuse_with_position_bridges(t, acc_lon, g_t, g_v, g_sigma, stationary, bounds, t_pos, lat, lon):
     """Fuse speed/distance; across long gaps with fixes on both sides, place the next pieces by position.
 
@@ -360,7 +374,7 @@ def prepare_run(
         g_t, g_v, g_sigma = speed_from_positions(t_pos, lat_f, lon_f)
     else:
         g_t, g_v = t_raw[spd_fix], spd_raw[spd_fix]
-        g_sigma = np.full(g_t.size, 0.2)
+        g_sigma = np.full(g_t.size, GNSS_SIGMA_MPS)
     # Preliminary per-sample speed (nearest fix within 2 s) for the stopped periods.
     speed_hint = np.full(t.size, np.nan)
     if g_t.size:
@@ -398,6 +412,16 @@ def prepare_run(
         lag_s, lag_info = estimate_gnss_lag(t, acc_v[:, 1], g_t, g_v)
     kin, bridges = _fuse_with_position_bridges(
         t, acc_v[:, 1], g_t - lag_s, g_v, g_sigma, stationary, bounds, t_pos, lat_f, lon_f)
+    scatter = _gnss_scatter(t, kin.speed_mps, g_t - lag_s, g_v)
+    if source_kind != "positions" and scatter is not None and scatter > GNSS_SCATTER_REFIT * GNSS_SIGMA_MPS:
+        # A noisier receiver than assumed: fuse again with its measured scatter, so that the
+        # speed is smoothed more and the stated distance uncertainty is not too small.
+        used = min(scatter, 2.0)
+        g_sigma = np.full(g_t.size, used)
+        kin, bridges = _fuse_with_position_bridges(
+            t, acc_v[:, 1], g_t - lag_s, g_v, g_sigma, stationary, bounds, t_pos, lat_f, lon_f)
+        warnings.append(f"the GNSS speed scatters by {scatter:.2f} m/s around the fused speed, more than "
+                        f"the {GNSS_SIGMA_MPS:.1f} m/s assumed: fused again with {used:.2f} m/s")
     warnings.extend(kin.warnings)
     lat_i, lon_i = _interp_positions(t, t_pos, lat_f, lon_f)
     timings["distance"] = time.perf_counter() - t0
@@ -427,6 +451,8 @@ def prepare_run(
         "orientation": orientation.to_dict(),
         "speed_source": source_kind,
         "gnss_lag_s": float(lag_s),
+        "gnss_speed_scatter_mps": None if scatter is None else round(scatter, 4),
+        "gnss_speed_sigma_used_mps": round(float(np.max(g_sigma)) if np.size(g_sigma) else GNSS_SIGMA_MPS, 4),
         "position_bridges": bridges,
         "gnss_lag": lag_info,
         "n_fix": report.facts.get("n_fix"),
