@@ -40,6 +40,11 @@ def test_fast_equals_reference_profile(vertical_run):
     assert np.array_equal(np.isfinite(fast.profile_mm), np.isfinite(ref.profile_mm))
     assert np.nanmax(np.abs(ref.profile_mm)) > 1.0  # a real profile, not zeros
     assert np.nanmax(np.abs(fast.profile_mm - ref.profile_mm)) <= 0.01
+    # rows on the sensor's own distance range, on the 0.25 m grid
+    assert fast.distance_m[0] >= vertical_run.distance_m[0] - 1e-9
+    assert fast.distance_m[-1] <= vertical_run.distance_m[-1] + 1e-9
+    assert np.allclose(np.diff(fast.distance_m), 0.25)
+    assert np.allclose(fast.distance_m / 0.25, np.round(fast.distance_m / 0.25))
 
 
 def test_observable_reduction_does_not_change_in_band_estimate(vertical_run):

@@ -631,8 +631,12 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     # spec: where the train passed too slowly the row is empty (even if another axle saw the point)
     slow = ~(speed_grid >= opts.min_speed_mps)
     profile[slow & np.isfinite(speed_grid)] = np.nan
-    return ChannelEstimate(distance_m=grid_d, profile_mm=profile * 1e3, speed_mps=speed_grid,
-                           diagnostics=diag)
+    # rows exist for the distances the sensor travelled (spec: distance_m is the sensor's); track
+    # points only an axle ahead of or behind the sensor saw are dropped
+    keep = (grid_d >= np.min(d_fin) - 1e-9 * grid) & (grid_d <= np.max(d_fin) + 1e-9 * grid)
+    diag["inputs_mm"] = {k: v[keep] for k, v in diag["inputs_mm"].items()}
+    return ChannelEstimate(distance_m=grid_d[keep], profile_mm=profile[keep] * 1e3,
+                           speed_mps=speed_grid[keep], diagnostics=diag)
 
 
 def _conventional_density(ss, q_jerk, v, opts, channel):
