@@ -8,9 +8,16 @@ than the grid), estimates the device orientation, rotates to vehicle axes and
 fuses the GNSS speed with the longitudinal acceleration into speed and distance.
 
 Distance across a gap: the gap carries no sensor data and is never filled in the
-pieces; the Kalman smoother in :mod:`~trackscope.ingest.kinematics` carries the
-distance across it from the GNSS speeds on both sides (a placement, with a larger
-uncertainty), so ``distance_m`` is continuous across pieces.
+pieces. A gap shorter than 10 s (or without position fixes at both edges) is carried by
+the Kalman smoother in :mod:`~trackscope.ingest.kinematics` from the GNSS speeds on both
+sides; a longer one with fixes at both edges is bridged by the great-circle distance
+between those fixes. Either way it is a placement with a larger uncertainty, and
+``distance_m`` is continuous across pieces.
+
+After the tilt, the device's heading about the vertical is checked against the GNSS speed
+changes (:func:`~trackscope.ingest.orientation.estimate_yaw_offset`), the GNSS speed latency
+is estimated (:func:`~trackscope.ingest.kinematics.estimate_gnss_lag`), and the fusion is
+repeated with the measured GNSS scatter when the receiver is noisier than assumed.
 """
 
 from __future__ import annotations
