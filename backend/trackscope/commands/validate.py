@@ -6,7 +6,6 @@ rejected (the one-line reason is printed), 2 for a usage problem.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
