@@ -8,6 +8,7 @@ import re
 import subprocess
 
 import httpx
+import pytest
 from conftest import TRACKSCOPE, free_port, make_log, wait_for, wait_http
 from sqlalchemy import func, select
 
@@ -70,7 +71,11 @@ def test_first_serve_creates_admin_and_loads_demo_once(service_env, service_db, 
 
 
 def test_user_and_apikey_commands(service_env, service_db):
+    """Command-line account management (the storage underneath is covered on both databases by the API tests)."""
     from trackscope.api.security import verify_password
+
+    if not service_db.startswith("sqlite"):
+        pytest.skip("CLI behaviour does not depend on the database: run once")
 
     run_cli(service_env, "user", "create", "bob", "--role", "viewer", "--password", "bob-secret-1")
     dup = run_cli(service_env, "user", "create", "bob", "--password", "x", check=False)

@@ -107,17 +107,12 @@ def test_upload_to_results_over_http(service_env, service_db, spawn):
         assert n_arrays_old == 0
     csv2 = httpx.get(f"{base}/api/v1/runs/{run_id}/profile.csv", headers=h).text
     assert csv2 == csv_text  # same inputs, same algorithm: the same result
-
-
-def test_later_problem_marks_run_failed_with_message(service_env, service_db, spawn):
-    base, _ = start_server(spawn, service_env)
-    key = cli(service_env, "apikey", "create", "--name", "logger").strip()
+    # a problem found only during the analysis: the run fails with a clear message, shown by the API
     r = upload(base, key, make_log(15, seed=22), metadata={"line": "NO-SUCH-LINE"})
     assert r.status_code == 201
-    run = wait_status(base, key, r.json()["id"], timeout_s=60)
-    assert run["status"] == "failed"
-    assert "NO-SUCH-LINE" in run["error"]
-    prof = httpx.get(f"{base}/api/v1/runs/{run['id']}/profile", headers={"X-API-Key": key})
+    bad = wait_status(base, key, r.json()["id"], timeout_s=60)
+    assert bad["status"] == "failed" and "NO-SUCH-LINE" in bad["error"]
+    prof = httpx.get(f"{base}/api/v1/runs/{bad['id']}/profile", headers=h)
     assert prof.status_code == 409 and "NO-SUCH-LINE" in prof.json()["detail"]
 
 
@@ -180,6 +175,8 @@ def test_redis_queue_with_standalone_worker(service_env, service_db, spawn):
     redis_url = os.environ.get("TEST_REDIS_URL")
     if not redis_url:
         pytest.skip("TEST_REDIS_URL not set")
+    if not service_db.startswith("sqlite"):
+        pytest.skip("the queue backend does not depend on the database: run once")
     env = {**service_env, "TRACKSCOPE_QUEUE_URL": redis_url, "TRACKSCOPE_QUEUE_NAME": f"ts-test-{secrets.token_hex(4)}"}
     base, _ = start_server(spawn, env, "--no-worker")
     key = cli(env, "apikey", "create", "--name", "logger").strip()
