@@ -103,3 +103,21 @@ def test_scores(line, written):
     assert shifted["cc"] < s["cc"] and shifted["rmse_mm"] > s["rmse_mm"]
     none = score_against_reference(g, est, ref, "vertical", 5000, 6000)
     assert none == {"rmsd_pct": None, "cc": None, "rmse_mm": None, "n": 0}
+
+
+def test_align_to_reference_removes_a_residual_chainage_error(line, written):
+    track, path = written
+    ref = load_reference(path)
+    true_c = np.arange(100.0, 2900.0, 0.25)
+    tg = np.arange(0, 3000.25, 0.25)
+    est = np.interp(true_c, tg, _truth_bp(track, tg, "vertical_m"))
+    est = est + np.random.default_rng(4).normal(0, 0.05 * np.std(est), len(est))
+    placed = true_c + 0.4 + 0.3 * np.sin(2 * np.pi * true_c / 1500.0)  # a smooth placement error
+    from trackscope.ingest.reference import align_to_reference
+
+    corrected, info = align_to_reference(placed, est, ref)
+    inner = (true_c > 400) & (true_c < 2600)
+    before = np.sqrt(np.mean((placed - true_c)[inner] ** 2))
+    after = np.sqrt(np.mean((corrected - true_c)[inner] ** 2))
+    assert info["n_used"] >= 10
+    assert before > 0.4 and after < 0.1

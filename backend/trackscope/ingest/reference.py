@@ -29,7 +29,8 @@ import pandas as pd
 
 from trackscope.simulate.line_run import curve_versine_mm  # the same formula the simulator uses
 
-__all__ = ["ReferenceError", "Reference", "load_reference", "score_against_reference", "curve_versine_mm"]
+__all__ = ["ReferenceError", "Reference", "load_reference", "score_against_reference", "align_to_reference",
+           "curve_versine_mm"]
 
 DEFAULT_GRID_M = 0.25
 DEFAULT_BAND_M = (6.0, 60.0)
@@ -361,3 +362,97 @@ def score_against_reference(chainage_m, estimate_mm, reference: Reference, chann
         "rmse_mm": _finite_or_none(stats.rmse(r, est)),
         "n": n,
     }
+
+
+def align_to_reference(chainage_m, estimate_mm, reference: Reference, channel: str = "vertical", *,
+                       window_m: float = 300.0, search_m: float = 4.0, min_cc: float = 0.6,
+                       band_m=DEFAULT_BAND_M) -> tuple[np.ndarray, dict[str, Any]]:
+    """Fine chainage correction of an estimated profile by cross-correlation with the reference.
+
+    After placement (GNSS + curvature, a few decimetres) the remaining chainage error still costs
+    accuracy at the short wavelengths (0.35 m is a 0.37 rad phase error at 6 m). Where a
+    recording-car reference exists, the estimated profile itself can be aligned with it: in
+    windows of ``window_m`` the shift (within ±``search_m``) that maximises the normalised
+    cross-correlation is found (parabolic sub-sample refinement); windows correlating less than
+    ``min_cc`` are ignored; the shifts are median-filtered over 3 windows and interpolated.
+
+    Use it for the overlay and for localising defects; scores computed after this alignment
+    measure shape agreement, not placement (report ``info["shift_rms_m"]`` alongside).
+
+    Parameters
+    ----------
+    chainage_m : array_like, shape (n,)
+        Chainage of the estimate's points, m (up frame, non-decreasing where finite).
+    estimate_mm : array_like, shape (n,)
+        Estimated profile, mm (up frame).
+    reference : Reference
+    channel : str
+        Reference channel to align with (default ``"vertical"``: its sign does not depend on the
+        running direction).
+    window_m, search_m, min_cc : float
+    band_m : (float, float)
+
+    Returns
+    -------
+    corrected_chainage_m : ndarray, shape (n,)
+    info : dict
+        ``windows`` (list of ``{"chainage_m", "shift_m", "cc"}``), ``n_used``, ``shift_rms_m``,
+        ``shift_max_m``.
+    """
+    from trackscope.track.filters import bandpass_distance
+
+    c = np.asarray(chainage_m, dtype=float)
+    e = np.asarray(estimate_mm, dtype=float)
+    name = _channel_name(channel)
+    info: dict[str, Any] = {"windows": [], "n_used": 0, "shift_rms_m": None, "shift_max_m": None}
+    if name not in reference.channels:
+        return c.copy(), info
+    ref = reference.channels[name]
+    if name in ("vertical_mm", "lateral_mm"):
+        ref = bandpass_distance(ref, reference.grid_m, tuple(band_m))
+    ok = np.isfinite(c) & np.isfinite(e)
+    if ok.sum() < 100:
+        return c.copy(), info
+    step = reference.grid_m
+    lo, hi = float(c[ok].min()), float(c[ok].max())
+    order = np.argsort(c[ok])
+    cs, es = c[ok][order], e[ok][order]
+    nlag = int(round(search_m / step))
+    centres, shifts = [], []
+    start = lo
+    while start + window_m <= hi:
+        g = np.arange(start, start + window_m, step)
+        est_w = np.interp(g, cs, es)
+        # the estimate at chainage g truly belongs at g + s: compare est(g) with ref(g + s)
+        best = []
+        for k in range(-nlag, nlag + 1):
+            r = np.interp(g + k * step, reference.chainage_m, ref, left=np.nan, right=np.nan)
+            m = np.isfinite(r)
+            if m.sum() < 0.8 * len(g):
+                best.append(-1.0)
+                continue
+            a, b = est_w[m] - est_w[m].mean(), r[m] - r[m].mean()
+            den = math.sqrt(float(np.dot(a, a) * np.dot(b, b)))
+            best.append(float(np.dot(a, b) / den) if den > 0 else -1.0)
+        best = np.asarray(best)
+        i = int(np.argmax(best))
+        cc_w = float(best[i])
+        shift = float("nan")
+        if 0 < i < len(best) - 1 and cc_w >= min_cc:
+            y0, y1, y2 = best[i - 1], best[i], best[i + 1]
+            den = y0 - 2 * y1 + y2
+            shift = (i - nlag + (0.5 * (y0 - y2) / den if den != 0 else 0.0)) * step
+        info["windows"].append({"chainage_m": start + window_m / 2, "shift_m": None if not math.isfinite(shift) else shift,
+                                "cc": cc_w})
+        if math.isfinite(shift):
+            centres.append(start + window_m / 2)
+            shifts.append(shift)
+        start += window_m / 2  # half-overlapping windows
+    if len(shifts) < 2:
+        return c.copy(), info
+    sh = np.asarray(shifts)
+    med = np.array([np.median(sh[max(0, j - 1): j + 2]) for j in range(len(sh))])
+    corr = np.interp(c, np.asarray(centres), med)
+    out = c + np.where(np.isfinite(c), corr, 0.0)
+    info.update(n_used=len(shifts), shift_rms_m=float(np.sqrt(np.mean(med**2))), shift_max_m=float(np.max(np.abs(med))))
+    return out, info
