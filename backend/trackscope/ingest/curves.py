@@ -23,12 +23,12 @@ simulator uses; see its docstring for the formulas). Two ways to obtain its inpu
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 from scipy import optimize, signal
 
+from trackscope.ingest.line import _measured_curvature
 from trackscope.simulate.line_run import G_MPS2, CurvingVehicle, quasi_static_curving
 
 __all__ = ["remove_curving", "detect_curves"]
@@ -77,14 +77,6 @@ def _lowpass_time(x, fs_hz, cutoff_hz, order=2):
 
 def _distance(t, v):
     return np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
-
-
-def _curvature_in_distance(t, yaw, v, grid_d, d):
-    moving = v > V_MIN_MPS
-    r = np.where(moving, yaw, 0.0)
-    heading = np.concatenate([[0.0], np.cumsum(0.5 * (r[1:] + r[:-1]) * np.diff(t))])
-    du, iu = np.unique(d, return_index=True)
-    return np.gradient(np.interp(grid_d, du, heading[iu]), grid_d)
 
 
 def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: float = 100.0,
@@ -243,7 +235,7 @@ def remove_curving(
         grid = np.arange(0.0, d[-1] + step / 2, step)
         if len(grid) < 200:
             return a_lat.copy(), yaw.copy(), info
-        kap = _curvature_in_distance(t, yaw, v, grid, d)
+        kap = _measured_curvature(t, d, yaw, v, grid, V_MIN_MPS)
         curves = detect_curves(grid, kap, step_m=step)
         rcd = float(getattr(line, "rail_centre_distance_m", None) or 1.132)
         geo_line = _MeasuredLine([(a, b, cc, e, k, 0.0) for a, b, cc, e, k in curves], rcd)

@@ -21,7 +21,7 @@ order is estimation -> track -> simulate -> ingest).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
