@@ -195,3 +195,49 @@ def test_openapi_documents_the_api_for_logged_in_users(client):
     login(client, "view", "view-pass")
     page = client.get("/api/docs")
     assert page.status_code == 200 and "swagger" in page.text.lower()
+
+
+@pytest.mark.parametrize("meta", [
+    {"direction": 5, "train": "x" * 500, "device": {"id": 3}, "started_at": 12345, "line": None},
+    {"vehicle": ["not", "a", "preset"], "from_station": 1.5, "to_station": True, "started_at": "yesterday"},
+    {"sensor": "phone", "line": "L" * 80},
+    {"vehicle": "no-such-preset"},
+])
+def test_odd_metadata_never_gives_500(client, meta):
+    import hashlib
+
+    data = make_log(12, seed=int(hashlib.sha256(json.dumps(meta).encode()).hexdigest()[:6], 16))
+    files, form = multipart_log(data, "odd.csv", meta)
+    r = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.eng_key})
+    assert r.status_code in (201, 422), r.text
+    if r.status_code == 201:
+        run = client.get(f"/api/v1/runs/{r.json()['id']}", headers={"X-API-Key": client.eng_key}).json()
+        assert all(run["metadata"][k] == v for k, v in meta.items())  # kept as sent
+        assert run["train"] is None or len(run["train"]) <= 100
+    else:
+        assert isinstance(r.json()["detail"], str)
+
+
+@pytest.mark.parametrize("line", [
+    {"code": "Z", "stations": "nope"},
+    {"code": "Z", "stations": [{"code": "A"}, {"code": "B", "chainage_m": "far"}]},
+    {"code": "Z", "stations": [{"code": "A", "chainage_m": 0}, {"code": "B", "chainage_m": 10}],
+     "curves": [{"start_m": 1}]},
+    {"code": "", "stations": [{"code": "A", "chainage_m": 0}, {"code": "B", "chainage_m": 10}]},
+    {"format": "other", "code": "Z"},
+])
+def test_bad_line_definitions_are_422(client, line):
+    r = client.post("/api/v1/lines", json=line, headers={"X-API-Key": client.eng_key})
+    assert r.status_code == 422, r.text
+
+
+def test_bad_reference_upload_is_422(client):
+    h = {"X-API-Key": client.eng_key}
+    line = {"code": "R1", "stations": [{"code": "A", "chainage_m": 0}, {"code": "B", "chainage_m": 500}]}
+    assert client.post("/api/v1/lines", json=line, headers=h).status_code == 201
+    files = {"file": ("ref.csv", b"this,is\nnot,a reference\n", "text/csv")}
+    r = client.post("/api/v1/lines/R1/references", files=files, headers=h)
+    assert r.status_code == 422 and isinstance(r.json()["detail"], str)
+    assert client.post("/api/v1/lines/NOPE/references", files=files, headers=h).status_code == 404
+    assert client.get("/api/v1/lines/R1/reference/profile", headers=h).status_code == 404
+    assert client.get("/api/v1/references", headers=h).json() == []

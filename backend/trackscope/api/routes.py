@@ -474,7 +474,7 @@ def create_line(definition: dict[str, Any] = Body(...), p: Principal = Depends(e
     try:
         line, _changed = repo.upsert_line(db, definition)
         db.commit()
-    except (ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
         db.rollback()
         raise HTTPException(422, f"invalid line definition: {exc}") from None
     return line_item(db, line, full=True)

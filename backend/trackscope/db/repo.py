@@ -64,7 +64,7 @@ def parse_time(value: Any) -> dt.datetime | None:
         return None
     try:
         t = dt.datetime.fromisoformat(str(value).replace("Z", "+00:00"))
-    except ValueError:
+    except (ValueError, TypeError, OverflowError):
         return None
     return t if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
 
@@ -219,21 +219,31 @@ def reference_object(row: m.ReferenceRecording, line_code: str):
 
 
 # ---------------------------------------------------------------------------------------------- runs
+def _text(value: Any, max_len: int) -> str | None:
+    """Metadata value -> bounded text for an indexed column (None when absent)."""
+    if value is None or value == "":
+        return None
+    if not isinstance(value, str):
+        value = json.dumps(value) if isinstance(value, (dict, list)) else str(value)
+    return value[:max_len]
+
+
 def apply_metadata(db: DbSession, run: m.Run, metadata: dict[str, Any]) -> None:
-    """Copy the indexed metadata fields onto the run row."""
+    """Copy the indexed metadata fields onto the run row (bounded text whatever the client sent)."""
     from trackscope.api.security import get_or_create_device
 
     run.metadata_json = jsonable(metadata)
-    run.line_code = str(metadata["line"]) if metadata.get("line") else None
-    run.direction = metadata.get("direction")
-    run.from_station = str(metadata["from_station"]) if metadata.get("from_station") else None
-    run.to_station = str(metadata["to_station"]) if metadata.get("to_station") else None
-    run.train = str(metadata["train"]) if metadata.get("train") else None
+    run.line_code = _text(metadata.get("line"), 50)
+    run.direction = _text(metadata.get("direction"), 20)
+    run.from_station = _text(metadata.get("from_station"), 50)
+    run.to_station = _text(metadata.get("to_station"), 50)
+    run.train = _text(metadata.get("train"), 100)
     veh = metadata.get("vehicle")
-    run.vehicle = veh if isinstance(veh, str) else (veh.get("name") or veh.get("base") or "custom"
-                                                     if isinstance(veh, dict) else None)
+    if isinstance(veh, dict):
+        veh = veh.get("name") or veh.get("base") or "custom"
+    run.vehicle = _text(veh, 100)
     run.started_at = parse_time(metadata.get("started_at"))
-    dev = get_or_create_device(db, metadata.get("device"))
+    dev = get_or_create_device(db, _text(metadata.get("device"), 100))
     run.device_id = dev.id if dev else None
 
 
