@@ -351,7 +351,7 @@ def _backward_lti_py(B, C, xf, xs_next, out, stop, lo):
 
 if _HAVE_NUMBA:
 
-    @numba.njit(cache=True, fastmath=False)
+    @numba.njit(cache=True, fastmath=False, nogil=True)
     def _forward_lti_nb(Af, K, z, x_prev, out, start):  # pragma: no cover - compiled
         nx = Af.shape[0]
         nz = K.shape[1]
@@ -369,7 +369,7 @@ if _HAVE_NUMBA:
                 x[i] = y[i]
                 out[k, i] = y[i]
 
-    @numba.njit(cache=True, fastmath=False)
+    @numba.njit(cache=True, fastmath=False, nogil=True)
     def _backward_lti_nb(B, C, xf, xs_next, out, stop, lo):  # pragma: no cover - compiled
         nx = B.shape[0]
         x = xs_next.copy()
@@ -384,7 +384,7 @@ if _HAVE_NUMBA:
                 x[i] = y[i]
                 out[k, i] = y[i]
 
-    @numba.njit(cache=True, fastmath=False)
+    @numba.njit(cache=True, fastmath=False, nogil=True)
     def _map_rows_nb(X, V):  # pragma: no cover - compiled
         # X (n, no) @ V.T (no, nx): a tall-skinny product that threaded BLAS does badly on a
         # loaded machine
