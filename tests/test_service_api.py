@@ -241,3 +241,45 @@ def test_bad_reference_upload_is_422(client):
     assert client.post("/api/v1/lines/NOPE/references", files=files, headers=h).status_code == 404
     assert client.get("/api/v1/lines/R1/reference/profile", headers=h).status_code == 404
     assert client.get("/api/v1/references", headers=h).json() == []
+
+
+def test_line_and_reference_upload(client):
+    """The demo line and its recording-car reference through the API; the reference profile is served."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "sample_runs"
+    if not (root / "DEMO_line.json").is_file() or not (root / "DEMO_reference.csv.gz").is_file():
+        pytest.skip("sample_runs/ demo data not generated")
+    h = {"X-API-Key": client.eng_key}
+    line = json.loads((root / "DEMO_line.json").read_text())
+    r = client.post("/api/v1/lines", json=line, headers=h)
+    assert r.status_code == 201 and r.json()["code"] == "DEMO"
+    data = (root / "DEMO_reference.csv.gz").read_bytes()
+    files = {"file": ("DEMO_reference.csv.gz", data, "application/gzip")}
+    r = client.post("/api/v1/lines/DEMO/references", files=files, headers=h)
+    assert r.status_code == 201, r.text
+    ref = r.json()
+    assert ref["is_current"] and ref["n_points"] > 1000 and ref["start_m"] < ref["end_m"]
+    again = client.post("/api/v1/lines/DEMO/references", files=files, headers=h)
+    assert again.status_code == 200 and again.json()["id"] == ref["id"]
+    prof = client.get("/api/v1/lines/DEMO/reference/profile?from_m=1000&to_m=1100&channel=both&kind=versine",
+                      headers=h).json()
+    assert prof["distance_m"][0] >= 1000 and prof["distance_m"][-1] <= 1100
+    assert len(prof["channels"]["vertical"]["value"]) == len(prof["distance_m"]) > 100
+    assert any(v is not None for v in prof["channels"]["lateral"]["value"])
+    assert [x["id"] for x in client.get("/api/v1/references", headers=h).json()] == [ref["id"]]
+    detail = client.get("/api/v1/lines/DEMO", headers=h).json()
+    assert detail["tolerances"] is not None and len(detail["sections"]) == len(detail["stations"]) - 1
+
+
+def test_nightly_schedule_is_the_configured_local_crontab():
+    import datetime as dt
+
+    from trackscope.worker import queue
+
+    cron = queue.parse_cron("0 3 * * *")
+    assert cron(dt.datetime(2026, 12, 12, 3, 0)) and not cron(dt.datetime(2026, 12, 12, 3, 1))
+    assert not cron(dt.datetime(2026, 12, 12, 4, 0))
+    assert queue.huey.utc is False  # crontabs are evaluated in local time
+    with pytest.raises(ValueError):
+        queue.parse_cron("0 3 * *")

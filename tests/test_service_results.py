@@ -21,9 +21,12 @@ from trackscope.results import Exceedance, SectionResult
 from trackscope.worker import jobs
 from trackscope.worker.nightly import reanalyze, stale_runs
 
-LINE = {"code": "T1", "name": "Test line",
-        "stations": [{"code": "A", "name": "Alpha", "chainage_m": 1000.0}, {"code": "B", "name": "Beta", "chainage_m": 1600.0},
-                     {"code": "C", "name": "Gamma", "chainage_m": 2000.0}]}
+LINE = {"code": "T1", "name": "Test line",  # along the track of conftest.make_log (due north from 35N 139E)
+        "stations": [{"code": "A", "name": "Alpha", "chainage_m": 1000.0, "lat_deg": 35.0, "lon_deg": 139.0},
+                     {"code": "B", "name": "Beta", "chainage_m": 1600.0, "lat_deg": 35.0 + 600 / 111320,
+                      "lon_deg": 139.0},
+                     {"code": "C", "name": "Gamma", "chainage_m": 2000.0, "lat_deg": 35.0 + 1000 / 111320,
+                      "lon_deg": 139.0}]}
 
 
 def fake_result(spike_mm: float = 25.0, start_m: float = 1000.0, n: int = 4001) -> AnalysisResult:
@@ -221,11 +224,21 @@ def test_nightly_selects_changed_inputs_and_runs_once_per_slot(service_db, tmp_p
         repo.upsert_line(db, {**LINE, "name": "Test line (re-surveyed)"})
     assert stale_runs(service_db) == [run_id]
     assert stale_runs(service_db, include_all=True) == [run_id]
-    first = reanalyze([], parallelism=1, kind="nightly", slot="nightly-test", url=service_db)
-    assert first is not None and first["n_selected"] == 0
-    assert reanalyze([], parallelism=1, kind="nightly", slot="nightly-test", url=service_db) is None
+    # the scheduled task itself (Huey periodic task, run here in-process): real analysis in a child process
+    from trackscope.worker import queue
+
+    first = queue.nightly_task.call_local()
+    assert first is not None and first["n_selected"] == 1 and first["n_done"] == 1, first
+    assert queue.nightly_task.call_local() is None  # same night: the slot is taken, nothing runs twice
+    assert stale_runs(service_db) == []
     with session_scope(service_db) as db:
-        assert db.scalar(select(func.count()).select_from(m.JobRecord).where(m.JobRecord.slot == "nightly-test")) == 1
+        job = db.scalar(select(m.JobRecord).where(m.JobRecord.kind == "nightly"))
+        assert job.slot.startswith("nightly-") and job.status == "done" and job.n_done == 1
+        statuses = list(db.scalars(select(m.Analysis.status).where(m.Analysis.run_id == run_id)
+                                   .order_by(m.Analysis.id)))
+        assert statuses == ["superseded", "done"]
+        assert db.get(m.Run, run_id).current_analysis.trigger == "nightly"
+    assert reanalyze([], parallelism=1, kind="manual", url=service_db)["n_selected"] == 0
 
 
 def test_long_range_uses_stored_envelope_level_and_matches_raw_extremes(client, result_run):
