@@ -181,3 +181,21 @@ def test_placement_with_a_recording_car_curvature_instead_of_the_design():
     assert p.method == "gnss+curvature" and p.details["n_anchors"] >= 6
     anchored = (run["v"] > 1) & (run["c"] > 1200) & (run["c"] < 9000)
     assert np.abs(p.chainage_m - run["c"])[anchored].max() < 1.0
+
+
+def test_straight_line_gnss_only_and_stations_only():
+    line = Line("S", "Straight", [Station("A", "A", 0.0, 35.0, 139.0), Station("B", "B", 4000.0, 35.0, 139.0439)])
+    t = np.arange(0, 200, 0.01)
+    v = np.full_like(t, 20.0)
+    c = 20.0 * t
+    lat, lon = line.position_at(c)
+    rng = np.random.default_rng(2)
+    lat = np.where(np.arange(len(t)) % 100 == 0, lat + rng.normal(0, 2, len(t)) / 111_000, np.nan)
+    lon = np.where(np.isfinite(lat), lon, np.nan)
+    p = place_run(t, c, lat, lon, np.zeros_like(t), v, line, None)
+    assert p.method == "gnss" and p.direction == "up" and p.details.get("n_anchors", 0) == 0
+    assert np.abs(p.chainage_m - c).max() < 3.0
+    assert any("GNSS only" in w for w in p.warnings)
+    s = place_run(t, c, None, None, np.zeros_like(t), v, line, None, from_station="B", to_station="A")
+    assert s.method == "stations" and s.direction == "down"
+    np.testing.assert_allclose(s.chainage_m, 4000.0 - c, atol=0.5)  # scaled to the station span
