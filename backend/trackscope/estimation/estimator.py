@@ -111,6 +111,15 @@ class EstimatorOptions:
     edge_trim_s : float
         Time dropped at both ends of every moving stretch (per input, before resampling): the
         smoothed ``r''`` is poorly determined there and the double integration amplifies it.
+    device_accel_noise_mps2, device_rate_noise_rps : float
+        Upper bound of a noise level estimated from the high-frequency floor: a smartphone-class
+        MEMS IMU (accelerometer ~150-250 ug/sqrt(Hz), gyro ~0.005-0.01 deg/s/sqrt(Hz)) stays
+        below these RMS values at 100 Hz.  The floor can only over-estimate the noise (real
+        response adds to it), which it does on a bogie: up to Nyquist the bogie follows
+        the short-wavelength track input.
+    min_noise_fraction : float
+        Lower bound of every sensor's noise standard deviation as a fraction of the signal's
+        standard deviation (a model-error floor; applies to given and estimated levels).
     edge_taper_s : float
         When several inputs cover a track point, an input's weight ramps up linearly over this
         time from its own record start (and down towards its end): near a record end the
@@ -144,6 +153,9 @@ class EstimatorOptions:
     b_measurement: str = "states"
     edge_trim_s: float = 0.0
     edge_taper_s: float = 5.0
+    min_noise_fraction: float = 0.03
+    device_accel_noise_mps2: float = 0.03
+    device_rate_noise_rps: float = 0.002
 
     def __post_init__(self) -> None:
         if self.formulation not in FORMULATIONS:
@@ -407,7 +419,13 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
         raise ValueError("t_s must be a uniform, increasing time grid")
     fs = 1.0 / dt
 
-    mech = build_model(vehicle, f"{opts.model}-{channel}")
+    model_name = opts.model
+    if sensor_on != "car_body" and model_name == "4dof":
+        # a bogie-mounted sensor measures the bogie's pitch/yaw too, which only the 6DOF model
+        # has; with the 4DOF model the bogie gyro is unusable and one bogie accelerometer alone
+        # does not determine the two inputs (docs/estimation-filter.md)
+        model_name = "6dof"
+    mech = build_model(vehicle, f"{model_name}-{channel}")
     sensors, columns, x_ref, extra_noise = _sensors_for(channel, opts.model, mech, sensor_on, sensor_x_m,
                                            acc_mps2, rate_rps, extra_measurements)
     for c in columns:
@@ -425,18 +443,26 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     sig = []
     for s, c, own in zip(sensors, columns, extra_noise):
         given = own if own is not None else (opts.accel_noise_mps2 if s.kind == "acc" else opts.rate_noise_rps)
+        use = c[moving_all] if np.count_nonzero(moving_all) > 256 else c
         if given is not None:
-            sig.append(float(given))
+            level = float(given)
         else:
-            use = c[moving_all] if np.count_nonzero(moving_all) > 256 else c
             floor = 1e-4 if s.kind == "acc" else 1e-6  # never trust a sensor beyond this
-            sig.append(max(noise_floor(use, fs), floor))
+            cap = opts.device_accel_noise_mps2 if s.kind == "acc" else opts.device_rate_noise_rps
+            level = min(max(noise_floor(use, fs), floor), cap)
+        # model-error floor: no model of the vehicle explains a signal better than a few per cent
+        # of its RMS; a near-noise-free signal would otherwise be fitted exactly, model error and all
+        if use.size:
+            level = max(level, opts.min_noise_fraction * float(np.std(use)))
+        sig.append(level)
     sig = np.asarray(sig)
     if differentiate:
         # measurements are the time derivatives (central differences): var = sigma^2 / (2 dt^2)
         sig_meas = sig / (math.sqrt(2.0) * dt)
     else:
         sig_meas = sig
+    given_mask = np.array([(own is not None) or ((opts.accel_noise_mps2 if s.kind == "acc" else opts.rate_noise_rps)
+                                                  is not None) for s, own in zip(sensors, extra_noise)])
     R = np.diag(sig_meas**2)
     acc_noise_var = float(np.max(sig[[s.kind == "acc" for s in sensors]] ** 2)) if any(
         s.kind == "acc" for s in sensors) else float(np.max(sig**2))
@@ -474,8 +500,7 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
         "method": method,
         "sensors": [s.label for s in sensors],
         "noise_std": {s.label: float(x) for s, x in zip(sensors, sig)},
-        "noise_source": "options" if (opts.accel_noise_mps2 is not None or opts.rate_noise_rps is not None)
-        else "high-frequency floor",
+        "noise_source": ["given" if g else "high-frequency floor (capped)" for g in given_mask],
         "input_names": list(mech.input_names),
         "input_levers_m": levers.tolist(),
         "pieces": [],
@@ -485,6 +510,7 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     min_len = max(int(opts.min_piece_s * fs), 64)
     pieces = _moving_pieces(v_all, opts.min_speed_mps, min_len)
     var_sum, var_n = np.zeros(p), 0
+    obs_frac = np.ones(p)
     Y_all = np.column_stack(columns)
     if differentiate:
         Y_all = np.gradient(Y_all, dt, axis=0)
@@ -507,19 +533,7 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
         for ca, cb in classes:
             vc = float(np.median(v[ca:cb]))
             q = opts.regulariser * jerk_density(vc, opts.band_m, opts.track_class, channel, opts.psd_convention)
-            if opts.formulation != "conventional":
-                # the white jerk drives the r'' random walk of every input
-                Q = discrete_process_noise(ss, dt, np.full(ss.B_w.shape[1], q))
-            else:
-                # r and r' are independent random walks: r' walk from the jerk-matched density is
-                # far too weak for r; give r the walk of a profile slope at this speed instead
-                Q = discrete_process_noise(ss, dt, _conventional_density(ss, q, vc, opts, channel))
-            # model error on the mechanical accelerations
-            qm = opts.model_error * acc_noise_var
-            vel_rows = np.arange(ndof, 2 * ndof)
-            Qm = np.zeros((nx, nx))
-            Qm[vel_rows, vel_rows] = qm * dt
-            Q = Q + Qm
+            Q = _process_noise(ss, dt, q, vc, opts, channel, acc_noise_var)
             t_s0 = time.perf_counter()
             rm = kalman.reduce_model(F, ss.H, Q, R)
             V = rm.V
@@ -560,6 +574,9 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
                 Ps = V @ kalman.smoothed_covariance(rm.steady) @ V.T
                 var_sum += np.diag(Ps)[idx] * (cb - ca)
                 var_n += cb - ca
+                # observable fraction of each input's r'' (1: fully observable); the fast path
+                # returns 0 for unobservable parts, which must not look like a perfect estimate
+                obs_frac = np.minimum(obs_frac, np.sum(V[np.asarray(idx)] ** 2, axis=1))
             piece_info["speed_classes"].append({
                 "start_s": float(t[a + ca]), "speed_mps": vc, "jerk_density_m2ps5": q,
                 "n_unobservable": int(info.get("n_unobservable", 0)),
@@ -603,11 +620,16 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     # --- undo the wheelbase average, band-limit, combine inputs ------------------------------
     t0 = time.perf_counter()
     # inverse-variance weights from the smoothed r'' error variance of each input (steady state)
-    if var_n > 0 and np.all(var_sum > 0):
-        weights = (var_n / var_sum) / np.sum(var_n / var_sum)
+    # inputs whose r'' is fully observable are used alone when there are any (a front-bogie sensor
+    # sees the rear bogie's inputs only through the car body)
+    usable = obs_frac >= 0.999 if np.any(obs_frac >= 0.999) else np.ones(p, dtype=bool)
+    if var_n > 0 and np.all(var_sum[usable] > 0):
+        inv = np.where(usable, var_n / np.where(var_sum > 0, var_sum, 1.0), 0.0)
+        weights = inv / np.sum(inv)
     else:
-        weights = np.full(p, 1.0 / p)
+        weights = usable / np.sum(usable)
     diag["input_weights"] = weights.tolist()
+    diag["input_observable_fraction"] = obs_frac.tolist()
     from trackscope.track.filters import bandpass_distance
 
     # each input is deconvolved and band-limited on its own, then combined: combining first would
@@ -616,7 +638,7 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     inputs_bp = []
     for i in range(p):
         r_i = per_input[i]
-        if opts.model == "4dof" and opts.wheelbase_deconvolution:
+        if model_name == "4dof" and opts.wheelbase_deconvolution:
             r_i = _deconvolve_wheelbase(r_i, grid, vehicle.half_wheelbase_m, opts.band_m)
         inputs_bp.append(bandpass_distance(r_i, grid, opts.band_m))
     profile = _combine(np.array(inputs_bp), weights[:, None] * taper, opts)
@@ -637,6 +659,21 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     diag["inputs_mm"] = {k: v[keep] for k, v in diag["inputs_mm"].items()}
     return ChannelEstimate(distance_m=grid_d[keep], profile_mm=profile[keep] * 1e3,
                            speed_mps=speed_grid[keep], diagnostics=diag)
+
+
+def _process_noise(ss, dt, q, v, opts, channel, acc_noise_var):
+    """Discrete Q: the FRA-matched random walk(s) of the inputs plus the mechanical model error."""
+    nx, ndof = ss.n_states, ss.model.ndof
+    if opts.formulation != "conventional":
+        # the white jerk drives the r'' random walk of every input
+        Q = discrete_process_noise(ss, dt, np.full(ss.B_w.shape[1], q))
+    else:
+        # r and r' are independent random walks (eq. 3.4), each matched to the FRA PSD
+        Q = discrete_process_noise(ss, dt, _conventional_density(ss, q, v, opts, channel))
+    # model error: white acceleration on every mechanical DOF
+    rows = np.arange(ndof, 2 * ndof)
+    Q[rows, rows] += opts.model_error * acc_noise_var * dt
+    return Q
 
 
 def _conventional_density(ss, q_jerk, v, opts, channel):

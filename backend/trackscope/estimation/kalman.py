@@ -161,7 +161,10 @@ def steady_state(F, H, Q, R) -> SteadyState:
             raise SteadyStateError(f"no stabilising Riccati solution: {exc}") from exc
     P = _refine_riccati(F, H, Q, R, 0.5 * (P + P.T))
     S = H @ P @ H.T + R
-    K = scipy.linalg.solve(S, H @ P, assume_a="pos").T
+    try:
+        K = scipy.linalg.solve(S, H @ P, assume_a="pos").T
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SteadyStateError(f"innovation covariance not positive definite: {exc}") from exc
     IKH = np.eye(nx) - K @ H
     radius = float(np.max(np.abs(np.linalg.eigvals(IKH @ F))))
     if not np.all(np.isfinite(P)) or radius >= 1.0 - _RADIUS_MARGIN:
@@ -232,12 +235,17 @@ def _refine_riccati(F, H, Q, R, P, iterations: int = 4) -> np.ndarray:
     quadratically from a stabilising start.
     """
     for _ in range(iterations):
-        S = H @ P @ H.T + R
-        L = scipy.linalg.solve(S, H @ P @ F.T, assume_a="pos").T
-        A = F - L @ H
-        if np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
+        try:
+            S = H @ P @ H.T + R
+            L = scipy.linalg.solve(S, H @ P @ F.T, assume_a="pos").T
+            A = F - L @ H
+            if not np.all(np.isfinite(A)) or np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
+                break
+            P_new = scipy.linalg.solve_discrete_lyapunov(A, Q + L @ R @ L.T)
+        except (np.linalg.LinAlgError, ValueError):
+            break  # keep the last stabilising iterate; steady_state() checks it
+        if not np.all(np.isfinite(P_new)):
             break
-        P_new = scipy.linalg.solve_discrete_lyapunov(A, Q + L @ R @ L.T)
         P_new = 0.5 * (P_new + P_new.T)
         change = np.max(np.abs(P_new - P)) / max(np.max(np.abs(P_new)), 1e-300)
         P = P_new
@@ -446,17 +454,27 @@ def reduce_model(F, H, Q, R, *, rtol: float = 1e-9) -> ReducedModel:
     """
     F, H, Q, R = _check_model(F, H, Q, R)
     nx = F.shape[0]
-    N = unobservable_subspace(F, H, rtol=rtol)
-    if N.shape[1] == 0:
-        V = np.eye(nx)
-    else:
-        V = scipy.linalg.null_space(N.T)
-    Fo = V.T @ F @ V
-    Ho = H @ V
-    Qo = V.T @ Q @ V
-    Qo = 0.5 * (Qo + Qo.T)
-    ss = steady_state(Fo, Ho, Qo, R)
-    return ReducedModel(V=V, F=Fo, H=Ho, Q=Qo, R=R, steady=ss, n_unobservable=N.shape[1])
+    last_exc = None
+    # A direction that is observable only through a weak coupling (e.g. the rear bogie's input
+    # seen from a front-bogie sensor through the car body) can leave a closed-loop eigenvalue at
+    # 1 within round-off; such directions are treated as unobservable by retrying with a coarser
+    # rank tolerance.
+    for tol in (rtol, 1e-7, 1e-5, 1e-3):
+        if tol < rtol:
+            continue
+        N = unobservable_subspace(F, H, rtol=tol)
+        V = np.eye(nx) if N.shape[1] == 0 else scipy.linalg.null_space(N.T)
+        Fo = V.T @ F @ V
+        Ho = H @ V
+        Qo = V.T @ Q @ V
+        Qo = 0.5 * (Qo + Qo.T)
+        try:
+            ss = steady_state(Fo, Ho, Qo, R)
+        except SteadyStateError as exc:
+            last_exc = exc
+            continue
+        return ReducedModel(V=V, F=Fo, H=Ho, Q=Qo, R=R, steady=ss, n_unobservable=N.shape[1])
+    raise last_exc
 
 
 def kalman_rts_fast(
