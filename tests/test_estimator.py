@@ -165,3 +165,27 @@ def test_options_validate():
         EstimatorOptions(band_m=(6.0, 60.0), drift_highpass_m=50.0)
     with pytest.raises(ValueError):
         estimate_channel("up", np.arange(10.0), None, None, np.ones(10), np.arange(10.0), load_vehicle(None))
+
+
+def test_front_bogie_sensor_meets_accuracy(vertical_run):
+    """Spec allows the sensor on the front bogie: the 6DOF model is used (bogie pitch), R from the data."""
+    veh = load_vehicle(SHORT.vehicle)
+    est = estimate_channel("vertical", vertical_run.t_s, vertical_run.signals["front_bogie:acc"],
+                           vertical_run.signals["front_bogie:rate"], vertical_run.speed_mps,
+                           vertical_run.distance_m, veh, sensor_on="front_bogie",
+                           sensor_x_m=veh.half_car_body_base_m)
+    assert est.diagnostics["model"] == "6dof-vertical"
+    # the rear bogie's axles are seen only through the car body: no weight
+    assert est.diagnostics["input_weights"][2] == est.diagnostics["input_weights"][3] == 0.0
+    s = seed.score(vertical_run, est, SHORT)
+    assert s["rmsd_pct"] <= 25.0 and s["cc"] >= 0.97, s
+
+
+def test_clean_data_is_not_worse_than_noisy_data():
+    """Model-error floor on R: noise-free signals must not make the filter fit the 4DOF model exactly."""
+    out = {}
+    for noise in (0.0, 5.0):
+        setup = seed.StudySetup(seed=1, noise_pct=noise, known_noise=False)
+        run = seed.simulate_6dof("vertical", setup)
+        out[noise] = seed.score(run, seed.estimate_set(run, "vertical", "4dof", "T", "a", setup), setup)
+    assert out[0.0]["rmsd_pct"] <= out[5.0]["rmsd_pct"] + 1.0, out
