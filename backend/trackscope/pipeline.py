@@ -262,7 +262,15 @@ def analyze_run(
             direction=direction or "up",
             vehicle=vehicle,
             fs_hz=piece.fs_hz,
+            t_s=piece.t_s,
+            sensor_x_m=lever_m,
+            acc_vertical_mps2=acc_vert,
+            pitch_rate_rps=pitch_rate,
         )
+        # The body's roll with the cant leaks into the vertical accelerometer and the pitch gyro;
+        # the curving model returns both channels with that coupling taken out.
+        acc_vert = np.asarray(curve_info.get("acc_vertical_mps2", acc_vert), dtype=float)
+        pitch_rate = np.asarray(curve_info.get("pitch_rate_rps", pitch_rate), dtype=float)
         est = {}
         for channel, acc, rate in (("vertical", acc_vert, pitch_rate), ("lateral", acc_lat, yaw_rate)):
             est[channel] = estimate_channel(
@@ -281,7 +289,13 @@ def analyze_run(
         pieces_out.append((piece, est, chainage))
 
     watch.stage("sections")
-    profile = _assemble_profile(pieces_out, referenced=line is not None, direction=direction)
+    pos, speed_kmh, vert, lat = _gather_estimates(pieces_out, referenced=line is not None, direction=direction)
+    alignment_info = None
+    scores_as_placed = None
+    if line is not None and reference is not None and len(pos):
+        scores_as_placed = _scores(_grid_profile(pos, speed_kmh, vert, lat), line, reference)
+        pos, alignment_info = _fine_align(pos, vert, reference)
+    profile = _grid_profile(pos, speed_kmh, vert, lat)
     referenced = line is not None and len(profile) > 0
     result = AnalysisResult(profile=profile, referenced=referenced, warnings=warnings)
     _add_versines(profile)
@@ -301,6 +315,8 @@ def analyze_run(
         "ingest": prepared.summary,
         "placement": [_placement_summary(p) for p in placements],
         "sd_200m_run": _run_sd(profile),
+        "reference_alignment": alignment_info,
+        "scores_as_placed": scores_as_placed,
     }
     result.timings_s = watch.done()
     result.summary["timings_s"] = result.timings_s
@@ -340,17 +356,17 @@ def _reference_curvature(reference: Any):
 
 
 def _placement_summary(p: Any) -> dict[str, Any]:
-    out = {}
-    for key in ("direction", "offset_m", "scale", "residual_m", "method", "matched_stations"):
-        val = getattr(p, key, None)
-        if isinstance(val, (np.floating, np.integer)):
-            val = val.item()
-        out[key] = val
-    return out
+    return p.summary()
 
 
-def _assemble_profile(pieces_out, *, referenced: bool, direction: str | None) -> pd.DataFrame:
-    """Put the per-piece channel estimates on one 0.25 m grid (chainage or travelled distance)."""
+def _gather_estimates(pieces_out, *, referenced: bool, direction: str | None):
+    """Concatenate the per-piece channel estimates, ordered by position (chainage or distance).
+
+    Returns
+    -------
+    pos, speed_kmh, vertical_mm, lateral_mm : ndarray, shape (k,)
+        Empty arrays when nothing was estimated.
+    """
     rows_pos, rows_speed, rows_v, rows_l = [], [], [], []
     for piece, est, chainage in pieces_out:
         ev, el = est["vertical"], est["lateral"]
@@ -369,11 +385,18 @@ def _assemble_profile(pieces_out, *, referenced: bool, direction: str | None) ->
         rows_v.append(np.asarray(ev.profile_mm, float))
         rows_l.append(lat)
     if not rows_pos:
-        return pd.DataFrame({c: np.array([], float) for c in PROFILE_COLUMNS})
+        empty = np.array([], float)
+        return empty, empty, empty, empty
     pos = np.concatenate(rows_pos)
     order = np.argsort(pos, kind="stable")
-    pos, speed = pos[order], np.concatenate(rows_speed)[order]
-    vert, lat = np.concatenate(rows_v)[order], np.concatenate(rows_l)[order]
+    return (pos[order], np.concatenate(rows_speed)[order], np.concatenate(rows_v)[order],
+            np.concatenate(rows_l)[order])
+
+
+def _grid_profile(pos, speed_kmh, vert, lat) -> pd.DataFrame:
+    """Put ordered estimates on one 0.25 m grid; stretches without estimates stay empty (NaN)."""
+    if len(pos) == 0:
+        return pd.DataFrame({c: np.array([], float) for c in PROFILE_COLUMNS})
     start = np.floor(pos[0] / GRID_M) * GRID_M
     grid = start + GRID_M * np.arange(int(np.floor((pos[-1] - start) / GRID_M)) + 1)
 
@@ -385,15 +408,39 @@ def _assemble_profile(pieces_out, *, referenced: bool, direction: str | None) ->
         out[~finite | (gap > 4 * GRID_M)] = np.nan
         return out
 
-    frame = pd.DataFrame(
+    return pd.DataFrame(
         {
             "distance_m": grid,
-            "speed_kmh": on_grid(speed),
+            "speed_kmh": on_grid(speed_kmh),
             "vertical_mm": on_grid(vert),
             "lateral_mm": on_grid(lat),
         }
     )
-    return frame
+
+
+def _fine_align(pos, vert, reference) -> tuple[np.ndarray, dict[str, Any]]:
+    """Correct the placed chainage by cross-correlating the vertical estimate with the reference.
+
+    Placement (GNSS + curvature) leaves errors of decimetres to a few metres, a large phase error at
+    the 6 m band edge. Where a recording-car reference exists its waveform fixes the position, as a
+    recording car's own runs are synchronised; the shift is bounded (a few metres per 300 m window)
+    and reported, and it is a positional correction only: no spectral phase is borrowed.
+    """
+    from trackscope.ingest.reference import align_to_reference
+
+    finite = np.isfinite(pos)
+    corrected, info = align_to_reference(pos[finite], vert[finite], reference, "vertical")
+    out = pos.copy()
+    out[finite] = corrected
+    order_ok = bool(np.all(np.diff(out[finite]) >= 0))
+    if not order_ok:
+        # A correction that would fold the chainage back is not a position correction: keep placement.
+        return pos, {**_json_info(info), "applied": False}
+    return out, {**_json_info(info), "applied": info.get("n_used", 0) > 0}
+
+
+def _json_info(info: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in info.items() if k != "windows"} | {"n_windows": len(info.get("windows", []))}
 
 
 def _add_versines(profile: pd.DataFrame) -> None:
@@ -521,6 +568,21 @@ def _section_results(profile, line, reference, exceedances, band_m) -> list[Sect
             }
         results.append(sec)
     return results
+
+
+def _scores(profile: pd.DataFrame, line, reference) -> dict[str, Any]:
+    """Per-section scores against the reference for a profile on chainage (before fine alignment)."""
+    from trackscope.ingest.reference import score_against_reference
+
+    pos = profile["distance_m"].to_numpy()
+    out = {}
+    for code, _a, _b, start_m, end_m in line.sections():
+        if ((pos >= start_m) & (pos < end_m)).any():
+            out[code] = {
+                ch: score_against_reference(pos, profile[f"{ch}_mm"].to_numpy(), reference, ch, start_m, end_m)
+                for ch in CHANNELS
+            }
+    return out
 
 
 def _level_ranks(tables) -> dict[str, int]:
