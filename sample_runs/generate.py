@@ -59,11 +59,11 @@ DEFECTS = [
 ]
 # date, day, direction, seed, device convention, tilt (deg), GNSS outages (s after start)
 RUNS = [
-    ("2026-11-01T08:05:00+09:00", 0, "up", 101, "ios", (1.5, -1.0), [(420.0, 500.0)]),
-    ("2026-11-01T17:40:00+09:00", 0, "down", 102, "android", (-2.0, 1.2), []),
-    ("2026-12-01T08:05:00+09:00", 30, "up", 103, "ios", (0.8, 2.0), [(900.0, 950.0)]),
-    ("2026-12-31T17:40:00+09:00", 60, "down", 104, "ios", (2.5, 0.5), [(300.0, 360.0)]),
-    ("2027-01-30T08:05:00+09:00", 90, "up", 105, "android", (-1.0, -1.5), []),
+    ("2026-09-02T08:05:00+09:00", 0, "up", 101, "ios", (1.5, -1.0), [(420.0, 500.0)]),
+    ("2026-09-02T17:40:00+09:00", 0, "down", 102, "android", (-2.0, 1.2), []),
+    ("2026-10-02T08:05:00+09:00", 30, "up", 103, "ios", (0.8, 2.0), [(900.0, 950.0)]),
+    ("2026-11-01T17:40:00+09:00", 60, "down", 104, "ios", (2.5, 0.5), [(300.0, 360.0)]),
+    ("2026-12-01T08:05:00+09:00", 90, "up", 105, "android", (-1.0, -1.5), []),
 ]
 
 
@@ -118,7 +118,7 @@ def main(argv=None) -> int:
         track0 = true_track(line, day=0, seed=TRACK_SEED, fra_class=FRA_CLASS, defects=DEFECTS)
         p = recording_car_reference(out / "DEMO_reference.csv.gz", line, track0, seed=7,
                                     source="simulated track recording car (TrackScope demo)",
-                                    recorded_at="2026-10-28")
+                                    recorded_at="2026-08-29")
         print("wrote", p)
     if "runs" in parts:
         (out / "runs").mkdir(exist_ok=True)
