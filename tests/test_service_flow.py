@@ -120,7 +120,7 @@ def test_worker_killed_mid_analysis_completes_once(service_env, service_db, spaw
     """A stand-alone worker is SIGKILLed while analysing; a new worker's sweep takes the run over."""
     base, _ = start_server(spawn, service_env, "--no-worker")
     key = cli(service_env, "apikey", "create", "--name", "logger").strip()
-    worker = spawn(["worker"], service_env, "worker")
+    worker = spawn(["worker", "--workers", "2", "--worker-type", "process"], service_env, "worker")
     r = upload(base, key, make_log(300, seed=23))
     run_id = r.json()["id"]
 

@@ -24,6 +24,7 @@ def run(args: argparse.Namespace) -> int:
 
     apply_cli_overrides(args.data_dir, args.database_url)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("alembic").setLevel(logging.WARNING)
     from huey.consumer import Consumer
 
     from trackscope.db.session import migrate
@@ -32,9 +33,14 @@ def run(args: argparse.Namespace) -> int:
 
     migrate()
     sweeper = Sweeper()
-    sweeper.start()
-    consumer = Consumer(queue.huey, workers=max(1, args.workers), periodic=not args.no_periodic,
-                        worker_type=args.worker_type)
+
+    class _Consumer(Consumer):
+        def start(self):
+            super().start()  # forks the process workers first: no thread of ours may exist at fork time
+            sweeper.start()
+
+    consumer = _Consumer(queue.huey, workers=max(1, args.workers), periodic=not args.no_periodic,
+                         worker_type=args.worker_type)
     consumer.run()
     sweeper.stop_event.set()
     return 0

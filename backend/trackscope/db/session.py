@@ -7,6 +7,7 @@ keys; PostgreSQL gets ``pool_pre_ping`` so that a database restart costs one rec
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -86,6 +87,18 @@ def dispose_engines() -> None:
         _makers.clear()
 
 
+def _reset_after_fork() -> None:
+    # A forked child (e.g. Huey process workers) must not use the parent's pooled connections.
+    for engine in list(_engines.values()):
+        engine.dispose(close=False)
+    _engines.clear()
+    _makers.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_reset_after_fork)
+
+
 def alembic_config(url: str | None = None):
     """Alembic configuration for ``migrations/`` and ``url``."""
     from alembic.config import Config
@@ -99,13 +112,27 @@ def alembic_config(url: str | None = None):
 
 def migrate(url: str | None = None) -> None:
     """Bring the database to the newest schema (``alembic upgrade head``)."""
-    from alembic import command
-
     url = url or get_settings().db_url
+    lock_fh = None
     if is_sqlite(url):
-        path = url.split("///", 1)[-1]
+        path = url.split("///", 1)[-1].split("?", 1)[0]
         if path and path != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
+            # serve and worker may start together on a fresh file: one migrates, the other waits.
+            import fcntl
+
+            lock_fh = open(f"{path}.migrate.lock", "w")
+            fcntl.flock(lock_fh, fcntl.LOCK_EX)
+    try:
+        _upgrade(url)
+    finally:
+        if lock_fh is not None:
+            lock_fh.close()
+
+
+def _upgrade(url: str) -> None:
+    from alembic import command
+
     cfg = alembic_config(url)
     with get_engine(url).begin() as conn:
         if conn.dialect.name == "postgresql":

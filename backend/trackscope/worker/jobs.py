@@ -394,6 +394,8 @@ def sweep(enqueue, url: str | None = None) -> dict[str, list[int]]:
         for run in db.scalars(select(m.Run).where(m.Run.status == m.QUEUED, m.Run.queued_at < stale)):
             run.queued_at = now
             out["reenqueued"].append(run.id)
+        # housekeeping: expired login sessions
+        db.execute(delete(m.Session).where(m.Session.expires_at < now).execution_options(synchronize_session=False))
     for run_id in out["requeued"] + out["reenqueued"]:
         enqueue(run_id)
     if any(out.values()):
