@@ -352,3 +352,34 @@ def test_line_run_up_and_down_agree(line_runs):
         ok = np.isfinite(a) & np.isfinite(b)
         corr = float(np.corrcoef(a[ok], b[ok])[0, 1])
         assert corr > 0.8, f"{ch}: up/down correlation {corr:.2f} on the straight 1400-2200 m"
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "BROKEN: pipeline.analyze_run (lines ~207-209) sets the placement lever for a bogie sensor to "
+    "l_c + sensor.x_m, i.e. reads x_m as relative to the bogie centre, while spec section 2 and "
+    "estimator._sensors_for read x_m as forward of the car-body centre. The same phone position "
+    "(x_m = 7.2 m, above the front bogie) declared on the front bogie is placed 6.6-6.75 m further "
+    "along the line than declared on the car body (placement offset 6.57 m vs -0.18 m)."))
+def test_sensor_x_m_means_the_same_point_on_the_bogie(tmp_path):
+    """Spec section 2: ``x_m`` is forward of the car-body centre whatever ``on`` says, so the GNSS
+    antenna (the phone) is at the same place and the run must land on the same chainage."""
+    import copy
+    from pathlib import Path
+
+    from trackscope.ingest.line import load_line
+    from trackscope.simulate.line_run import simulate_line_run
+
+    line = load_line(Path(__file__).resolve().parents[1] / "sample_runs" / "DEMO_line.json")
+    run = simulate_line_run(tmp_path / "lever.csv.gz", line, direction="up", from_station="S1", to_station="S2",
+                            seed=5, fra_class=6, stops=False)
+    meta = read_sidecar(run["log"])
+    first = {}
+    for on in ("car_body", "front_bogie"):
+        m = copy.deepcopy(meta)
+        m["sensor"]["on"] = on
+        p = analyze_run(run["log"], m, line=line).profile
+        ok = np.isfinite(p["vertical_mm"].to_numpy())
+        first[on] = (float(p["distance_m"][ok].iloc[0]), float(p["distance_m"][ok].iloc[-1]))
+    for k in (0, 1):
+        assert abs(first["front_bogie"][k] - first["car_body"][k]) <= 1.0, first

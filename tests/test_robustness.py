@@ -23,13 +23,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackscope.bench.robustness import DAMPING, MASS, STIFFNESS, Case, _stop_profile_kmh, run_case
+from trackscope.bench.robustness import (
+    BOGIE_MASS,
+    DAMPING,
+    MASS,
+    STIFFNESS,
+    Case,
+    _curve_at_start_extras,
+    _curve_mid_run_extras,
+    _stop_profile_kmh,
+    run_case,
+)
 
 TARGET_RMSD_PCT = 33.0
 TARGET_CC = 0.95
 PARAM_RMSD_PCT = 40.0
 PARAM_CC = 0.90
-BOGIE_MASS = ("bogie_mass_kg", "bogie_pitch_inertia_kg_m2", "bogie_yaw_inertia_kg_m2")
 
 
 def _check(row, rmsd_max, cc_min):
@@ -51,6 +60,7 @@ ACCEPTED_CONDITIONS = [
     Case("sensor 3 m forward", "sensor", {"sensor_x_m": 3.0}),
     Case("standard-gauge-set2", "vehicle", {"vehicle": "standard-gauge-set2"}),
     Case("stop in the run", "speed profile", {"speed_kmh": _stop_profile_kmh()}),
+    Case("curve mid-run, no line", "curve", {"extras": _curve_mid_run_extras()}),
 ]
 
 
@@ -94,15 +104,18 @@ def test_down_run_on_a_curved_line_meets_the_target():
 
 # ----------------------------------------------------------------------------------------------
 # known failures (strict xfail: the test turns red the moment the behaviour changes)
-@pytest.mark.xfail(strict=True, reason=(
-    "BROKEN: sensor.on='front_bogie' (allowed by spec section 2). estimator._sensors_for drops the "
-    "bogie gyro for the default 4DOF model (its bogies have no rotation DOF), leaving one bogie "
-    "accelerometer, which docs/estimation-models.md ('no single sensor suffices') says is "
-    "unobservable; pipeline.analyze_run does not check this and silently returns a near-zero profile "
-    "(SD 0.3 mm vs 4.9 mm, RMSD 100 %, CC 0.25/0.05). Other seeds crash in ingest/curves.py "
-    "detect_curves (see the curve test); AnalysisOptions(model='6dof') raises SteadyStateError."))
-def test_sensor_on_front_bogie():
-    _check(run_case(Case("front bogie", "sensor", {"sensor_on": "front_bogie"}), seed=1), TARGET_RMSD_PCT, TARGET_CC)
+@pytest.mark.parametrize("seed", [
+    1,
+    pytest.param(3, marks=pytest.mark.xfail(strict=True, reason=(
+        "BROKEN: seed 3 crashes with 'ValueError: Initial guess is outside of provided bounds' in "
+        "ingest/curves.py detect_curves: the bogie's yaw rate (6DOF bogie yaw) is read as a curve "
+        "near the run start and p0 is not clipped to the least_squares bounds (see "
+        "test_run_starting_in_a_curve_without_a_line)"))),
+])
+def test_sensor_on_front_bogie(seed):
+    """sensor.on = "front_bogie" is part of the spec (section 2).  Before commit 6aaecde the default
+    4DOF estimator dropped the bogie gyro and silently returned a near-zero profile (RMSD 100 %)."""
+    _check(run_case(Case("front bogie", "sensor", {"sensor_on": "front_bogie"}), seed=seed), TARGET_RMSD_PCT, TARGET_CC)
 
 
 @pytest.mark.xfail(strict=True, reason=(
@@ -111,12 +124,8 @@ def test_sensor_on_front_bogie():
     "p0 = [xa - 40, xa + 40, ...] is not clipped to the fit window [x[0], x[-1]] that bounds "
     "least_squares, so any curve within 40 m of either end of the run raises."))
 def test_run_starting_in_a_curve_without_a_line():
-    v_mps, fs_hz, length_m = 90 / 3.6, 100.0, 1000.0
-    n = int(np.ceil(length_m / v_mps * fs_hz)) + 1
-    s = np.arange(n) / fs_hz * v_mps
-    # R = 600 m right-hand curve for the first 200 m, then a 60 m linear exit ramp
-    kappa = np.where(s < 200.0, 1 / 600, np.clip(1 - (s - 200.0) / 60.0, 0.0, 1.0) / 600)
-    extras = {"extra_yaw_rate_rps": v_mps * kappa, "extra_lateral_acc_mps2": v_mps**2 * kappa}
+    # R = 600 m right-hand curve for the first 200 m, a 60 m linear exit ramp, then straight
+    extras = _curve_at_start_extras()
     row = run_case(Case("starts in a curve", "curve", {"extras": extras}), seed=1)
     assert row["error"] is None, row["error"]
     # the curving response must be removed: the straight part must meet the target at least
@@ -124,15 +133,46 @@ def test_run_starting_in_a_curve_without_a_line():
         assert row[ch]["cc"] >= TARGET_CC, ch
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "SUSPECT: noise-free data are analysed WORSE than 5 %-noise data (seed 1, exact GNSS speed: "
-    "vertical RMSD ~12 % vs ~5 %). estimator.estimate_channel sets R from noise_floor(), the "
-    "35-47.5 Hz floor of each signal; on clean data that is ~1e-6 rad/s (clamped floor) so the filter "
-    "trusts the 4DOF model exactly and the 6DOF/wheelbase model error goes straight into the profile. "
-    "A very clean logger (quantisation-limited IMU) is a recording the analyser must accept."))
 def test_less_noise_is_not_worse():
+    """Noise-free data must not be analysed worse than noisy data (exact GNSS speed, so that only
+    the IMU noise differs).  At commit 1c5b0bb this failed (vertical RMSD 12.2 % clean vs 4.7 % at
+    5 % noise): R came from the 35-47.5 Hz floor of each signal, ~0 on clean data, so the filter
+    fitted the 4DOF model exactly, model error and all; the estimator's model-error floor
+    (``EstimatorOptions.min_noise_fraction``) addresses it."""
     clean = run_case(Case("noise 0 %", "noise", {"noise_pct": 0.0, "gnss_speed_noise_mps": 0.0}), seed=1)
     noisy = run_case(Case("noise 5 %", "noise", {"noise_pct": 5.0, "gnss_speed_noise_mps": 0.0}), seed=1)
     for ch in ("vertical", "lateral"):
         # less measurement noise cannot make an optimal estimate worse; 2 points for model error
         assert clean[ch]["rmsd_pct"] <= noisy[ch]["rmsd_pct"] + 2.0, (ch, clean[ch]["rmsd_pct"], noisy[ch]["rmsd_pct"])
+
+
+def _one_stop_kmh(dwell_s, fs_hz=100.0):
+    """60 km/h, braking at 0.7 m/s^2 to a stop of dwell_s, away at 0.6 m/s^2, 10 s at 60 km/h."""
+    dt, v = 1.0 / fs_hz, 60 / 3.6
+    return 3.6 * np.concatenate([np.full(int(12 / dt), v), np.arange(v, 0, -0.7 * dt), np.zeros(int(round(dwell_s / dt))),
+                                 np.arange(0, v, 0.6 * dt), np.full(int(10 / dt), v)])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BROKEN: a station stop loses up to 1.1 m of travelled distance even with exact GNSS speeds "
+    "(dwell 15.0 s: -0.49 m, 15.75 s: -1.12 m; 15.25/15.5 s: 0.01 m: it depends on where the 1 Hz "
+    "fixes fall). ingest/prepare.py _stationary() calls a 1-s block 'quiet' from the acceleration "
+    "std alone, so the smooth 0.6 m/s^2 departure (constant acceleration, std ~ 0) is 'stationary'; "
+    "ingest/kinematics.py fuse_speed_distance() then turns a real fix below ZUPT_SPEED_MPS = 0.3 m/s "
+    "into v = 0 +- 0.02 m/s. The detected stop ends 0.8-1.2 s after the train moves. A quiet block "
+    "should also need |mean longitudinal acceleration| ~ 0."))
+@pytest.mark.parametrize("dwell_s", [15.0, 15.75])
+def test_a_stop_does_not_lose_distance(tmp_path, dwell_s):
+    """Exact GNSS speeds: the only distance error left is integration, far below the 0.25 m grid;
+    the +-1 m position budget must also cover GNSS noise and several stops."""
+    from trackscope.ingest.prepare import prepare_run
+    from trackscope.pipeline import read_sidecar
+    from trackscope.simulate.run import simulate_run
+
+    run = simulate_run(tmp_path / "stop.csv", speed_kmh=_one_stop_kmh(dwell_s), seed=1, gnss_speed_noise_mps=0.0)
+    prepared = prepare_run(run["log"], read_sidecar(run["log"]))
+    resp = run["responses"]["vertical"]
+    true_d = resp["distance_m"] - resp["distance_m"][0]
+    piece = prepared.pieces[-1]
+    err_m = float(piece.distance_m[-1] - np.interp(piece.t_s[-1], resp["t_s"], true_d))
+    assert abs(err_m) <= 0.25, f"distance error after one stop {err_m:+.2f} m"

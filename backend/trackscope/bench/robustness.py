@@ -43,6 +43,7 @@ STIFFNESS = ("primary_vertical_stiffness_n_per_m", "secondary_vertical_stiffness
 DAMPING = ("primary_vertical_damping_n_s_per_m", "secondary_vertical_damping_n_s_per_m",
            "primary_lateral_damping_n_s_per_m", "secondary_lateral_damping_n_s_per_m")
 MASS = ("car_body_mass_kg", "car_body_pitch_inertia_kg_m2", "car_body_yaw_inertia_kg_m2")
+BOGIE_MASS = ("bogie_mass_kg", "bogie_pitch_inertia_kg_m2", "bogie_yaw_inertia_kg_m2")
 
 
 @dataclass
@@ -80,6 +81,30 @@ def _stop_profile_kmh(fs_hz: float = 100.0) -> np.ndarray:
     return np.concatenate(parts) * 3.6
 
 
+def _curve_at_start_extras(length_m: float = 1000.0, speed_kmh: float = 90.0, fs_hz: float = 100.0):
+    """Quasi-static curving signals (m/s^2, rad/s at fs) of a run that starts in an R 600 m right-hand
+    curve: 200 m of circular curve, a 60 m linear exit ramp, then straight (nominal speed only)."""
+    v = speed_kmh / 3.6
+    n = int(math.ceil(length_m / v * fs_hz - 1e-9)) + 1
+    s = np.arange(n) / fs_hz * v
+    kappa = np.where(s < 200.0, 1 / 600, np.clip(1 - (s - 200.0) / 60.0, 0.0, 1.0) / 600)
+    return {"extra_yaw_rate_rps": v * kappa, "extra_lateral_acc_mps2": v * v * kappa}
+
+
+def _curve_mid_run_extras(length_m: float = 1000.0, speed_kmh: float = 90.0, fs_hz: float = 100.0,
+                          radius_m: float = 600.0, roll_deg: float = 4.0):
+    """Quasi-static curving signals of an R ``radius_m`` right-hand curve from 350 to 720 m (70 m
+    linear ramps), the body rolled right side down by ``roll_deg`` in the circular part (cant)."""
+    v = speed_kmh / 3.6
+    n = int(math.ceil(length_m / v * fs_hz - 1e-9)) + 1
+    s = np.arange(n) / fs_hz * v
+    w = np.clip(np.minimum((s - 350.0) / 70.0, (720.0 - s) / 70.0), 0.0, 1.0)
+    kappa = w / radius_m
+    roll = math.radians(roll_deg) * w
+    return {"extra_yaw_rate_rps": v * kappa, "extra_lateral_acc_mps2": v * v * kappa,
+            "roll_rad": roll, "roll_rate_rps": np.gradient(roll, 1.0 / fs_hz)}
+
+
 def _scaled(fields, factor):
     return {"scale": {f: factor for f in fields}}
 
@@ -95,8 +120,8 @@ def _cases() -> list[Case]:
     for label, fields in (("stiffness", STIFFNESS), ("damping", DAMPING), ("car-body mass+inertia", MASS)):
         for f in (1.2, 0.8):
             c.append(Case(f"{label} x{f:g}", "parameter error (estimate)", estimate_vehicle=_scaled(fields, f)))
-    c.append(Case("all k, c, m x1.2", "parameter error (estimate)",
-                  estimate_vehicle=_scaled(STIFFNESS + DAMPING + MASS, 1.2)))
+    c.append(Case("all k, c and every mass x1.2 (= nominal)", "parameter error (estimate)",
+                  estimate_vehicle=_scaled(STIFFNESS + DAMPING + MASS + BOGIE_MASS, 1.2)))
     for preset in ("narrow-gauge-set1", "standard-gauge-set2"):
         c.append(Case(preset, "vehicle preset", {"vehicle": preset}))
     c.append(Case("front bogie (x = l_c)", "sensor", {"sensor_on": "front_bogie"}))
@@ -105,6 +130,12 @@ def _cases() -> list[Case]:
     c.append(Case("tilt (3, -2) deg, android", "sensor", {"tilt_deg": (3.0, -2.0), "acc_convention": "android"}))
     c.append(Case("90 -> stop 20 s -> 80 km/h", "speed profile", {"speed_kmh": _stop_profile_kmh()}))
     c.append(Case("60 -> 110 km/h ramp", "speed profile", {"speed_kmh": [(0.0, 60.0), (1000.0, 110.0)]}))
+    c.append(Case("R 600 m curve mid-run, cant 4 deg, no line", "curve without line",
+                  {"extras": _curve_mid_run_extras()}))
+    c.append(Case("starts in R 600 m curve, no line", "curve without line", {"extras": _curve_at_start_extras()}))
+    c.append(Case("nominal, exact GNSS speed", "distance (diagnostic)", {"gnss_speed_noise_mps": 0.0}))
+    c.append(Case("noise 0 %, exact GNSS speed", "distance (diagnostic)",
+                  {"noise_pct": 0.0, "gnss_speed_noise_mps": 0.0}))
     c.append(Case("DEMO S1 -> S2 (up, curves)", "curved line", line="up"))
     c.append(Case("DEMO S2 -> S1 (down, curves)", "curved line", line="down"))
     return c
@@ -257,11 +288,13 @@ def aggregate(rows_by_seed):
         Same layout as a row; each channel also gets ``rmsd_pct_worst``, ``cc_worst``.
     """
     first = rows_by_seed[0]
-    errors = [r["error"] for r in rows_by_seed if r.get("error")]
-    out = {"case": first["case"], "group": first["group"], "error": errors[0] if errors else None,
-           "n_seeds": len(rows_by_seed), "seeds": [r.get("seed") for r in rows_by_seed]}
-    if errors:
+    errors = [f"seed {r.get('seed')}: {r['error']}" for r in rows_by_seed if r.get("error")]
+    good = [r for r in rows_by_seed if not r.get("error")]
+    out = {"case": first["case"], "group": first["group"], "error": "; ".join(errors) or None,
+           "n_seeds": len(rows_by_seed), "seeds": [r.get("seed") for r in good]}
+    if not good:
         return out
+    rows_by_seed = good
     for ch in ("vertical", "lateral"):
         vals = [r[ch] for r in rows_by_seed]
         agg = {k: float(np.mean([v[k] for v in vals])) for k in ("rmsd_pct", "cc", "rmse_mm", "covered_m")}
@@ -285,16 +318,17 @@ def format_table(rows) -> str:
             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     lines = [head]
     for r in rows:
-        if r.get("error"):
+        if "vertical" not in r:
             lines.append(f"| {r['group']} | {r['case']} | ERROR: {r['error']} |||||||||")
             continue
+        name = r["case"] + (f" — **{r['error']}** (scores: the other seeds)" if r.get("error") else "")
         cells = []
         for ch in ("vertical", "lateral"):
             c = r[ch]
             cells += [f"{_f(c['rmsd_pct'], '.1f')} ({_f(c.get('rmsd_pct_worst'), '.1f')})",
                       f"{_f(c['cc'], '.3f')} ({_f(c.get('cc_worst'), '.3f')})",
                       _f(c["rmse_mm"], ".2f"), _f(c["lag_m"], "+.2f")]
-        lines.append(f"| {r['group']} | {r['case']} | " + " | ".join(cells) + f" | {_f(r.get('analyse_s'), '.1f')} |")
+        lines.append(f"| {r['group']} | {name} | " + " | ".join(cells) + f" | {_f(r.get('analyse_s'), '.1f')} |")
     return "\n".join(lines)
 
 
@@ -331,9 +365,9 @@ def main(argv=None) -> int:
         per_seed = [run_case(c, seed=s, length_m=args.length_m) for s in seeds]
         r = aggregate(per_seed)
         rows.append(r)
-        status = r["error"] or (f"V {r['vertical']['rmsd_pct']:.1f} % / {r['vertical']['cc']:.3f}, "
-                                f"L {r['lateral']['rmsd_pct']:.1f} % / {r['lateral']['cc']:.3f}")
-        print(f"  {c.group:>28} | {c.name:<32} {status}", file=sys.stderr, flush=True)
+        status = (f"V {r['vertical']['rmsd_pct']:.1f} % / {r['vertical']['cc']:.3f}, "
+                  f"L {r['lateral']['rmsd_pct']:.1f} % / {r['lateral']['cc']:.3f}") if "vertical" in r else ""
+        print(f"  {c.group:>28} | {c.name:<32} {status} {r['error'] or ''}", file=sys.stderr, flush=True)
     total = time.perf_counter() - t0
     table = format_table(rows)
     print(table)
