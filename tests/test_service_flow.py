@@ -71,6 +71,7 @@ def test_upload_to_results_over_http(service_env, service_db, spawn):
 
     run = wait_for(progressed, 120, 0.1, "the analysis to finish")
     assert run["status"] == "done", (run["error"], server.output()[-3000:])
+    assert seen_stages <= {"parse", "orient", "distance", "filter", "sections"}
     assert run["device"] == "phone-3" and run["analysis"]["algorithm_version"]
     assert set(run["analysis"]["timings_s"]) <= {"parse", "orient", "distance", "filter", "sections"}
     h = {"X-API-Key": key}

@@ -256,3 +256,28 @@ def test_long_range_uses_stored_envelope_level_and_matches_raw_extremes(client, 
     for val, lo, hi in zip(v["value"], v["min"], v["max"]):
         if val is not None:
             assert lo - 1e-6 <= val <= hi + 1e-6
+
+
+def test_progress_and_heartbeat_are_written_while_the_claim_holds(service_db, tmp_path, monkeypatch):
+    import time
+
+    from trackscope.config import reset_settings
+
+    monkeypatch.setenv("TRACKSCOPE_HEARTBEAT_S", "0.2")
+    reset_settings()
+    run_id = stored_run(service_db, tmp_path, seed=7)
+    token = jobs.claim(run_id, url=service_db)
+    with session_scope(service_db) as db:
+        beat0 = db.get(m.Run, run_id).heartbeat_at
+    with jobs._Reporter(run_id, token, service_db) as rep:
+        rep.progress("filter", 0.5)
+        with session_scope(service_db) as db:
+            run = db.get(m.Run, run_id)
+            assert (run.stage, run.progress) == ("filter", pytest.approx(0.7))  # (3 + 0.5) / 5
+        time.sleep(0.6)
+        with session_scope(service_db) as db:
+            assert db.get(m.Run, run_id).heartbeat_at > beat0
+        with session_scope(service_db) as db:
+            db.get(m.Run, run_id).claim_token = "taken-over"
+        with pytest.raises(jobs.LostClaim):
+            rep.progress("sections", 1.0)
