@@ -154,6 +154,7 @@ class EstimatorOptions:
     edge_trim_s: float = 0.0
     edge_taper_s: float = 5.0
     min_noise_fraction: float = 0.03
+    initial_uncertainty: float = 1.0
     device_accel_noise_mps2: float = 0.03
     device_rate_noise_rps: float = 0.002
 
@@ -540,7 +541,7 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
             N = kalman.unobservable_subspace(F, ss.H) if rm.n_unobservable else np.zeros((nx, 0))
             # prior: the steady state of the observable part (no start-up transient), a broad
             # prior in the unobservable directions (irrelevant to every observable estimate)
-            P0 = V @ rm.steady.P_prior @ V.T + (0.1**2) * (N @ N.T)
+            P0 = opts.initial_uncertainty * (V @ rm.steady.P_prior @ V.T) + (0.1**2) * (N @ N.T)
             x0 = x_prev if P_prev is not None else np.zeros(nx)
             z = Y[ca:cb]
             t_k0 = time.perf_counter()
@@ -620,14 +621,16 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     # --- undo the wheelbase average, band-limit, combine inputs ------------------------------
     t0 = time.perf_counter()
     # inverse-variance weights from the smoothed r'' error variance of each input (steady state)
-    # inputs whose r'' is fully observable are used alone when there are any (a front-bogie sensor
-    # sees the rear bogie's inputs only through the car body)
-    usable = obs_frac >= 0.999 if np.any(obs_frac >= 0.999) else np.ones(p, dtype=bool)
-    if var_n > 0 and np.all(var_sum[usable] > 0):
-        inv = np.where(usable, var_n / np.where(var_sum > 0, var_sum, 1.0), 0.0)
-        weights = inv / np.sum(inv)
+    # inputs whose r'' is (nearly) unobservable get no weight when others are observable (a
+    # front-bogie sensor sees the rear bogie's inputs only through the car body).  Partially observable inputs (only
+    # the bogie's axle sum seen, fraction 0.5) keep their inverse-variance weight: excluding them
+    # (tried) helped the mean of M3/A3 but made the worst seed worse (M3 14.8 % -> 20.4 %)
+    scale = np.where(obs_frac < 0.25, 0.0, 1.0) if np.any(obs_frac >= 0.25) else np.ones(p)
+    if var_n > 0 and np.all(var_sum > 0):
+        inv = scale * var_n / var_sum
     else:
-        weights = usable / np.sum(usable)
+        inv = scale.astype(float)
+    weights = inv / np.sum(inv)
     diag["input_weights"] = weights.tolist()
     diag["input_observable_fraction"] = obs_frac.tolist()
     from trackscope.track.filters import bandpass_distance
