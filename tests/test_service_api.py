@@ -283,3 +283,13 @@ def test_nightly_schedule_is_the_configured_local_crontab():
     assert queue.huey.utc is False  # crontabs are evaluated in local time
     with pytest.raises(ValueError):
         queue.parse_cron("0 3 * *")
+
+
+def test_metadata_may_come_as_a_file_part(client):
+    """curl -F file=@run.csv -F metadata=@run.json sends the metadata as a file part."""
+    files = {"file": ("run.csv", make_log(12, seed=61), "text/csv"),
+             "metadata": ("run.json", json.dumps({"train": "EMU-77"}).encode(), "application/json")}
+    r = client.post("/api/v1/runs", files=files, headers={"X-API-Key": client.eng_key})
+    assert r.status_code == 201, r.text
+    run = client.get(f"/api/v1/runs/{r.json()['id']}", headers={"X-API-Key": client.eng_key}).json()
+    assert run["train"] == "EMU-77"

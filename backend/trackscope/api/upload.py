@@ -98,7 +98,7 @@ async def receive_multipart(request: Request, tmp_dir: Path, limit_bytes: int, f
                 return
             state["fh"].write(chunk)
             state["hasher"].update(chunk)
-        elif state["filename"] is None:
+        else:  # a small field (also when sent as a file part, e.g. curl -F metadata=@run.json)
             if len(state["buf"]) + len(chunk) > MAX_FIELD_BYTES:
                 state["error"] = HTTPException(413, f"form field {state['name']!r} too large")
                 return
@@ -110,8 +110,8 @@ async def receive_multipart(request: Request, tmp_dir: Path, limit_bytes: int, f
             state["fh"] = None
             out.size_bytes = state["size"]
             out.sha256 = state["hasher"].hexdigest()
-        elif state["filename"] is None and state["name"]:
-            out.fields[state["name"]] = bytes(state["buf"]).decode("utf-8", "replace")
+        elif state["name"] and state["name"] != file_field:
+            out.fields[state["name"]] = bytes(state["buf"]).decode("utf-8-sig", "replace")
 
     parser = MultipartParser(params[b"boundary"], {
         "on_part_begin": on_part_begin, "on_part_data": on_part_data, "on_part_end": on_part_end,
