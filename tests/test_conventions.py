@@ -326,6 +326,7 @@ def line_runs(tmp_path_factory):
                                 seed=11, defects=defects, fra_class=6, stops=False)
         meta = read_sidecar(run["log"])
         out[direction] = analyze_run(run["log"], meta, line=line).profile
+        out[f"{direction}_input"] = (run["log"], meta, line)
     return out
 
 
@@ -339,6 +340,16 @@ def test_line_run_signs_in_up_frame(line_runs, direction):
     dip_c = 0.5 * (LINE_DIP[0] + LINE_DIP[1])
     kink_c = 0.5 * (LINE_KINK[0] + LINE_KINK[1])
     _assert_defect_signs(profile, dip_c, kink_c, tol_m=1.0)
+
+
+@pytest.mark.slow
+def test_down_run_without_declared_direction(line_runs):
+    """``direction``, ``from_station`` and ``to_station`` are optional (spec section 2): the analyser
+    must find the direction itself and give the same up-frame signs."""
+    log, meta, line = line_runs["down_input"]
+    meta = {k: v for k, v in meta.items() if k not in ("direction", "from_station", "to_station")}
+    profile = analyze_run(log, meta, line=line).profile
+    _assert_defect_signs(profile, 0.5 * (LINE_DIP[0] + LINE_DIP[1]), 0.5 * (LINE_KINK[0] + LINE_KINK[1]))
 
 
 @pytest.mark.slow

@@ -10,7 +10,8 @@ Bounds, and where they come from:
 * ``TARGET_RMSD_PCT = 33``: the dissertation's own simulated result for Approach (a) with car-body
   acceleration + rate (Table 3.5: vertical 33.4 %; Table 3.7 lateral 11.1 %).  A condition the
   spec says the analyser accepts (50-1000 Hz, any speed, other presets, sensor anywhere on the
-  body, stops) must not be worse than that.  ``TARGET_CC = 0.95`` is what RMSD 33 % allows for a
+  body or on the front bogie, stops, curves, a phone's absolute noise at 40 km/h) must not be
+  worse than that.  ``TARGET_CC = 0.95`` is what RMSD 33 % allows for a
   well-scaled estimate (CC ~ sqrt(1 - RMSD^2) = 0.94 for an error uncorrelated with the truth).
 * ``PARAM_RMSD_PCT = 40``, ``PARAM_CC = 0.9`` for +-20 % wrong stiffness / damping / mass: above
   the body modes the receptance scales with 1/m, below them with 1/k, so a 20 % parameter error
@@ -27,6 +28,7 @@ from trackscope.bench.robustness import (
     BOGIE_MASS,
     DAMPING,
     MASS,
+    PHONE_NOISE,
     STIFFNESS,
     Case,
     _curve_at_start_extras,
@@ -56,6 +58,8 @@ ACCEPTED_CONDITIONS = [
     Case("40 km/h", "speed", {"speed_kmh": 40.0}),
     Case("120 km/h", "speed", {"speed_kmh": 120.0}),
     Case("noise 10 %", "noise", {"noise_pct": 10.0}),
+    # fixed phone-grade IMU noise (2 mg, 0.07 deg/s RMS) instead of a share of the signal
+    Case("40 km/h, phone IMU noise", "noise", {"speed_kmh": 40.0, "noise_pct": 0.0, "abs_noise": PHONE_NOISE}),
     Case("sensor at the body centre", "sensor", {"sensor_x_m": 0.0}),
     Case("sensor 3 m forward", "sensor", {"sensor_x_m": 3.0}),
     Case("standard-gauge-set2", "vehicle", {"vehicle": "standard-gauge-set2"}),

@@ -10,6 +10,8 @@ default :class:`~trackscope.pipeline.AnalysisOptions`) and scores the ``vertical
 any phase / lag correction:
 
 * RMSD % (eq. 3.17), CC (eq. 3.18-3.19), RMSE mm (eq. 3.16) from :mod:`trackscope.track.stats`;
+* the "absolute IMU noise" rows replace the eq. 3.33 noise (a share of each signal's SD, so it
+  shrinks with the signal at low speed) by a fixed phone-grade level;
 * ``lag`` (diagnostic only, not used for the scores): the shift of the truth, m, that maximises the
   correlation (+ = the estimate lies further along than the truth), to 0.05 m.
 
@@ -36,6 +38,9 @@ import pandas as pd
 __all__ = ["Case", "CASES", "aggregate", "format_table", "run_case", "score_profile", "main"]
 
 EDGE_M = 50.0
+#: A phone-grade MEMS IMU at 100 Hz: accelerometer ~300 ug/sqrt(Hz) -> 2 mg RMS over 50 Hz; gyro
+#: ~0.01 deg/s/sqrt(Hz) -> 0.07 deg/s RMS.  (g, rad/s)
+PHONE_NOISE = (2e-3, math.radians(0.07))
 GRID_M = 0.25
 PRESET = "narrow-gauge-local"
 STIFFNESS = ("primary_vertical_stiffness_n_per_m", "secondary_vertical_stiffness_n_per_m",
@@ -113,6 +118,9 @@ def _cases() -> list[Case]:
     c: list[Case] = [Case("nominal 90 km/h, 100 Hz, 5 %", "nominal")]
     for v in (40, 60, 120):
         c.append(Case(f"{v} km/h", "speed", {"speed_kmh": float(v)}))
+    for v in (20, 40, 90):
+        c.append(Case(f"{v} km/h, phone IMU noise (2 mg, 0.07 deg/s RMS)", "absolute IMU noise",
+                      {"speed_kmh": float(v), "noise_pct": 0.0, "abs_noise": PHONE_NOISE}))
     for fs in (50, 200):
         c.append(Case(f"{fs} Hz", "sample rate", {"fs_hz": float(fs)}))
     for n in (0, 10):
@@ -194,15 +202,37 @@ def _estimate_vehicle(spec, preset):
     return out
 
 
+def _add_absolute_noise(log_path, acc_g_rms: float, gyro_rps_rms: float, seed: int) -> None:
+    """Add white noise of a fixed level (not a share of the signal, unlike eq. 3.33) to a plain-CSV
+    log in place: what a real MEMS IMU adds whatever the speed."""
+    path = Path(log_path)
+    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+    n_comment = next(i for i, line in enumerate(lines) if not line.startswith("#"))
+    import io
+
+    frame = pd.read_csv(io.StringIO("".join(lines[n_comment:])))
+    rng = np.random.default_rng([seed, 7777])
+    for col in ("acc_x_g", "acc_y_g", "acc_z_g"):
+        frame[col] = frame[col] + rng.normal(0.0, acc_g_rms, len(frame))
+    for col in ("gyro_x_rps", "gyro_y_rps", "gyro_z_rps"):
+        frame[col] = frame[col] + rng.normal(0.0, gyro_rps_rms, len(frame))
+    buf = io.StringIO()
+    frame.to_csv(buf, index=False, float_format="%.9g", na_rep="", lineterminator="\n")
+    path.write_text("".join(lines[:n_comment]) + buf.getvalue(), encoding="utf-8")
+
+
 def _run_straight(case: Case, workdir: Path, seed: int, length_m: float):
     from trackscope.pipeline import analyze_run, read_sidecar
     from trackscope.simulate.run import simulate_run
 
     kw = {"length_m": length_m, "speed_kmh": 90.0, "fs_hz": 100.0, "noise_pct": 5.0, "seed": seed}
     kw.update(case.sim)
+    abs_noise = kw.pop("abs_noise", None)
     if np.ndim(kw["speed_kmh"]) == 1 and kw["fs_hz"] != 100.0:
         raise ValueError("time-based speed profiles are built at 100 Hz")
     run = simulate_run(workdir / "run.csv", **kw)
+    if abs_noise is not None:
+        _add_absolute_noise(run["log"], *abs_noise, seed=seed)
     meta = read_sidecar(run["log"])
     if case.estimate_vehicle is not None:
         meta["vehicle"] = _estimate_vehicle(case.estimate_vehicle, kw.get("vehicle", PRESET))
