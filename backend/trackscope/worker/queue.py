@@ -23,11 +23,13 @@ log = logging.getLogger("trackscope.queue")
 
 
 def make_huey(url: str, name: str = "trackscope"):
-    """A Huey for a queue URL (``sqlite:///path`` or ``redis://host:port/db``)."""
+    """A Huey for a queue URL (``sqlite:///path`` or ``redis://host:port/db``).
+
+    Task results are not kept (the database holds the outcome), so the queue does not grow."""
     if url.startswith(("redis://", "rediss://", "unix://")):
-        return RedisHuey(name, url=url, utc=False)
+        return RedisHuey(name, url=url, utc=False, results=False)
     if url.startswith("sqlite:///"):
-        return SqliteHuey(name, filename=url[len("sqlite:///"):], utc=False)
+        return SqliteHuey(name, filename=url[len("sqlite:///"):], utc=False, results=False)
     raise ValueError(f"unsupported TRACKSCOPE_QUEUE_URL {url!r} (sqlite:///path or redis://...)")
 
 
