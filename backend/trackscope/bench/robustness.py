@@ -384,8 +384,13 @@ def main(argv=None) -> int:
     p.add_argument("--only", action="append", default=[])
     p.add_argument("--markdown", help="write the table with the date and the command to this file")
     p.add_argument("--json", dest="json_path")
+    if argv is None:
+        argv = sys.argv[1:]
+        if argv[:2] == ["bench", "robustness"]:  # called from the `trackscope` entry point
+            argv = argv[2:]
+    argv = list(argv)
     args = p.parse_args(argv)
-    command = "trackscope bench robustness " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    command = "trackscope bench robustness " + " ".join(shlex.quote(a) for a in argv)
     print(f"$ {command.strip()}", flush=True)
     cases = [c for c in CASES if not args.only or any(s.lower() in (c.name + " " + c.group).lower() for s in args.only)]
     rows = []
