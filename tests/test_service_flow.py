@@ -185,3 +185,32 @@ def test_redis_queue_with_standalone_worker(service_env, service_db, spawn):
     r = upload(base, key, make_log(15, seed=25))
     assert r.status_code == 201
     assert wait_status(base, key, r.json()["id"], timeout_s=90)["status"] == "done"
+
+
+def test_embedded_analysis_process_killed_is_retried(service_env, service_db, spawn):
+    """`serve`'s analysis child process is SIGKILLed mid-analysis: a fresh pool and the sweep finish the run once."""
+    import os
+    import signal
+
+    base, server = start_server(spawn, service_env)
+    key = cli(service_env, "apikey", "create", "--name", "logger").strip()
+    r = upload(base, key, make_log(300, seed=26))
+    run_id = r.json()["id"]
+
+    def analysing_pid():
+        with session_scope(service_db) as db:
+            row = db.get(m.Run, run_id)
+            if row.status == "running" and row.claimed_by:
+                return int(row.claimed_by.split(":")[1])  # host:pid:thread of the analysing process
+        return None
+
+    pid = wait_for(analysing_pid, 60, 0.02, "the analysis to start")
+    assert pid != server.p.pid  # analyses run in a child process, not in the web server
+    os.kill(pid, signal.SIGKILL)
+    run = wait_status(base, key, run_id, timeout_s=120)
+    assert run["status"] == "done", (run["error"], server.output()[-2000:])
+    assert run["attempts"] == 2
+    assert [a.status for a in analyses_of(service_db, run_id)] == ["done"]
+    # the server kept serving, and a later upload is analysed by the fresh pool
+    r2 = upload(base, key, make_log(15, seed=27))
+    assert wait_status(base, key, r2.json()["id"], timeout_s=60)["status"] == "done"

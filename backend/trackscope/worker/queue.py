@@ -78,11 +78,33 @@ def shutdown_pool() -> None:
             _pool = None
 
 
+def _replace_broken_pool(broken: ProcessPoolExecutor) -> None:
+    """A child died (killed, out of memory): start a fresh pool; the run's heartbeat has stopped, so the
+    sweep hands it to the queue again (and gives up after TRACKSCOPE_MAX_ATTEMPTS)."""
+    global _pool
+    import multiprocessing
+
+    with _pool_lock:
+        if _pool is broken:
+            n = broken._max_workers
+            broken.shutdown(wait=False, cancel_futures=True)
+            _pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=jobs.watch_parent, initargs=(os.getpid(),))
+
+
 @huey.task()
 def analyze_task(run_id: int, trigger: str = "upload") -> str:
     """Analyse one queued run (no-op if another worker has it or it is not queued)."""
-    if _pool is not None:
-        return _pool.submit(jobs.execute_in_child, run_id, trigger, ("queued",), jobs.settings_env()).result()
+    from concurrent.futures.process import BrokenProcessPool
+
+    pool = _pool
+    if pool is not None:
+        try:
+            return pool.submit(jobs.execute_in_child, run_id, trigger, ("queued",), jobs.settings_env()).result()
+        except BrokenProcessPool:
+            log.warning("analysis process of run %s died; the sweep will hand the run on", run_id)
+            _replace_broken_pool(pool)
+            return "crashed"
     return jobs.execute(run_id, trigger=trigger)
 
 
