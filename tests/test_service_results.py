@@ -281,3 +281,39 @@ def test_progress_and_heartbeat_are_written_while_the_claim_holds(service_db, tm
             db.get(m.Run, run_id).claim_token = "taken-over"
         with pytest.raises(jobs.LostClaim):
             rep.progress("sections", 1.0)
+
+
+def test_stored_vehicle_is_used_and_its_change_makes_runs_stale(client, service_db, tmp_path):
+    h = {"X-API-Key": client.eng_key}
+    params = {"base": "narrow-gauge-local", "car_body_mass_kg": 30000.0}
+    r = client.post("/api/v1/vehicles", json={"name": "emu-1200", "params": params}, headers=h)
+    assert r.status_code == 201, r.text
+    assert r.json()["resolved"]["car_body_mass_kg"] == 30000.0
+    assert client.post("/api/v1/vehicles", json={"name": "narrow-gauge-local", "params": params},
+                       headers=h).status_code == 409
+    assert client.post("/api/v1/vehicles", json={"name": "bad", "params": {"base": "narrow-gauge-local", "car_body_mass_kg": -1}}, headers=h).status_code == 422
+    names = [v["name"] for v in client.get("/api/v1/vehicles", headers=h).json()]
+    assert "emu-1200" in names and "narrow-gauge-local" in names
+    run_id = stored_run(service_db, tmp_path, seed=8)
+    with session_scope(service_db) as db:
+        run = db.get(m.Run, run_id)
+        run.metadata_json = {**run.metadata_json, "vehicle": "emu-1200"}
+    with session_scope(service_db) as db:
+        inputs = jobs.analysis_inputs(db, db.get(m.Run, run_id))
+    assert inputs["options"].vehicle == params  # the stored parameters go to the pipeline, not the name
+    token = jobs.claim(run_id, url=service_db)
+    jobs.write_results(run_id, token, fake_result(), inputs_hash=inputs["inputs_hash"], options=inputs["options"],
+                       reference_id=None, started_at=m.utcnow(), trigger="test", url=service_db)
+    assert run_id not in stale_runs(service_db)
+    client.post("/api/v1/vehicles", json={"name": "emu-1200", "params": {**params, "car_body_mass_kg": 32000.0}}, headers=h)
+    assert run_id in stale_runs(service_db)
+
+
+def test_vehicle_names_are_never_read_as_files(service_db, tmp_path):
+    run_id = stored_run(service_db, tmp_path, seed=10)
+    with session_scope(service_db) as db:
+        run = db.get(m.Run, run_id)
+        run.metadata_json = {**run.metadata_json, "vehicle": "/etc/passwd.json"}
+    assert jobs.execute(run_id, url=service_db) == "failed"
+    with session_scope(service_db) as db:
+        assert db.get(m.Run, run_id).error.startswith("unknown vehicle '/etc/passwd.json'")

@@ -590,6 +590,34 @@ def list_vehicles(p: Principal = Depends(viewer), db: DbSession = Depends(get_db
     return out
 
 
+@router.post("/vehicles", status_code=201, tags=["lines"])
+def store_vehicle(payload: dict[str, Any] = Body(...), p: Principal = Depends(engineer),
+                  db: DbSession = Depends(get_db)):
+    """Store (or replace) a named vehicle: ``{"name", "params": {VehicleParams fields, optional "base"}}``.
+
+    Runs whose metadata names it use these parameters; changing them makes the nightly job re-analyse them.
+    """
+    from trackscope.estimation.params import PRESETS, load_vehicle
+
+    name = str(payload.get("name") or "").strip()
+    params = payload.get("params")
+    if not name or not isinstance(params, dict):
+        raise HTTPException(422, 'expected {"name": "...", "params": {...}}')
+    if name in PRESETS:
+        raise HTTPException(409, f"{name!r} is a built-in preset")
+    try:
+        checked = load_vehicle(params)
+    except (ValueError, TypeError) as exc:
+        raise HTTPException(422, f"invalid vehicle parameters: {exc}") from None
+    row = db.scalar(select(m.Vehicle).where(m.Vehicle.name == name))
+    if row is None:
+        row = m.Vehicle(name=name, params={})
+        db.add(row)
+    row.params = repo.jsonable(params)
+    db.commit()
+    return {"name": name, "preset": False, "params": row.params, "resolved": repo.jsonable(checked.to_dict())}
+
+
 # ---------------------------------------------------------------------------------------------- admin
 @router.get("/admin/users", tags=["admin"])
 def list_users(p: Principal = Depends(admin), db: DbSession = Depends(get_db)):

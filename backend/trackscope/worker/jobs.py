@@ -48,8 +48,34 @@ def worker_name() -> str:
 
 
 # ---------------------------------------------------------------------------------------------- inputs
-def _vehicle_params(metadata: dict[str, Any], options: Any) -> Any:
-    spec = getattr(options, "vehicle", None) or metadata.get("vehicle") or "narrow-gauge-local"
+def resolve_vehicle(db, metadata: dict[str, Any]) -> Any:
+    """The vehicle specification the service hands to the pipeline: a preset name, the parameters of a
+    vehicle stored in the database (``vehicles`` table, by name), or the metadata's parameter object.
+
+    A name that is neither is returned as an error marker; never a path (the service reads no files
+    named by clients).
+    """
+    spec = metadata.get("vehicle")
+    if spec is None or isinstance(spec, dict):
+        return spec
+    if not isinstance(spec, str):
+        return {"__invalid__": f"metadata 'vehicle' must be a preset name or an object, got {type(spec).__name__}"}
+    try:
+        from trackscope.estimation.params import PRESETS
+    except ImportError:  # pragma: no cover
+        PRESETS = {}
+    if spec in PRESETS:
+        return spec
+    row = db.scalar(select(m.Vehicle).where(m.Vehicle.name == spec))
+    if row is not None:
+        return dict(row.params)
+    return {"__invalid__": f"unknown vehicle {spec!r}: not a preset ({', '.join(sorted(PRESETS))}) "
+                          "nor a stored vehicle"}
+
+
+def _vehicle_params(spec: Any) -> Any:
+    if isinstance(spec, dict) and "__invalid__" in spec:
+        return spec
     try:
         from trackscope.estimation.params import load_vehicle
 
@@ -73,10 +99,11 @@ def analysis_inputs(db, run: m.Run) -> dict[str, Any]:
     """
     line = db.scalar(select(m.Line).where(m.Line.code == run.line_code)) if run.line_code else None
     ref = repo.current_reference(db, line.id) if line is not None else None
-    options = default_options()
     metadata = run.metadata_json or {}
+    vehicle = resolve_vehicle(db, metadata)
+    options = dataclasses.replace(default_options(), vehicle=vehicle)
     digest = repo.sha256_json({
-        "vehicle": _vehicle_params(metadata, options),
+        "vehicle": _vehicle_params(vehicle),
         "line": line.definition_sha256 if line else None,
         "reference": ref.sha256 if ref else None,
         "options": repo.jsonable(options.to_dict()),
@@ -291,6 +318,8 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
             attempts = run.attempts
         if run.line_code and line_row is None:
             raise LogError(f"unknown line {run.line_code!r} in the run's metadata")
+        if isinstance(options.vehicle, dict) and "__invalid__" in options.vehicle:
+            raise LogError(options.vehicle["__invalid__"])
         log.info("analysing run %s (attempt %s)", run_id, attempts)
         from trackscope.pipeline import analyze_run
 
