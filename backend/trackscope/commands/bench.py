@@ -145,7 +145,7 @@ def _speed(args) -> int:
                           pipeline=not args.no_pipeline, seed=args.seed, progress=print)
     print()
     print(f"Speed benchmark: {args.minutes:g} min at 100 Hz ({res['n_samples']} samples), one process; "
-          f"numba warm-up {res['warmup_s']:.2f} s (not counted).")
+          f"numba warm-up {res['warmup_s']:.2f} s (not counted). Slice timings: best of 2 (filterpy) / 5 (fast).")
     for r in res["reference_vs_fast"]:
         print(f"  {r['channel']:8}: filter+smoother on {args.slice_minutes:g} min: filterpy {r['reference_kalman_s']:.3f} s, "
               f"fast {r['fast_kalman_s']:.4f} s -> x{r['kalman_ratio']:.0f}; whole estimate_channel "
@@ -161,7 +161,8 @@ def _speed(args) -> int:
     p = res.get("pipeline")
     if p:
         if p.get("available") and not p.get("error"):
-            print(f"  pipeline analyze_run (child process): {p['wall_s']:.2f} s wall, peak RSS {p['maxrss_mb']:.0f} MB, "
+            print(f"  pipeline analyze_run (child process): {p['wall_s']:.2f} s wall, peak RSS {p['maxrss_mb']:.0f} MB "
+                  f"({p.get('baseline_rss_mb', float('nan')):.0f} MB after imports), "
                   f"stages {json.dumps({k: round(v, 2) for k, v in (p.get('timings_s') or {}).items()})}")
         else:
             print(f"  pipeline: {p.get('error') or 'not available'}")
