@@ -189,8 +189,9 @@ class ChannelEstimate:
     speed_mps : ndarray (k,)
         Speed at that point, m/s (NaN outside the measured range).
     diagnostics : dict
-        JSON-able details: noise levels used, ``S`` per speed class, per-piece filter info,
-        profile of each input separately (``inputs_mm``, arrays) and timings.
+        Details: noise levels used and their source, ``S`` per speed class, per-piece filter info,
+        input weights and observable fractions, timings (all JSON-able), and the band-limited
+        profile of each input separately (``inputs_mm``: ndarray per input, same grid).
     """
 
     distance_m: np.ndarray
