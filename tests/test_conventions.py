@@ -366,12 +366,6 @@ def test_line_run_up_and_down_agree(line_runs):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "BROKEN: pipeline.analyze_run (lines ~207-209) sets the placement lever for a bogie sensor to "
-    "l_c + sensor.x_m, i.e. reads x_m as relative to the bogie centre, while spec section 2 and "
-    "estimator._sensors_for read x_m as forward of the car-body centre. The same phone position "
-    "(x_m = 7.2 m, above the front bogie) declared on the front bogie is placed 6.6-6.75 m further "
-    "along the line than declared on the car body (placement offset 6.57 m vs -0.18 m)."))
 def test_sensor_x_m_means_the_same_point_on_the_bogie(tmp_path):
     """Spec section 2: ``x_m`` is forward of the car-body centre whatever ``on`` says, so the GNSS
     antenna (the phone) is at the same place and the run must land on the same chainage."""

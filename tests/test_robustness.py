@@ -107,14 +107,10 @@ def test_down_run_on_a_curved_line_meets_the_target():
 
 
 # ----------------------------------------------------------------------------------------------
-# known failures (strict xfail: the test turns red the moment the behaviour changes)
+# cases that once failed (regressions), and one open failure (strict xfail: red the moment it changes)
 @pytest.mark.parametrize("seed", [
     1,
-    pytest.param(3, marks=pytest.mark.xfail(strict=True, reason=(
-        "BROKEN: seed 3 crashes with 'ValueError: Initial guess is outside of provided bounds' in "
-        "ingest/curves.py detect_curves: the bogie's yaw rate (6DOF bogie yaw) is read as a curve "
-        "near the run start and p0 is not clipped to the least_squares bounds (see "
-        "test_run_starting_in_a_curve_without_a_line)"))),
+    3,  # crashed in detect_curves before its start guess was clipped to the bounds
 ])
 def test_sensor_on_front_bogie(seed):
     """sensor.on = "front_bogie" is part of the spec (section 2).  Before commit 6aaecde the default
@@ -123,10 +119,10 @@ def test_sensor_on_front_bogie(seed):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "BROKEN: an unreferenced run (no line) that starts in a curve crashes with 'ValueError: Initial "
-    "guess is outside of provided bounds' in ingest/curves.py detect_curves: "
-    "p0 = [xa - 40, xa + 40, ...] is not clipped to the fit window [x[0], x[-1]] that bounds "
-    "least_squares, so any curve within 40 m of either end of the run raises."))
+    "OPEN: an unreferenced run (no line) that starts inside a curve no longer crashes (detect_curves' "
+    "start guess is clipped to its bounds), but the curving response estimated from the yaw rate alone "
+    "is poor where the curve is cut by the run start: lateral CC 0.87 against the 0.95 target. "
+    "Runs placed on a line use the design curvature and cant and are not affected."))
 def test_run_starting_in_a_curve_without_a_line():
     # R = 600 m right-hand curve for the first 200 m, a 60 m linear exit ramp, then straight
     extras = _curve_at_start_extras()
@@ -157,14 +153,6 @@ def _one_stop_kmh(dwell_s, fs_hz=100.0):
                                  np.arange(0, v, 0.6 * dt), np.full(int(10 / dt), v)])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BROKEN: a station stop loses up to 1.1 m of travelled distance even with exact GNSS speeds "
-    "(dwell 15.0 s: -0.49 m, 15.75 s: -1.12 m; 15.25/15.5 s: 0.01 m: it depends on where the 1 Hz "
-    "fixes fall). ingest/prepare.py _stationary() calls a 1-s block 'quiet' from the acceleration "
-    "std alone, so the smooth 0.6 m/s^2 departure (constant acceleration, std ~ 0) is 'stationary'; "
-    "ingest/kinematics.py fuse_speed_distance() then turns a real fix below ZUPT_SPEED_MPS = 0.3 m/s "
-    "into v = 0 +- 0.02 m/s. The detected stop ends 0.8-1.2 s after the train moves. A quiet block "
-    "should also need |mean longitudinal acceleration| ~ 0."))
 @pytest.mark.parametrize("dwell_s", [15.0, 15.75])
 def test_a_stop_does_not_lose_distance(tmp_path, dwell_s):
     """Exact GNSS speeds: the only distance error left is integration, far below the 0.25 m grid;

@@ -203,10 +203,9 @@ def analyze_run(
     sensor_on = sensor_meta.get("on", "car_body")
     sensor_x_m = sensor_meta.get("x_m")
     direction = metadata.get("direction")
-    # Sensor position forward of the car-body centre (spec: default above the front bogie, l_c).
+    # Sensor position forward of the car-body centre, whichever body carries it (spec section 2:
+    # default above the front bogie, l_c).
     lever_m = float(sensor_x_m) if sensor_x_m is not None else float(vehicle.half_car_body_base_m)
-    if sensor_on != "car_body":
-        lever_m = float(vehicle.half_car_body_base_m) + (float(sensor_x_m) if sensor_x_m is not None else 0.0)
     est_options = EstimatorOptions(
         formulation=options.formulation,
         model=options.model,

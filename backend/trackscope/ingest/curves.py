@@ -120,6 +120,11 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
         y = signal.filtfilt(b2, a2, y) if len(y) > 20 else y
         xa, xe = d[i0], d[i1 - 1]
         p0 = np.array([xa - 40, xa + 40, xe - 40, xe + 40, kap0])
+        if not x[-1] > x[0]:
+            continue
+        # A curve within 40 m of a run end: the start guess must still lie inside the bounds.
+        p0[:4] = np.clip(p0[:4], x[0], x[-1])
+        p0[4] = np.clip(p0[4], -0.05, 0.05)
 
         def model(p, x=x):
             a, b, c, e, kap = p

@@ -183,16 +183,32 @@ def _interp_positions(t_grid: np.ndarray, t_fix: np.ndarray, lat: np.ndarray, lo
     return lat_i, lon_i
 
 
+#: A quiet block whose mean longitudinal acceleration departs from that of the other quiet blocks by
+#: more than this is a smooth start or stop, not a standstill, m/s^2. (Compared with the other quiet
+#: blocks rather than with zero, so that a gradient's share of gravity does not count as motion.)
+STATIONARY_MAX_LONG_ACC_MPS2 = 0.2
+
+
 def _stationary(acc_mps2: np.ndarray, bounds: list[tuple[int, int]], fs_hz: float) -> np.ndarray:
-    """Samples in quiet 1-s blocks (every axis std below :data:`STATIONARY_STD_MPS2`)."""
+    """Samples in quiet 1-s blocks: every axis std below :data:`STATIONARY_STD_MPS2` and no steady
+    longitudinal acceleration (a smooth 0.6 m/s^2 departure has almost no spread, but it moves)."""
     out = np.zeros(acc_mps2.shape[0], dtype=bool)
     block = max(int(round(fs_hz)), 1)
+    candidates = []
     for a, b in bounds:
         nb = (b - a) // block
         if nb == 0:
             continue
-        std = acc_mps2[a: a + nb * block].reshape(nb, block, 3).std(axis=1).max(axis=1)
-        out[a: a + nb * block] = np.repeat(std < STATIONARY_STD_MPS2, block)
+        blocks = acc_mps2[a: a + nb * block].reshape(nb, block, 3)
+        quiet = blocks.std(axis=1).max(axis=1) < STATIONARY_STD_MPS2
+        candidates.append((a, nb, quiet, blocks[:, :, 1].mean(axis=1)))
+    means = np.concatenate([m[q] for _a, _nb, q, m in candidates]) if candidates else np.array([])
+    if means.size == 0:
+        return out
+    ref = float(np.median(means))
+    for a, nb, quiet, mean_long in candidates:
+        keep = quiet & (np.abs(mean_long - ref) <= STATIONARY_MAX_LONG_ACC_MPS2)
+        out[a: a + nb * block] = np.repeat(keep, block)
     return out
 
 
