@@ -75,3 +75,23 @@ def test_sign_flip_of_track_flips_estimate(tmp_path):
         ok = np.isfinite(a[ch]) & np.isfinite(b[ch])
         assert ok.sum() > 2000
         assert np.corrcoef(a[ch][ok], -b[ch][ok])[0, 1] > 0.99
+
+
+def test_too_slow_run_warns_and_leaves_cells_empty(tmp_path):
+    """Creeping at 8 km/h (below the estimator's minimum speed) gives an empty profile and says why."""
+    path = tmp_path / "slow.csv"
+    simulate_run(path, length_m=150.0, speed_kmh=8.0, noise_pct=5.0, seed=4)
+    result = analyze_run(path, read_sidecar(path))
+    assert not np.isfinite(result.profile["vertical_mm"].to_numpy()).any()
+    assert any("nothing analysed" in w for w in result.warnings)
+
+
+def test_trim_edges_blanks_both_ends_of_every_stretch():
+    from trackscope.pipeline import trim_edges
+
+    values = np.r_[np.ones(100), np.nan, np.ones(10), np.nan, np.ones(50)]
+    out = trim_edges(values, 0.25, 2.0)  # 8 samples each end
+    assert np.isnan(out[:8]).all() and np.isfinite(out[8:92]).all() and np.isnan(out[92:100]).all()
+    assert np.isnan(out[101:111]).all()  # a stretch shorter than two edges disappears
+    assert np.isfinite(out[120:155]).all() and np.isnan(out[155:]).all()
+    assert np.isfinite(values).sum() == 160  # the input is not modified

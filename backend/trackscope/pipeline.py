@@ -59,6 +59,11 @@ class AnalysisOptions:
         ``"fast"`` (steady-state filter and smoother) or ``"reference"`` (filterpy).
     fs_hz : float
         Uniform sample rate the log is resampled to, Hz.
+    edge_trim_m : float
+        Estimates within this distance of the start or end of every analysed stretch (run ends,
+        stops, gaps) are left empty: the smoother's and the band-pass's start-up transients put
+        errors of several mm there (measured up to 15 mm in the first 20 m), which would otherwise
+        show as false exceedances.
     """
 
     formulation: str = "a"
@@ -67,6 +72,7 @@ class AnalysisOptions:
     vehicle: Any = None
     method: str = "fast"
     fs_hz: float = 100.0
+    edge_trim_m: float = 30.0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -76,6 +82,7 @@ class AnalysisOptions:
             "vehicle": self.vehicle,
             "method": self.method,
             "fs_hz": self.fs_hz,
+            "edge_trim_m": self.edge_trim_m,
         }
 
 
@@ -285,6 +292,8 @@ def analyze_run(
                 options=est_options,
             )
             watch.report((i + (0.5 if channel == "vertical" else 1.0)) / max(n_pieces, 1))
+        for channel_est in est.values():
+            channel_est.profile_mm = trim_edges(channel_est.profile_mm, est_options.grid_m, options.edge_trim_m)
         pieces_out.append((piece, est, chainage))
 
     watch.stage("sections")
@@ -296,6 +305,11 @@ def analyze_run(
         pos, alignment_info = _fine_align(pos, vert, reference)
     profile = _grid_profile(pos, speed_kmh, vert, lat)
     referenced = line is not None and len(profile) > 0
+    if not np.isfinite(profile["vertical_mm"].to_numpy()).any():
+        warnings.append(
+            f"nothing analysed: the train never ran fast enough long enough "
+            f"(at least {est_options.min_speed_mps * 3.6:.0f} km/h over a few hundred metres is needed)"
+        )
     result = AnalysisResult(profile=profile, referenced=referenced, warnings=warnings)
     _add_versines(profile)
     result.psd = _run_psd(profile, options.band_m)
@@ -320,6 +334,33 @@ def analyze_run(
     result.timings_s = watch.done()
     result.summary["timings_s"] = result.timings_s
     return result
+
+
+def trim_edges(values: np.ndarray, grid_m: float, edge_m: float) -> np.ndarray:
+    """Blank ``edge_m`` at both ends of every finite stretch of a gridded series.
+
+    Parameters
+    ----------
+    values : ndarray, shape (k,)
+        Values on a uniform grid of spacing ``grid_m`` (m); NaN separates stretches.
+    grid_m, edge_m : float
+        Grid spacing and length to blank at each stretch end, m.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        A copy with the stretch ends set to NaN.
+    """
+    out = np.array(values, dtype=float, copy=True)
+    n_edge = int(round(edge_m / grid_m))
+    if n_edge <= 0 or out.size == 0:
+        return out
+    finite = np.isfinite(out)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], finite.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        out[a: min(a + n_edge, b)] = np.nan
+        out[max(b - n_edge, a): b] = np.nan
+    return out
 
 
 def read_sidecar(log_path: str | Path) -> dict[str, Any] | None:
