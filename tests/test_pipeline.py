@@ -93,5 +93,5 @@ def test_trim_edges_blanks_both_ends_of_every_stretch():
     out = trim_edges(values, 0.25, 2.0)  # 8 samples each end
     assert np.isnan(out[:8]).all() and np.isfinite(out[8:92]).all() and np.isnan(out[92:100]).all()
     assert np.isnan(out[101:111]).all()  # a stretch shorter than two edges disappears
-    assert np.isfinite(out[120:155]).all() and np.isnan(out[155:]).all()
+    assert np.isnan(out[112:120]).all() and np.isfinite(out[120:154]).all() and np.isnan(out[154:]).all()
     assert np.isfinite(values).sum() == 160  # the input is not modified
