@@ -48,7 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the process exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    # A subcommand that forwards its options to another module's parser sets
+    # ``forward_args=True``; for every other one unknown options are an error, as usual.
+    args, extra = parser.parse_known_args(argv)
+    if extra and not getattr(args, "forward_args", False):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    args.extra_args = extra
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

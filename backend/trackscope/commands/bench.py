@@ -1,4 +1,5 @@
-"""``trackscope bench seed|speed``: the chapter-3 seed study and the speed benchmark."""
+"""``trackscope bench seed|speed|robustness``: the chapter-3 seed study, the speed benchmark and the
+accuracy-robustness matrix."""
 
 from __future__ import annotations
 
@@ -36,7 +37,17 @@ def add_parser(subparsers) -> None:
     q.add_argument("--seed", type=int, default=1)
     q.add_argument("--json", dest="json_path")
     q.set_defaults(func=_speed)
+    r = sub.add_parser("robustness", add_help=False,
+                       help="accuracy over speeds, sample rates, noise, parameter errors, mountings, curves "
+                            "(options: trackscope bench robustness --help)")
+    r.set_defaults(func=_robustness, forward_args=True)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _robustness(args) -> int:
+    from trackscope.bench import robustness
+
+    return robustness.main(list(args.extra_args))
 
 
 def _fmt(x, spec):
