@@ -95,3 +95,17 @@ def test_trim_edges_blanks_both_ends_of_every_stretch():
     assert np.isnan(out[101:111]).all()  # a stretch shorter than two edges disappears
     assert np.isnan(out[112:120]).all() and np.isfinite(out[120:154]).all() and np.isnan(out[154:]).all()
     assert np.isfinite(values).sum() == 160  # the input is not modified
+
+
+def test_run_that_cannot_be_placed_falls_back_to_travelled_distance(simulated):
+    """A line without station positions or alignment cannot be map-matched: the run is analysed on
+    travelled distance, without sections, and the warnings say so (no crash, no invented chainage)."""
+    from trackscope.ingest.line import load_line
+
+    line = load_line({"code": "X", "name": "no positions",
+                      "stations": [{"code": "A", "name": "A", "chainage_m": 0.0},
+                                   {"code": "B", "name": "B", "chainage_m": 1500.0}]})
+    result = analyze_run(simulated, read_sidecar(simulated), line=line)
+    assert not result.referenced and result.sections == []
+    assert any("could not be placed" in w for w in result.warnings)
+    assert np.isfinite(result.profile["vertical_mm"]).sum() > 4000

@@ -223,6 +223,7 @@ def analyze_run(
     watch.stage("filter")
     pieces_out = []
     placements = []
+    unplaced = False
     n_pieces = len(prepared.pieces)
     for i, piece in enumerate(prepared.pieces):
         acc_lat = piece.acc_mps2[:, 0]
@@ -255,7 +256,13 @@ def analyze_run(
             placements.append(placement)
             warnings.extend(getattr(placement, "warnings", []) or [])
             chainage = np.asarray(placement.chainage_m, dtype=float)
-            direction = placement.direction
+            if np.isfinite(chainage).mean() < 0.5:
+                # Not placed (no usable GNSS and no station to start from): analyse on travelled
+                # distance instead of inventing a chainage; the placement's warning says why.
+                chainage = None
+                unplaced = True
+            else:
+                direction = placement.direction or direction
         from trackscope.ingest.curves import remove_curving
 
         acc_lat, yaw_rate, curve_info = remove_curving(
@@ -297,14 +304,20 @@ def analyze_run(
         pieces_out.append((piece, est, chainage))
 
     watch.stage("sections")
-    pos, speed_kmh, vert, lat = _gather_estimates(pieces_out, referenced=line is not None, direction=direction)
+    placed = line is not None and not unplaced
+    if line is not None and unplaced:
+        warnings.append(f"the run could not be placed on line {getattr(line, 'code', '?')}: "
+                        "results are on travelled distance, without sections")
+        # chainage of pieces that were placed cannot be mixed with travelled distance of the rest
+        pieces_out = [(piece, est, None) for piece, est, _c in pieces_out]
+    pos, speed_kmh, vert, lat = _gather_estimates(pieces_out, referenced=placed, direction=direction)
     alignment_info = None
     scores_as_placed = None
-    if line is not None and reference is not None and len(pos):
+    if placed and reference is not None and len(pos):
         scores_as_placed = _scores(_grid_profile(pos, speed_kmh, vert, lat), line, reference)
         pos, alignment_info = _fine_align(pos, vert, reference)
     profile = _grid_profile(pos, speed_kmh, vert, lat)
-    referenced = line is not None and len(profile) > 0
+    referenced = placed and len(profile) > 0
     if not np.isfinite(profile["vertical_mm"].to_numpy()).any():
         warnings.append(
             f"nothing analysed: the train never ran fast enough long enough "
@@ -314,7 +327,7 @@ def analyze_run(
     _add_versines(profile)
     result.psd = _run_psd(profile, options.band_m)
     tables = _tolerance_tables(line)
-    result.exceedances = _find_all_exceedances(profile, tables, line)
+    result.exceedances = _find_all_exceedances(profile, tables, line if referenced else None)
     if referenced:
         result.sections = _section_results(profile, line, reference, result.exceedances, options.band_m)
     result.summary = {
@@ -428,7 +441,8 @@ def _gather_estimates(pieces_out, *, referenced: bool, direction: str | None):
         empty = np.array([], float)
         return empty, empty, empty, empty
     pos = np.concatenate(rows_pos)
-    order = np.argsort(pos, kind="stable")
+    keep = np.isfinite(pos)  # a sample the placement could not put on the chainage is dropped
+    order = np.flatnonzero(keep)[np.argsort(pos[keep], kind="stable")]
     return (pos[order], np.concatenate(rows_speed)[order], np.concatenate(rows_v)[order],
             np.concatenate(rows_l)[order])
 
