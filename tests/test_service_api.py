@@ -82,6 +82,8 @@ def test_upload_duplicate_and_run_listing(client, service_db):
     run = client.get(f"/api/v1/runs/{run_id}", headers={"X-API-Key": client.view_key}).json()
     assert run["status"] == "queued" and run["train"] == "EMU-9" and run["device"] == "phone-1"
     assert run["metadata"]["train"] == "EMU-9" and len(run["sha256"]) == 64
+    # 08:15 at +09:00 is 23:15 UTC the day before, on SQLite (which keeps no offset) as on PostgreSQL
+    assert run["started_at"].startswith("2026-11-30T23:15:00"), run["started_at"]
     lst = client.get("/api/v1/runs?status=queued", headers={"X-API-Key": client.view_key}).json()
     assert lst["total"] == 1 and lst["items"][0]["id"] == run_id
     assert client.get("/api/v1/runs?status=done", headers={"X-API-Key": client.view_key}).json()["total"] == 0

@@ -66,7 +66,9 @@ def parse_time(value: Any) -> dt.datetime | None:
         t = dt.datetime.fromisoformat(str(value).replace("Z", "+00:00"))
     except (ValueError, TypeError, OverflowError):
         return None
-    return t if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
+    # Normalised to UTC: SQLite keeps no offset, so an aware time must be stored as UTC wall time
+    # (08:05+09:00 would otherwise come back as 08:05 UTC). The original text stays in the metadata.
+    return t.astimezone(dt.timezone.utc) if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
 
 
 # ---------------------------------------------------------------------------------------------- lines
