@@ -14,6 +14,7 @@ The database is the truth about analysis state:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as dt
 import logging
@@ -353,6 +354,33 @@ def execute_in_child(run_id: int, trigger: str, allow_from: tuple[str, ...], env
     reset_settings()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return execute(run_id, trigger=trigger, allow_from=allow_from)
+
+
+#: Thread-pool variables of the numerical libraries (BLAS, OpenMP, numba).
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def threads_per_process(n_processes: int):
+    """Share the cores between the ``n_processes`` analysis processes spawned inside the block.
+
+    One analysis already keeps about 1.5 of 2 cores busy through BLAS and numba threads, so N
+    processes that each start a thread per core oversubscribe the machine (measured on 2 cores:
+    17 runs in 15.7 s with one process, 17.1 s with two; 10.0 s with two once limited). Spawned
+    children read these variables when they import numpy. Variables the operator set are kept.
+    """
+    added = []
+    if n_processes > 1:
+        per_process = str(max(1, (os.cpu_count() or 1) // n_processes))
+        for key in _THREAD_VARS:
+            if key not in os.environ:
+                os.environ[key] = per_process
+                added.append(key)
+    try:
+        yield
+    finally:
+        for key in added:
+            os.environ.pop(key, None)
 
 
 def watch_parent(parent_pid: int, interval_s: float = 1.0) -> None:

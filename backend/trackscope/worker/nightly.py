@@ -71,7 +71,7 @@ def reanalyze(run_ids: list[int], *, parallelism: int = 2, kind: str = "manual",
     if run_ids:
         env = jobs.settings_env()
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=max(1, parallelism), mp_context=ctx, initializer=jobs.watch_parent,
+        with jobs.threads_per_process(max(1, parallelism)), ProcessPoolExecutor(max_workers=max(1, parallelism), mp_context=ctx, initializer=jobs.watch_parent,
                                  initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(jobs.execute_in_child, rid, kind, allow, env): rid for rid in run_ids}
             for fut in as_completed(futures):

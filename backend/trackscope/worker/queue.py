@@ -59,8 +59,9 @@ def use_process_pool(n: int) -> None:
             _pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
                                         initializer=jobs.watch_parent, initargs=(os.getpid(),))
             # Start the children now and let them import the numerics, so the first upload does not wait.
-            for _ in range(n):
-                _pool.submit(jobs.warm_up)
+            with jobs.threads_per_process(n):
+                for _ in range(n):
+                    _pool.submit(jobs.warm_up)
 
 
 def shutdown_pool() -> None:
