@@ -122,6 +122,15 @@ def test_profile_csv_is_the_spec_format(client, result_run):
     assert float(stop_row[0]) == 1925.0 and stop_row[2:] == ["", "", "", ""]  # empty, never zero
     spike_row = rows[1 + 2000]
     assert float(spike_row[0]) == 1500.0 and float(spike_row[2]) == pytest.approx(25.0, abs=1e-3)
+    # a chainage range (e.g. one section) in the same format
+    part = client.get(f"/api/v1/runs/{result_run}/profile.csv?from_m=1400&to_m=1600",
+                      headers={"X-API-Key": client.view_key}).text
+    prow = list(csv.reader(io.StringIO(part)))
+    assert prow[0] == rows[0] and len(prow) == 1 + 801
+    assert float(prow[1][0]) == 1400.0 and float(prow[-1][0]) == 1600.0
+    for bad in ("from_m=10&to_m=5", "from_m=nan", "to_m=inf", "from_m=abc"):
+        r = client.get(f"/api/v1/runs/{result_run}/profile.csv?{bad}", headers={"X-API-Key": client.view_key})
+        assert r.status_code == 422, bad
 
 
 def test_sections_lines_and_exceedances(client, result_run, service_db, tmp_path):
@@ -134,6 +143,10 @@ def test_sections_lines_and_exceedances(client, result_run, service_db, tmp_path
                     "section": "A-B"}]
     text = client.get(f"/api/v1/runs/{result_run}/exceedances.csv", headers=h).text
     assert text.splitlines()[0] == "channel,kind,level,threshold_mm,start_m,end_m,peak_m,peak_mm,length_m,section"
+    assert len(text.splitlines()) == 2
+    only_ab = client.get(f"/api/v1/runs/{result_run}/exceedances.csv?section=A-B", headers=h).text
+    only_bc = client.get(f"/api/v1/runs/{result_run}/exceedances.csv?section=B-C", headers=h).text
+    assert only_ab == text and only_bc.splitlines() == text.splitlines()[:1]
     psd = client.get(f"/api/v1/runs/{result_run}/psd", headers=h).json()
     assert psd["vertical"]["unit"] == "mm^2/(cycle/m)" and psd["vertical"]["fra_class"] == 5
     lines = client.get("/api/v1/lines", headers=h).json()

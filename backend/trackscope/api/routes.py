@@ -323,15 +323,30 @@ def _profile_frame(db: DbSession, an: m.Analysis):
 
 
 @router.get("/runs/{run_id}/profile.csv", tags=["results"])
-def run_profile_csv(run_id: int, p: Principal = Depends(viewer), db: DbSession = Depends(get_db)):
-    """The whole profile in the spec's section-3 CSV format."""
+def run_profile_csv(run_id: int, from_m: float | None = None, to_m: float | None = None,
+                    p: Principal = Depends(viewer), db: DbSession = Depends(get_db)):
+    """The profile in the spec's section-3 CSV format: the whole run, or ``from_m``..``to_m`` (e.g. a section)."""
     from trackscope.pipeline import profile_to_csv
 
+    _check_range(from_m, to_m)
     run, an = _current(db, run_id)
-    text = profile_to_csv(_profile_frame(db, an))
+    frame = _profile_frame(db, an)
+    if from_m is not None or to_m is not None:
+        pos = frame["distance_m"]
+        keep = (pos >= (from_m if from_m is not None else -math.inf)) & (pos <= (to_m if to_m is not None else math.inf))
+        frame = frame[keep]
+    text = profile_to_csv(frame)
     base = run.filename.split(".")[0] or f"run{run_id}"
     return Response(text, media_type="text/csv",
                     headers={"Content-Disposition": f'attachment; filename="{base}_profile.csv"'})
+
+
+def _check_range(from_m: float | None, to_m: float | None) -> None:
+    for name, v in (("from_m", from_m), ("to_m", to_m)):
+        if v is not None and not math.isfinite(v):
+            raise HTTPException(422, f"{name} must be a finite number of metres")
+    if from_m is not None and to_m is not None and to_m < from_m:
+        raise HTTPException(422, "to_m must not be smaller than from_m")
 
 
 def _exceedance_dicts(an: m.Analysis) -> list[dict[str, Any]]:
@@ -352,7 +367,9 @@ def run_exceedances(run_id: int, p: Principal = Depends(viewer), db: DbSession =
 
 
 @router.get("/runs/{run_id}/exceedances.csv", tags=["results"])
-def run_exceedances_csv(run_id: int, p: Principal = Depends(viewer), db: DbSession = Depends(get_db)):
+def run_exceedances_csv(run_id: int, section: str | None = None,
+                        p: Principal = Depends(viewer), db: DbSession = Depends(get_db)):
+    """Exceedances as CSV: all of the run, or those of one ``section`` (e.g. ``S1-S2``)."""
     import csv
 
     _, an = _current(db, run_id)
@@ -360,6 +377,8 @@ def run_exceedances_csv(run_id: int, p: Principal = Depends(viewer), db: DbSessi
     w = csv.DictWriter(buf, fieldnames=EXC_FIELDS, lineterminator="\n")
     w.writeheader()
     for e in _exceedance_dicts(an):
+        if section is not None and e["section"] != section:
+            continue
         w.writerow({k: ("" if e[k] is None else e[k]) for k in EXC_FIELDS})
     return Response(buf.getvalue(), media_type="text/csv",
                     headers={"Content-Disposition": f'attachment; filename="run{run_id}_exceedances.csv"'})
@@ -679,6 +698,3 @@ def list_jobs(limit: int = Query(20, ge=1, le=200), p: Principal = Depends(admin
              "n_failed": j.n_failed, "n_skipped": j.n_skipped, "parallelism": j.parallelism,
              "runs_per_min": j.runs_per_min}
             for j in db.scalars(select(m.JobRecord).order_by(m.JobRecord.id.desc()).limit(limit))]
-
-
-del math
