@@ -80,7 +80,7 @@ def _distance(t, v):
 
 
 def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: float = 100.0,
-                  threshold_1pm: float = CURVE_THRESHOLD_1PM):
+                  threshold_1pm: float = CURVE_THRESHOLD_1PM, max_outside_m: float = 300.0):
     """Fit tangent–clothoid–circle–clothoid–tangent trapezoids to a measured curvature record.
 
     Parameters
@@ -91,12 +91,17 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
         Measured curvature on that grid, 1/m (+ = right turn in running direction).
     step_m, lowpass_m, threshold_1pm : float
         Grid step, detection low-pass wavelength and detection threshold.
+    max_outside_m : float
+        How far, m, the ramps of a curve cut by the start or the end of the record may lie
+        outside it.
 
     Returns
     -------
     list of tuple
         ``(a, b, c, e, kappa)`` per curve: the ramp runs from ``a`` to ``b`` (m), the circular part
-        from ``b`` to ``c``, the exit ramp from ``c`` to ``e``; ``kappa`` signed, 1/m.
+        from ``b`` to ``c``, the exit ramp from ``c`` to ``e``; ``kappa`` signed, 1/m. For a curve
+        cut by the start (end) of the record, ``a`` and ``b`` (``c`` and ``e``) may lie before
+        the first (after the last) distance; where they do, only the part inside is determined.
     """
     d = np.asarray(distance_m, dtype=float)
     k = np.asarray(curvature_1pm, dtype=float)
@@ -107,9 +112,15 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
     on = np.abs(k_lp) > threshold_1pm
     edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
     out = []
+    # A curve cut by a run end (the run starts or stops inside it): its ramps may lie before the
+    # first / after the last sample, so their bounds extend that far beyond the record; the model is
+    # only compared with the data inside it. Without this the fit forces a ramp into the first /
+    # last metre (a curvature step there: spurious x·ṙ and roll-rate spikes at the run end).
+    beyond = int(round(max_outside_m / step_m))
     for i0, i1 in zip(edges[::2], edges[1::2]):
         if (i1 - i0) * step_m < 30.0:
             continue
+        cut_start, cut_end = i0 == 0, i1 == len(d)
         kap0 = float(np.median(k_lp[i0:i1]))
         # window with margins; the fit works on a lightly smoothed curvature (20 m)
         j0 = max(0, i0 - int(200 / step_m))
@@ -118,12 +129,22 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
         y = k[j0:j1]
         b2, a2 = signal.butter(2, (1.0 / 20.0) / (0.5 / step_m))
         y = signal.filtfilt(b2, a2, y) if len(y) > 20 else y
-        xa, xe = d[i0], d[i1 - 1]
-        p0 = np.array([xa - 40, xa + 40, xe - 40, xe + 40, kap0])
         if not x[-1] > x[0]:
             continue
+        lo = x[0] - (beyond * step_m if cut_start else 0.0)
+        hi = x[-1] + (beyond * step_m if cut_end else 0.0)
+        xa, xe = d[i0], d[i1 - 1]
+        # start guess: a ramp straddling the run end, so that the fit can still move it inwards
+        # (a guess wholly outside the record would have no gradient)
+        p0 = np.array([xa - 40, xa + 40, xe - 40, xe + 40, kap0])
+        if cut_start:
+            p0[:2] = [xa - 40.0, xa + 10.0]
+        if cut_end:
+            p0[2:4] = [xe - 10.0, xe + 40.0]
         # A curve within 40 m of a run end: the start guess must still lie inside the bounds.
-        p0[:4] = np.clip(p0[:4], x[0], x[-1])
+        p0[:4] = np.clip(p0[:4], lo, hi)
+        if p0[2] < p0[1]:  # a short record cut at both ends: keep the guess ordered
+            p0[1] = p0[2] = 0.5 * (p0[1] + p0[2])
         p0[4] = np.clip(p0[4], -0.05, 0.05)
 
         def model(p, x=x):
@@ -135,7 +156,7 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
             return kap * w
 
         res = optimize.least_squares(lambda p: model(p) - y, p0, x_scale=[20, 20, 20, 20, abs(kap0)],
-                                     bounds=([x[0], x[0], x[0], x[0], -0.05], [x[-1], x[-1], x[-1], x[-1], 0.05]))
+                                     bounds=([lo, lo, lo, lo, -0.05], [hi, hi, hi, hi, 0.05]))
         a, b, c, e, kap = res.x
         b = max(b, a)
         c = max(c, b)
