@@ -155,9 +155,36 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
             w = np.clip(np.minimum((x - a) / (b - a), (e - x) / (e - c)), 0.0, 1.0)
             return kap * w
 
-        res = optimize.least_squares(lambda p: model(p) - y, p0, x_scale=[20, 20, 20, 20, abs(kap0)],
-                                     bounds=([lo, lo, lo, lo, -0.05], [hi, hi, hi, hi, 0.05]))
-        a, b, c, e, kap = res.x
+        def fit(p_start, lower, upper):
+            p_start = np.clip(p_start, lower, upper)
+            r = optimize.least_squares(lambda p: model(p) - y, p_start, x_scale=[20, 20, 20, 20, abs(kap0)],
+                                       bounds=(lower, upper))
+            return r.x, float(np.sum(r.fun**2))
+
+        lower = np.array([lo, lo, lo, lo, -0.05])
+        upper = np.array([hi, hi, hi, hi, 0.05])
+        p, rss = fit(p0, lower, upper)
+        # Cut by a run end, a ramp that reaches only a few metres into the record is fitted to the
+        # irregularity's own yaw (in-band signal, not curving) as readily as to a real ramp. Keep
+        # such a ramp only if it beats "the curve is full at the run end" by a BIC margin, with
+        # one independent residual per 20 m (the fit data's smoothing length).
+        n_eff = max((x[-1] - x[0]) / 20.0, 3.0)
+        for side, inside in ((0, cut_start and p[1] > x[0]), (1, cut_end and p[2] < x[-1])):
+            if not inside:
+                continue
+            lo_c, up_c = lower.copy(), upper.copy()
+            if side == 0:
+                up_c[:2] = x[0]  # whole entry ramp before the first sample
+                q0 = p.copy()
+                q0[:2] = [x[0] - 40.0, x[0]]
+            else:
+                lo_c[2:4] = x[-1]  # whole exit ramp after the last sample
+                q0 = p.copy()
+                q0[2:4] = [x[-1], x[-1] + 40.0]
+            q, rss_c = fit(q0, lo_c, up_c)
+            if n_eff * np.log(max(rss_c, 1e-30) / max(rss, 1e-30)) < 2.0 * np.log(n_eff):
+                p, rss = q, rss_c
+        a, b, c, e, kap = p
         b = max(b, a)
         c = max(c, b)
         e = max(e, c)
@@ -285,6 +312,12 @@ def remove_curving(
         for i, cv in enumerate(geo_line.curves):
             one = _MeasuredLine([cv[:5] + (1.0,)], geo_line.rail_centre_distance_m)
             cols.append(_lowpass_time(-G_MPS2 * one.cant_at(geo_pos) / geo_line.rail_centre_distance_m, fs_hz, lp_hz))
+        # Last column: a constant lateral offset. Without a stop or a quiet stretch the device tilt
+        # comes from the whole-run mean acceleration, which includes the curving: the level body
+        # then reads a constant -mean(v²κ - g φ) on straight track. Left out of the fit, that
+        # offset is taken up by the cants (a run that starts in a curve: 45 mm fitted, none
+        # built) and the removed response steps by it at every transition.
+        cols.append(np.ones(n))
         X = np.column_stack(cols)[moving]
         y = a_lp[moving]
         coef, *_ = np.linalg.lstsq(X, y, rcond=None)
@@ -294,9 +327,11 @@ def remove_curving(
             coef_c, *_ = np.linalg.lstsq(X[:, 1:], y - one_s * X[:, 0], rcond=None)
             coef = np.concatenate([[one_s], coef_c])
         s_coef = float(one_s - 1.0)
-        cants = np.clip(coef[1:] / one_s, -0.25, 0.25)  # m
+        offset_mps2 = float(coef[-1])
+        cants = np.clip(coef[1:-1] / one_s, -0.25, 0.25)  # m
         geo_line = _MeasuredLine([cv[:5] + (float(h),) for cv, h in zip(geo_line.curves, cants)],
                                  geo_line.rail_centre_distance_m)
+        info["lateral_offset_mps2"] = offset_mps2
         info["curves"] = [
             {"start_m": cv[0], "full_start_m": cv[1], "full_end_m": cv[2], "end_m": cv[3],
              "radius_m": 1.0 / cv[4], "cant_mm": 1e3 * cv[5]} for cv in geo_line.curves
