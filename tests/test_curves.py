@@ -146,3 +146,90 @@ def test_detect_curves_on_a_clean_record():
     assert a == pytest.approx(700, abs=3) and b == pytest.approx(780, abs=3)
     assert c == pytest.approx(1420, abs=3) and e == pytest.approx(1500, abs=3)
     assert kap == pytest.approx(1 / 500, rel=0.01)
+
+
+# ----------------------------------------------------------------------------------------------
+# curves cut by the start or the end of an unreferenced run (no line)
+def _cut_curve_weight(s_m, at):
+    """Trapezoid weight of an R 600 m curve cut by the run start (full for the first 200 m, then a
+    60 m exit ramp) or its mirror image cut by the run end."""
+    u = s_m if at == "start" else s_m[-1] - s_m
+    return np.clip(1.0 - (u - 200.0) / 60.0, 0.0, 1.0)
+
+
+@pytest.mark.parametrize("at", ["start", "end"])
+def test_detect_curves_keeps_a_curve_cut_by_the_record_full_at_its_end(at):
+    g = np.arange(0.0, 1000.0, 0.5)
+    found = detect_curves(g, _cut_curve_weight(g, at) / 600.0)
+    assert len(found) == 1
+    a, b, c, e, kap = found[0]
+    assert kap == pytest.approx(1 / 600, rel=0.01)
+    # full curvature at the cut end (before the fix: a ramp forced into the first / last metre,
+    # i.e. zero curvature at the first / last sample)
+    edge = g[0] if at == "start" else g[-1]
+    weight = np.clip(min((edge - a) / max(b - a, 1e-9), (e - edge) / max(e - c, 1e-9)), 0.0, 1.0)
+    assert weight == pytest.approx(1.0, abs=0.01)
+    if at == "start":
+        assert c == pytest.approx(200.0, abs=3) and e == pytest.approx(260.0, abs=3)
+    else:
+        assert a == pytest.approx(g[-1] - 260.0, abs=3) and b == pytest.approx(g[-1] - 200.0, abs=3)
+
+
+def test_detect_curves_finds_a_ramp_cut_by_the_record_start():
+    """The record starts 30 m into a 60 m entry ramp: half the curvature at the first sample."""
+    g = np.arange(0.0, 1000.0, 0.5)
+    s = g + 30.0
+    found = detect_curves(g, np.clip(np.minimum(s / 60.0, (400.0 - s) / 60.0), 0.0, 1.0) / 600.0)
+    assert len(found) == 1
+    a, b, c, e, kap = found[0]
+    assert a == pytest.approx(-30.0, abs=2) and b == pytest.approx(30.0, abs=2)
+    assert e == pytest.approx(370.0, abs=3) and kap == pytest.approx(1 / 600, rel=0.01)
+
+
+@pytest.fixture(scope="module")
+def cut_runs(tmp_path_factory):
+    """Prepared pieces of the same simulated track and noise (seed 1, 1 km at 90 km/h) on
+    straight track and with an R 600 m curve cut by the run start / end (no cant), and the
+    curving lateral acceleration that was added."""
+    import math
+
+    from trackscope.pipeline import read_sidecar
+    from trackscope.simulate.run import simulate_run
+
+    d = tmp_path_factory.mktemp("cut")
+    v, fs = 25.0, 100.0
+    n = int(math.ceil(1000.0 / v * fs - 1e-9)) + 1
+    s = np.arange(n) / fs * v
+    out = {}
+    for at in (None, "start", "end"):
+        extras = None
+        if at is not None:
+            w = _cut_curve_weight(s, at)
+            extras = {"extra_yaw_rate_rps": v * w / 600.0, "extra_lateral_acc_mps2": v * v * w / 600.0}
+        run = simulate_run(d / f"run_{at}.csv", length_m=1000.0, speed_kmh=90.0, fs_hz=fs, seed=1, extras=extras)
+        out[at] = (prepare_run(run["log"], read_sidecar(run["log"])).pieces[0], extras)
+    return out
+
+
+@pytest.mark.parametrize("at", ["start", "end"])
+def test_removal_without_a_line_of_a_curve_cut_by_the_run_start_or_end(cut_runs, at):
+    """As good as a curve in mid-run: the in-band (spec band) error left by the removal is a few
+    per cent of the straight-track signal, with no spike where the run cuts the curve. Before the
+    fix the fit forced an entry (exit) ramp into the first (last) metre, and the x·ṙ and roll of
+    that curvature step left a 1 m/s² / 0.04 rad/s spike: in-band error 23 % / 67 % (start),
+    13 % / 37 % (end) of the signal."""
+    veh = load_vehicle("narrow-gauge-local")
+    p0, _ = cut_runs[None]
+    pc, extras = cut_runs[at]
+    # The added signals are v²κ and vκ at the sensor, without a lever-arm term: sensor at x = 0.
+    lat, yaw, info = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], pc.gyro_rps[:, 0], pc.speed_mps,
+                                    vehicle=veh, fs_hz=pc.fs_hz, t_s=pc.t_s, sensor_x_m=0.0)
+    assert info["mode"] == "measured" and info["n_curves"] == 1
+    assert info["curves"][0]["radius_m"] == pytest.approx(600.0, rel=0.03)
+    # No stop, no quiet stretch: the tilt comes from the whole-run mean, which includes the
+    # curve's lateral acceleration; the fit finds that offset instead of a cant.
+    assert info["lateral_offset_mps2"] == pytest.approx(-np.mean(extras["extra_lateral_acc_mps2"]), abs=0.02)
+    for corrected, clean, spike in ((lat, p0.acc_mps2[:, 0], 0.15), (yaw, p0.gyro_rps[:, 2], 0.005)):
+        err = corrected - clean
+        assert np.nanstd(_bandpassed(pc, err)) < 0.07 * np.nanstd(_bandpassed(pc, clean))
+        assert np.max(np.abs(err - np.median(err))) < spike

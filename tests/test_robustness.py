@@ -118,11 +118,6 @@ def test_sensor_on_front_bogie(seed):
     _check(run_case(Case("front bogie", "sensor", {"sensor_on": "front_bogie"}), seed=seed), TARGET_RMSD_PCT, TARGET_CC)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "OPEN: an unreferenced run (no line) that starts inside a curve no longer crashes (detect_curves' "
-    "start guess is clipped to its bounds), but the curving response estimated from the yaw rate alone "
-    "is poor where the curve is cut by the run start: lateral CC 0.87 against the 0.95 target. "
-    "Runs placed on a line use the design curvature and cant and are not affected."))
 def test_run_starting_in_a_curve_without_a_line():
     # R = 600 m right-hand curve for the first 200 m, a 60 m linear exit ramp, then straight
     extras = _curve_at_start_extras()
