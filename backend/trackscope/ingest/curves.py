@@ -18,7 +18,10 @@ simulator uses; see its docstring for the formulas). Two ways to obtain its inpu
   stretch where it exceeds 1/5000 m⁻¹ is fitted with a trapezoid (tangent – clothoid – circle –
   clothoid – tangent, five parameters), which keeps the sharp transitions but none of the
   irregularity's 6–60 m content; the cant of each curve and the roll coefficient come from a
-  least-squares fit of the low-passed lateral acceleration.
+  least-squares fit of the low-passed lateral acceleration, together with a constant lateral
+  offset (a device tilt taken from a whole-run mean absorbs part of the curving). A curve cut by
+  the start or the end of the run keeps its ramp(s) outside the record instead of having one
+  forced into the first / last metre.
 """
 
 from __future__ import annotations
@@ -255,7 +258,10 @@ def remove_curving(
     yaw_rate_corrected : ndarray, shape (n,)
     info : dict
         ``mode`` ("design", "measured" or "none"), ``roll_coefficient``, ``n_curves``,
-        ``curves`` (measured mode), ``max_quasi_static_lateral_mps2``, the removed series
+        ``curves`` (measured mode; ``start_m`` / ``full_start_m`` may be negative and
+        ``full_end_m`` / ``end_m`` beyond the run for a curve cut by a run end),
+        ``lateral_offset_mps2`` (measured mode: the constant lateral offset fitted with the cants,
+        m/s², not subtracted), ``max_quasi_static_lateral_mps2``, the removed series
         ``quasi_static`` (dict of arrays) and, when given, ``acc_vertical_mps2``,
         ``pitch_rate_rps``, ``roll_rate_rps`` corrected.
     """
@@ -315,7 +321,7 @@ def remove_curving(
         # Last column: a constant lateral offset. Without a stop or a quiet stretch the device tilt
         # comes from the whole-run mean acceleration, which includes the curving: the level body
         # then reads a constant -mean(v²κ - g φ) on straight track. Left out of the fit, that
-        # offset is taken up by the cants (a run that starts in a curve: 45 mm fitted, none
+        # offset is taken up by the cants (a run that starts in a curve: 47 mm fitted, none
         # built) and the removed response steps by it at every transition.
         cols.append(np.ones(n))
         X = np.column_stack(cols)[moving]
