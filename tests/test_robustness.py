@@ -107,7 +107,7 @@ def test_down_run_on_a_curved_line_meets_the_target():
 
 
 # ----------------------------------------------------------------------------------------------
-# cases that once failed (regressions), and one open failure (strict xfail: red the moment it changes)
+# cases that once failed: kept as regression tests
 @pytest.mark.parametrize("seed", [
     1,
     3,  # crashed in detect_curves before its start guess was clipped to the bounds
