@@ -6,8 +6,11 @@ import numpy as np
 import pytest
 
 from trackscope.ingest.orientation import (
+    MIN_YAW_OFFSET_DEG,
+    MIN_YAW_SNR,
     axes_matrix,
     estimate_orientation,
+    estimate_yaw_offset,
     to_vehicle_axes,
 )
 from trackscope.ingest.reader import G0_MPS2, LogError
@@ -159,3 +162,93 @@ def test_mean_method_removes_the_net_speed_change():
     gyro[:, 2] = -0.02  # turning right
     o2 = estimate_orientation(acc, gyro @ dev_in_veh, fs, None, speed)
     assert any("includes curving" in w for w in o2.warnings)
+
+
+# --- heading offset (yaw about the vertical) from acceleration vs GNSS speed changes ---------------
+
+GNSS_SPEED_SD_MPS = 0.066  # the robustness bench's GNSS speed noise
+
+
+def _run_signals(speed_mps, radius_m, curve_end_m, yaw_deg=0.0, seed=0, fs_hz=100.0):
+    """Vehicle-axis acceleration and yaw rate of a run with speed profile ``speed_mps`` (per sample)
+    that starts in a right-hand curve of ``radius_m`` ending at ``curve_end_m`` (then straight), read
+    by a device turned ``yaw_deg`` (forward axis to the left +) about the vertical; 1 Hz GNSS speed."""
+    rng = np.random.default_rng(seed)
+    v = np.asarray(speed_mps, float)
+    t = np.arange(v.size) / fs_hz
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / fs_hz)])
+    kappa = np.where(s < curve_end_m, 1.0 / radius_m, 0.0)
+    yaw_rate = v * kappa + rng.normal(0, 0.001, v.size)  # nose right +
+    a_lon = np.gradient(v, 1.0 / fs_hz) + rng.normal(0, 0.05, v.size)
+    a_lat = v * v * kappa + rng.normal(0, 0.05, v.size)
+    p = np.radians(yaw_deg)
+    acc = np.column_stack([a_lon * np.sin(p) + a_lat * np.cos(p), a_lon * np.cos(p) - a_lat * np.sin(p),
+                           rng.normal(0, 0.05, v.size)])
+    gt = np.arange(0.0, t[-1], 1.0)
+    gv = np.interp(gt, t, v) + rng.normal(0, GNSS_SPEED_SD_MPS, gt.size)
+    return acc, t, gt, gv, yaw_rate
+
+
+def _applied(yaw):
+    """The rule of ``prepare_run``: trusted and larger than 1° and 3 sigma."""
+    psi = yaw["yaw_offset_deg"]
+    return bool(yaw["trusted"] and abs(psi) >= max(MIN_YAW_OFFSET_DEG, 3 * yaw["sigma_deg"]))
+
+
+def test_constant_speed_run_starting_in_a_curve_gives_no_heading_offset():
+    """Regression: at constant speed the GNSS speed changes are only noise, and the integrated
+    centripetal acceleration of a curve at the start matched it by chance; the estimate came out
+    as a ±90° turn, trusted (gain ~0.7-1, sigma ~1°), and swapped lateral and longitudinal (bench
+    case "starts in R 600 m curve, no line", seeds 4 and 7). Over these seeds the old estimator
+    applied a ~±90° offset to several runs."""
+    v = np.full(4200, 25.0)  # 90 km/h for 42 s, R 600 m curve for the first 200 m
+    for seed in range(30):
+        acc, t, gt, gv, yaw_rate = _run_signals(v, 600.0, 200.0, seed=seed)
+        yaw = estimate_yaw_offset(acc, t, gt, gv, yaw_rate_rps=yaw_rate)
+        assert not _applied(yaw), (seed, yaw)
+        assert yaw["snr"] < MIN_YAW_SNR, (seed, yaw)  # nothing in the speed changes but noise
+        # Without the yaw rate the curve cannot be removed, but the significance test still holds.
+        bare = estimate_yaw_offset(acc, t, gt, gv)
+        assert not bare["trusted"] and not _applied(bare), (seed, bare)
+
+
+def _stop_and_go(fs_hz=100.0):
+    """20 m/s, braking at 0.8 m/s^2 to 5 m/s, away at 0.6 m/s^2 to 20 m/s, 10 s cruise; 2 cycles."""
+    dt = 1.0 / fs_hz
+    cycle = np.concatenate([np.full(int(10 / dt), 20.0), np.arange(20.0, 5.0, -0.8 * dt),
+                            np.arange(5.0, 20.0, 0.6 * dt)])
+    return np.concatenate([cycle, cycle, np.full(int(10 / dt), 20.0)])
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 90.0, 180.0, -90.0, -20.0])
+def test_turned_device_detected_on_a_run_with_braking_and_a_curve(yaw_deg):
+    # A curve of R 400 m over the first 600 m puts a large centripetal part on the device's axes;
+    # with the device turned it lands on the device's "longitudinal" axis and must not bias the angle.
+    v = _stop_and_go()
+    for seed in (1, 2, 3):
+        acc, t, gt, gv, yaw_rate = _run_signals(v, 400.0, 600.0, yaw_deg=yaw_deg, seed=seed)
+        yaw = estimate_yaw_offset(acc, t, gt, gv, yaw_rate_rps=yaw_rate)
+        assert yaw["trusted"] and yaw["snr"] > 5.0, (seed, yaw)
+        err = (yaw["yaw_offset_deg"] - yaw_deg + 180.0) % 360.0 - 180.0
+        assert abs(err) < 2.0, (seed, yaw)
+        assert _applied(yaw) == (yaw_deg != 0.0), (seed, yaw)
+        assert yaw["gain"] == pytest.approx(1.0, abs=0.1)
+
+
+@pytest.mark.parametrize("seed", [4, 7])
+def test_bench_run_starting_in_a_curve_keeps_its_axes(tmp_path, seed):
+    """Regression for the robustness case "starts in R 600 m curve, no line": before the fix,
+    seeds 4 and 7 gave a trusted heading offset of -89° / -90° (gain 0.95 / 0.74, sigma 1.4° /
+    1.1°) on this constant-speed run, and the profiles were wrecked (lateral RMSD 81 % / 83 %)."""
+    from trackscope.bench.robustness import _curve_at_start_extras
+    from trackscope.ingest.prepare import prepare_run
+    from trackscope.pipeline import read_sidecar
+    from trackscope.simulate.run import simulate_run
+
+    run = simulate_run(tmp_path / "run.csv", length_m=1000.0, speed_kmh=90.0, fs_hz=100.0, noise_pct=5.0,
+                       seed=seed, extras=_curve_at_start_extras())
+    prepared = prepare_run(run["log"], read_sidecar(run["log"]))
+    yaw = prepared.orientation.yaw
+    assert yaw["n_pairs"] >= 40  # the estimate was attempted
+    assert not yaw["applied"] and prepared.orientation.yaw_offset_deg == 0.0, yaw
+    assert not yaw["trusted"] and yaw["snr"] < MIN_YAW_SNR, yaw

@@ -447,6 +447,47 @@ def to_vehicle_axes(
 MIN_YAW_OFFSET_DEG = 1.0
 #: Heading offset: trusted only when its standard deviation is below this, degrees.
 MAX_YAW_SIGMA_DEG = 2.0
+#: Heading offset: trusted only when the variance of the along-track speed changes explained by
+#: the acceleration is at least this multiple of the unexplained (GNSS noise) variance.
+MIN_YAW_SNR = 1.0
+#: Heading trials for removing the centripetal part from a turned device's axes, degrees.
+YAW_TRIAL_STEP_DEG = 10.0
+#: Newey-West lags (GNSS pairs) for the serial correlation of the residuals across the direction.
+YAW_HAC_LAGS = 5
+
+
+def _yaw_regression(x: np.ndarray, y: np.ndarray) -> dict[str, float] | None:
+    """Direction and scale of the integrated horizontal acceleration that follows the GNSS speed changes.
+
+    The acceleration ``x`` (n, 2) is accurate, the speed changes ``y`` (n,) carry the GNSS noise:
+    the direction is the least-squares one ``(sin psi, cos psi) ∝ x.T @ y`` and the gain
+    ``|x.T @ y| / y @ y``. The angle's standard deviation comes from the residual across the
+    direction, ``Var(sum x_across y) / (sum x_along y)^2``, the variance of the sum taken as the
+    larger of the independent-sample and a Newey-West (:data:`YAW_HAC_LAGS` lags) estimate, so
+    that serially correlated residuals (a curve, a gradient) are not counted as independent
+    samples. ``snr = r^2 / (1 - r^2)``, ``r`` the correlation of the along-track part with ``y``:
+    the variance of the speed changes the acceleration explains over the variance it does not
+    (the GNSS noise floor). Returns None when there is no signal at all.
+    """
+    n = y.size
+    syy = float(y @ y)
+    s_xy = x.T @ y
+    if syy <= 0 or not np.any(s_xy):
+        return None
+    psi = float(np.arctan2(s_xy[0], s_xy[1]))
+    along = x[:, 0] * np.sin(psi) + x[:, 1] * np.cos(psi)
+    across = x[:, 0] * np.cos(psi) - x[:, 1] * np.sin(psi)
+    s_along = float(along @ y)  # = |x.T @ y| > 0
+    z = across * y
+    var_iid = float(z @ z)
+    var_hac = var_iid
+    for lag in range(1, min(YAW_HAC_LAGS, n - 1) + 1):
+        var_hac += 2.0 * (1.0 - lag / (YAW_HAC_LAGS + 1.0)) * float(z[lag:] @ z[:-lag])
+    sigma = float(np.sqrt(max(var_iid, var_hac))) / s_along
+    saa = float(along @ along)
+    r2 = min(s_along * s_along / (saa * syy), 1.0 - 1e-12) if saa > 0 else 0.0
+    return {"psi_rad": psi, "gain": s_along / syy, "sigma_rad": sigma, "snr": r2 / (1.0 - r2),
+            "noise_mps": float(np.sqrt(syy * (1.0 - r2) / n))}
 
 
 def estimate_yaw_offset(
@@ -455,6 +496,7 @@ def estimate_yaw_offset(
     gnss_t_s: np.ndarray,
     gnss_speed_mps: np.ndarray,
     *,
+    yaw_rate_rps: np.ndarray | None = None,
     gap_s: float = 0.5,
 ) -> dict[str, Any]:
     """Heading offset of the device about the vertical, from speed changes.
@@ -464,11 +506,21 @@ def estimate_yaw_offset(
     ``a`` appears as ``(a sin psi, a cos psi)`` on the (lateral, longitudinal) axes, the
     device's forward axis is rotated by ``psi`` (to the left, seen from above, for psi > 0)
     from the running direction. Over consecutive GNSS fixes (at most 1.5 s apart, no IMU gap
-    between, moving) the speed change ``dv`` is compared with the integrated horizontal
-    acceleration ``(x_lat, x_lon)``; ``(sin psi, cos psi)`` is the least-squares direction
-    ``∝ (sum x_lat dv, sum x_lon dv)``. Curving (lateral) and gradient (longitudinal)
-    accelerations are not related to ``dv`` and only add scatter, which the returned
-    ``sigma_deg`` accounts for.
+    between, moving) the speed change ``dv`` is regressed on the integrated horizontal
+    acceleration ``(x_lat, x_lon)`` (:func:`_yaw_regression`): ``dv ≈ (x_lat sin psi +
+    x_lon cos psi) / gain``.
+
+    Curving: the centripetal acceleration ``v * yaw_rate`` is large (≈1 m/s² at 90 km/h in an
+    R 600 m curve) and, integrated over the few seconds of a curve, can match the GNSS speed
+    noise by chance; then a constant-speed run reads as a device turned by ±90°. It is removed
+    before the regression (from the gyro yaw rate and the GNSS speed), along the device's reading
+    of the vehicle lateral at a trial heading; the heading kept is a self-consistent one (the
+    fitted direction returns the trial one, :data:`YAW_TRIAL_STEP_DEG` grid, then iterated),
+    the best-correlated if several, so that a turned device in a curve is handled too.
+    The estimate is only ``trusted`` when the speed changes are well above the GNSS noise:
+    ``gain`` within 0.7-1.3, ``sigma_deg`` (from the residuals of ``dv``, robust to their
+    serial correlation) at most :data:`MAX_YAW_SIGMA_DEG`, and ``snr`` (variance of the
+    explained ``dv`` / residual variance) at least :data:`MIN_YAW_SNR`.
 
     Parameters
     ----------
@@ -478,6 +530,9 @@ def estimate_yaw_offset(
         Sample times, s.
     gnss_t_s, gnss_speed_mps : numpy.ndarray, shape (m,)
         Valid GNSS speed fixes (s, m/s), increasing time.
+    yaw_rate_rps : numpy.ndarray, shape (n,), optional
+        Vehicle yaw rate (nose right +), rad/s, for the centripetal acceleration. Without it
+        curving is not removed (and a curve can only make the estimate less trusted).
     gap_s : float
         Time step treated as a gap, s.
 
@@ -485,10 +540,11 @@ def estimate_yaw_offset(
     -------
     dict
         ``yaw_offset_deg`` (None if not identifiable), ``sigma_deg``, ``gain`` (acceleration
-        scale relative to GNSS, ~1), ``n_pairs``, ``trusted`` (bool).
+        scale relative to GNSS, ~1), ``snr``, ``noise_mps`` (residual SD of ``dv``, m/s),
+        ``n_pairs``, ``trusted`` (bool).
     """
-    out: dict[str, Any] = {"yaw_offset_deg": None, "sigma_deg": None, "gain": None, "n_pairs": 0,
-                           "trusted": False}
+    out: dict[str, Any] = {"yaw_offset_deg": None, "sigma_deg": None, "gain": None, "snr": None,
+                           "noise_mps": None, "n_pairs": 0, "trusted": False}
     t = np.asarray(t_s, float)
     a = np.asarray(acc_vehicle_mps2, float)
     gt = np.asarray(gnss_t_s, float)
@@ -498,15 +554,21 @@ def estimate_yaw_offset(
     dt = np.diff(t)
     gap = dt >= gap_s
     piece = np.concatenate([[0], np.cumsum(gap)])
-    cum = []
-    for j in (0, 1):
-        inc = 0.5 * (a[1:, j] + a[:-1, j]) * dt
-        inc[gap] = 0.0
-        cum.append(np.concatenate([[0.0], np.cumsum(inc)]))
     inside = (gt >= t[0]) & (gt <= t[-1])
     gt, gv = gt[inside], gv[inside]
     if gt.size < 40:
         return out
+    if yaw_rate_rps is not None:
+        centripetal = np.interp(t, gt, gv) * np.asarray(yaw_rate_rps, float)  # right +, m/s^2
+    else:
+        centripetal = np.zeros(t.size)
+
+    def cumulative(signal: np.ndarray) -> np.ndarray:
+        inc = 0.5 * (signal[1:] + signal[:-1]) * dt
+        inc[gap] = 0.0
+        return np.concatenate([[0.0], np.cumsum(inc)])
+
+    cum_lat, cum_lon, cum_c = cumulative(a[:, 0]), cumulative(a[:, 1]), cumulative(centripetal)
     pc = piece[np.clip(np.searchsorted(t, gt), 0, t.size - 1)]
     pair = (np.diff(gt) <= 1.5) & (np.diff(pc) == 0) & (np.maximum(gv[1:], gv[:-1]) > 1.0)
     n = int(np.count_nonzero(pair))
@@ -514,19 +576,43 @@ def estimate_yaw_offset(
     if n < 40:
         return out
     y = np.diff(gv)[pair]
-    x_lat = (np.interp(gt[1:], t, cum[0]) - np.interp(gt[:-1], t, cum[0]))[pair]
-    x_lon = (np.interp(gt[1:], t, cum[1]) - np.interp(gt[:-1], t, cum[1]))[pair]
-    syy = float(np.dot(y, y))
-    if syy <= 0:
+
+    def over_pairs(cum: np.ndarray) -> np.ndarray:
+        return (np.interp(gt[1:], t, cum) - np.interp(gt[:-1], t, cum))[pair]
+
+    x_lat, x_lon, x_c = over_pairs(cum_lat), over_pairs(cum_lon), over_pairs(cum_c)
+    def fit_at(trial_rad: float) -> dict[str, float] | None:
+        # the centripetal part lies along the device's reading of the vehicle lateral, (cos, -sin)
+        return _yaw_regression(np.column_stack([x_lat - x_c * np.cos(trial_rad),
+                                                x_lon + x_c * np.sin(trial_rad)]), y)
+
+    fit = fit_at(0.0)
+    if fit is not None and np.any(x_c):
+        # A turned device reads the centripetal part on other axes: find the heading at which
+        # removing it is self-consistent (the fitted direction returns the trial one); among
+        # several, the one whose along-track part follows the speed changes best.
+        best = None
+        for trial in np.radians(np.arange(-180.0, 180.0, YAW_TRIAL_STEP_DEG)):
+            f = fit_at(trial)
+            if f is None:
+                continue
+            miss = abs((f["psi_rad"] - trial + np.pi) % (2 * np.pi) - np.pi)
+            if miss <= np.radians(YAW_TRIAL_STEP_DEG) and (best is None or f["snr"] > best["snr"]):
+                best = f
+        if best is not None:
+            for _ in range(3):  # settle onto the fixed point
+                nxt = fit_at(best["psi_rad"])
+                if nxt is None:
+                    break
+                best = nxt
+            fit = best
+    if fit is None:
         return out
-    s_lat, s_lon = float(np.dot(x_lat, y)), float(np.dot(x_lon, y))
-    psi = float(np.arctan2(s_lat, s_lon))
-    gain = float(np.hypot(s_lat, s_lon) / syy)
-    # Residual across the fitted direction -> standard deviation of the angle.
-    across = x_lat * np.cos(psi) - x_lon * np.sin(psi)
-    sigma = float(np.std(across) / np.sqrt(syy)) / max(gain, 1e-9)
-    out.update(yaw_offset_deg=float(np.degrees(psi)), sigma_deg=float(np.degrees(sigma)), gain=gain)
-    out["trusted"] = bool(0.7 <= gain <= 1.3 and np.degrees(sigma) <= MAX_YAW_SIGMA_DEG)
+    sigma_deg = float(np.degrees(fit["sigma_rad"]))
+    out.update(yaw_offset_deg=float(np.degrees(fit["psi_rad"])), sigma_deg=sigma_deg, gain=fit["gain"],
+               snr=fit["snr"], noise_mps=fit["noise_mps"])
+    out["trusted"] = bool(0.7 <= fit["gain"] <= 1.3 and sigma_deg <= MAX_YAW_SIGMA_DEG
+                          and fit["snr"] >= MIN_YAW_SNR)
     return out
 
 

@@ -411,7 +411,7 @@ def prepare_run(
     warnings.extend(orientation.warnings)
     acc_v, gyro_v = to_vehicle_axes(acc_g, gyro, orientation)
     if source_kind != "positions":
-        yaw = estimate_yaw_offset(acc_v, t, g_t, g_v)
+        yaw = estimate_yaw_offset(acc_v, t, g_t, g_v, yaw_rate_rps=gyro_v[:, 2])
         psi = yaw["yaw_offset_deg"]
         yaw["applied"] = bool(yaw["trusted"] and abs(psi) >= max(MIN_YAW_OFFSET_DEG, 3 * yaw["sigma_deg"]))
         if yaw["applied"]:
