@@ -530,18 +530,9 @@ def _run_sd(profile: pd.DataFrame) -> dict[str, Any]:
 
 
 def _tolerance_tables(line: Any) -> list[Any]:
-    """The line's tolerance tables as ``ToleranceTable`` objects (none without a line)."""
-    if line is None:
-        return []
-    from trackscope.track.tolerances import ToleranceTable
-
-    raw = getattr(line, "tolerances", None) or []
-    if isinstance(raw, dict):
-        raw = raw.get("tables", [raw]) if "levels" in raw or "tables" in raw else list(raw.values())
-    tables = []
-    for t in raw:
-        tables.append(t if isinstance(t, ToleranceTable) else ToleranceTable.from_dict(t))
-    return tables
+    """The line's tolerance table as a one-element list (empty without a line or a table)."""
+    table = line.tolerance_table() if line is not None else None
+    return [table] if table is not None else []
 
 
 def _find_all_exceedances(profile: pd.DataFrame, tables: list[Any], line: Any = None) -> list[Exceedance]:
