@@ -45,7 +45,8 @@ def _estimate(channel, arrays, vehicle, sensor_x_m, method):
     return est, time.perf_counter() - t0
 
 
-_ESTIMATOR_CHILD = r"""
+#: Shared head of the child-process scripts: imports and the peak-memory reading.
+_CHILD_PRELUDE = r"""
 import json, resource, sys, time
 def peak_rss_mb():
     # VmHWM is per address space (reset by exec); ru_maxrss survives exec on Linux and would
@@ -57,6 +58,9 @@ def peak_rss_mb():
     except OSError:
         pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+"""
+
+_ESTIMATOR_CHILD = _CHILD_PRELUDE + r"""
 import numpy as np
 from trackscope.estimation.estimator import EstimatorOptions, estimate_channel
 from trackscope.estimation.params import load_vehicle
@@ -75,18 +79,7 @@ wall = time.perf_counter() - t0
 print(json.dumps({"wall_s": wall, "baseline_rss_mb": baseline, "maxrss_mb": peak_rss_mb()}))
 """
 
-_PIPELINE_CHILD = r"""
-import json, resource, sys, time
-def peak_rss_mb():
-    # VmHWM is per address space (reset by exec); ru_maxrss survives exec on Linux and would
-    # report the parent's peak
-    try:
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return float(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+_PIPELINE_CHILD = _CHILD_PRELUDE + r"""
 t0 = time.perf_counter()
 try:
     from trackscope.pipeline import analyze_run, read_sidecar
