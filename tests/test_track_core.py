@@ -157,6 +157,22 @@ def test_metrics_definitions():
     assert stats.cc(ref, -2 * ref + 1) == pytest.approx(-1.0)
 
 
+def test_regression_gain_sees_amplitude_errors_that_cc_does_not():
+    rng = np.random.default_rng(3)
+    ref = rng.standard_normal(4000)
+    noise = 0.3 * rng.standard_normal(4000)
+    # slope of the estimate on the reference: scale and offset of the estimate do not hide it
+    assert stats.regression_gain(ref, 0.8 * ref + 2.0) == pytest.approx(0.8)
+    assert stats.cc(ref, 0.8 * ref) == pytest.approx(1.0)
+    # noise independent of the reference leaves the gain (not the CC) unbiased
+    assert stats.regression_gain(ref, ref + noise) == pytest.approx(
+        np.polyfit(ref, ref + noise, 1)[0], rel=1e-12)
+    with_nan = np.r_[ref[:10], np.nan]
+    assert stats.regression_gain(with_nan, np.r_[3 * ref[:10], 5.0]) == pytest.approx(3.0)
+    assert math.isnan(stats.regression_gain(np.ones(5), np.arange(5.0)))
+    assert stats.compare(ref, 0.8 * ref)["gain"] == pytest.approx(0.8)
+
+
 def test_segment_sd():
     d = np.arange(0, 450, 0.25) + 100.0  # 100..549.75
     v = np.where(d < 200, 1.0, np.sin(d))

@@ -17,6 +17,7 @@ __all__ = [
     "cc",
     "compare",
     "hilbert_phase_corrected_DIAGNOSTIC",
+    "regression_gain",
     "rmsd_pct",
     "rmse",
     "segment_sd",
@@ -156,16 +157,44 @@ def cc(reference, estimate):
     return float(np.sum((r - r.mean()) / sr * (e - e.mean()) / se) / (n - 1))
 
 
+def regression_gain(reference, estimate):
+    """Gain of the estimate: least-squares slope of the estimate on the reference.
+
+    ``cov(x0, x1) / var(x0)``: 1 for the right amplitude.  An estimate scaled by ``a`` has gain
+    ``a`` but the same CC, so the gain catches amplitude errors that the CC cannot.
+
+    Parameters
+    ----------
+    reference, estimate : array_like, shape (n,)
+        NaN pairs are ignored.
+
+    Returns
+    -------
+    float
+        Slope (dimensionless; NaN with fewer than 2 pairs or a constant reference).
+    """
+    r, e = _pairs(reference, estimate)
+    if r.size < 2:
+        return math.nan
+    rc = r - r.mean()
+    den = float(np.dot(rc, rc))
+    if den == 0.0:
+        return math.nan
+    return float(np.dot(rc, e - e.mean()) / den)
+
+
 def compare(reference, estimate):
-    """All three metrics at once.
+    """All four metrics at once.
 
     Returns
     -------
     dict
-        ``{"rmse", "rmsd_pct", "cc", "n"}`` (rmse in the inputs' unit).
+        ``{"rmse", "rmsd_pct", "cc", "gain", "n"}`` (rmse in the inputs' unit; gain from
+        :func:`regression_gain`).
     """
     r, e = _pairs(reference, estimate)
-    return {"rmse": rmse(r, e), "rmsd_pct": rmsd_pct(r, e), "cc": cc(r, e), "n": int(r.size)}
+    return {"rmse": rmse(r, e), "rmsd_pct": rmsd_pct(r, e), "cc": cc(r, e), "gain": regression_gain(r, e),
+            "n": int(r.size)}
 
 
 def hilbert_phase_corrected_DIAGNOSTIC(reference, estimate):  # noqa: N802 -- the name is a warning
