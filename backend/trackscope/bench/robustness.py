@@ -182,14 +182,15 @@ def score_profile(distance_m, est_mm, truth_mm, lo_m, hi_m):
     Returns
     -------
     dict
-        ``rmsd_pct``, ``cc``, ``rmse_mm``, ``lag_m``, ``covered_m``.
+        ``rmsd_pct``, ``cc``, ``gain`` (regression slope of the estimate on the truth), ``rmse_mm``,
+        ``lag_m``, ``covered_m``.
     """
-    from trackscope.track.stats import cc, rmse, rmsd_pct
+    from trackscope.track.stats import cc, regression_gain, rmse, rmsd_pct
 
     m = (distance_m >= lo_m) & (distance_m <= hi_m)
     r, e = truth_mm[m], est_mm[m]
-    return {"rmsd_pct": rmsd_pct(r, e), "cc": cc(r, e), "rmse_mm": rmse(r, e), "lag_m": _lag_m(r, e),
-            "covered_m": float(np.sum(np.isfinite(r) & np.isfinite(e)) * GRID_M)}
+    return {"rmsd_pct": rmsd_pct(r, e), "cc": cc(r, e), "gain": regression_gain(r, e), "rmse_mm": rmse(r, e),
+            "lag_m": _lag_m(r, e), "covered_m": float(np.sum(np.isfinite(r) & np.isfinite(e)) * GRID_M)}
 
 
 def _estimate_vehicle(spec, preset):
