@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from trackscope import ALGORITHM_VERSION
+from trackscope.channels import run_channels
 from trackscope.results import Exceedance, SectionResult
 
 #: Spec section 3: profile result columns, in order.
@@ -98,6 +99,10 @@ class AnalysisResult:
     warnings: list[str] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
+    #: issue 12: measure-set and ride-quality channels on the profile's grid (trackscope.channels)
+    channels: pd.DataFrame | None = None
+    measures: dict[str, Any] = field(default_factory=dict)
+    ride_exceedances: list[Any] = field(default_factory=list)
 
     def profile_csv(self) -> str:
         """The profile in the spec's section-3 CSV format (empty cells where not analysed)."""
@@ -327,7 +332,10 @@ def analyze_run(
     _add_versines(profile)
     result.psd = _run_psd(profile, options.band_m)
     tables = _tolerance_tables(line)
-    result.exceedances = _find_all_exceedances(profile, tables, line if referenced else None)
+    extra = run_channels(pieces_out, profile, line=line, table=tables[0] if tables else None, referenced=referenced,
+                         direction=direction, band_m=options.band_m, grid_m=GRID_M)
+    result.exceedances, result.channels, result.measures = extra.exceedances, extra.frame, extra.summary()
+    result.ride_exceedances = extra.ride_exceedances
     if referenced:
         result.sections = _section_results(profile, line, reference, result.exceedances, options.band_m)
     result.summary = {
@@ -533,35 +541,6 @@ def _tolerance_tables(line: Any) -> list[Any]:
     """The line's tolerance table as a one-element list (empty without a line or a table)."""
     table = line.tolerance_table() if line is not None else None
     return [table] if table is not None else []
-
-
-def _find_all_exceedances(profile: pd.DataFrame, tables: list[Any], line: Any = None) -> list[Exceedance]:
-    """Exceedances of every chord-based tolerance row (10 m versine, 31 ft / 62 ft mid-chord offsets).
-
-    Rows of other kinds (e.g. ``sd_200m``) are evaluated per section, not per point.
-    """
-    from trackscope.track.tolerances import KIND_CHORD_M, find_exceedances
-    from trackscope.track.versine import mid_chord_offset
-
-    found: list[Exceedance] = []
-    pos = profile["distance_m"].to_numpy()
-    speed_kmh = profile["speed_kmh"].to_numpy()
-    in_curve = None
-    if line is not None and len(pos):
-        in_curve = np.abs(np.asarray(line.curvature_at(pos), dtype=float)) > 0.0
-    for table in tables:
-        kinds = {lvl.kind for lvl in table.levels if lvl.kind in KIND_CHORD_M}
-        for kind in sorted(kinds):
-            for ch in CHANNELS:
-                if kind == "versine_10m":
-                    values = profile[f"{ch}_versine_mm"].to_numpy()
-                else:
-                    values = mid_chord_offset(profile[f"{ch}_mm"].to_numpy(), GRID_M, KIND_CHORD_M[kind])
-                found.extend(
-                    find_exceedances(pos, values, table, ch, kind, speed_kmh=speed_kmh, in_curve=in_curve)
-                )
-    found.sort(key=lambda e: (e.start_m, e.channel))
-    return found
 
 
 def _section_results(profile, line, reference, exceedances, band_m) -> list[SectionResult]:

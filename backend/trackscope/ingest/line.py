@@ -32,6 +32,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from scipy import signal
 
+from trackscope.track.measures import infer_measure_set, validate_measures_spec
+
 __all__ = [
     "LineError",
     "Station",
@@ -256,6 +258,10 @@ class Line:
     max_speed_kmh : float
         Line speed where no ``speed_limits`` entry applies, km/h.
     description : str
+    measures : dict
+        Measure set the line is judged by and its ride-quality thresholds,
+        ``{"set": "jp-versine" | "en13848" | "fra", "ride_thresholds": {...}}`` (both optional; see
+        :mod:`trackscope.track.measures`).
     """
 
     code: str
@@ -269,6 +275,7 @@ class Line:
     alignment: np.ndarray | None = None
     max_speed_kmh: float = 85.0
     description: str = ""
+    measures: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.rail_centre_distance_m is None:
@@ -317,6 +324,10 @@ class Line:
             if a.ndim != 2 or a.shape[1] != 3 or len(a) < 2 or np.any(np.diff(a[:, 0]) <= 0):
                 raise LineError(f"line {self.code}: alignment must be rows of increasing chainage_m, lat_deg, lon_deg")
             self.alignment = a
+        try:
+            self.measures = validate_measures_spec(self.measures)
+        except ValueError as exc:
+            raise LineError(f"line {self.code}: {exc}") from None
 
     # -- geometry ------------------------------------------------------------------------------
     @property
@@ -488,6 +499,10 @@ class Line:
                 return fn(self.tolerances)
         return tol.ToleranceTable(**self.tolerances)
 
+    def measure_set(self) -> str:
+        """The line's measure set: ``measures["set"]``, else inferred from its tolerance table."""
+        return self.measures.get("set") or infer_measure_set(self.tolerance_table())
+
     # -- serialisation -------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict in the line format (``format: trackscope-line-v1``)."""
@@ -504,6 +519,8 @@ class Line:
             "speed_limits": [{"start_m": a, "end_m": b, "kmh": v} for a, b, v in self.speed_limits],
             "tolerances": self.tolerances,
         }
+        if self.measures:
+            d["measures"] = self.measures
         if self.alignment is not None:
             d["alignment"] = [
                 {"chainage_m": float(c), "lat_deg": float(la), "lon_deg": float(lo)} for c, la, lo in self.alignment
@@ -570,6 +587,7 @@ class Line:
                 alignment=alignment,
                 max_speed_kmh=float(d.get("max_speed_kmh", 85.0)),
                 description=str(d.get("description", "")),
+                measures=d.get("measures") or {},
             )
         except LineError:
             raise
@@ -612,11 +630,12 @@ def _line_from_csv(text: str) -> Line:
                 d[k] = float(meta[k])
             except ValueError:
                 raise LineError(f"line CSV: '# {k}:' must be a number") from None
-    if "tolerances" in meta:
-        try:
-            d["tolerances"] = json.loads(meta["tolerances"])
-        except json.JSONDecodeError:
-            raise LineError("line CSV: '# tolerances:' must be one line of JSON") from None
+    for key in ("tolerances", "measures"):
+        if key in meta:
+            try:
+                d[key] = json.loads(meta[key])
+            except json.JSONDecodeError:
+                raise LineError(f"line CSV: '# {key}:' must be one line of JSON") from None
     for lineno, row in enumerate(reader, start=2):
         row = {(k or "").strip(): (v or "").strip() for k, v in row.items()}
         kind = row.get("record", "").lower()

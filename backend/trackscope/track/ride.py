@@ -31,6 +31,7 @@ __all__ = [
     "RideThresholds",
     "find_ride_exceedances",
     "ride_filter",
+    "ride_on_grid",
     "ride_thresholds",
 ]
 
@@ -217,3 +218,56 @@ def find_ride_exceedances(distance_m, acc_mps2, thresholds: RideThresholds, chan
     """
     found = find_exceedances(distance_m, acc_mps2, thresholds.as_table(), channel, RIDE_KIND)
     return [_from_exceedance(e) for e in found]
+
+
+def ride_on_grid(position_m, acc_mps2, grid_m):
+    """Put time samples of a filtered acceleration on a distance grid, keeping the peaks.
+
+    Each grid point takes the sample of largest ``|acc|`` among those nearest to it (so a peak is
+    not averaged away when several samples fall on one grid point, e.g. at low speed); grid points
+    without a sample are interpolated linearly when their neighbours are at most 4 grid steps apart,
+    else left NaN (a stop or a gap).
+
+    Parameters
+    ----------
+    position_m : array_like, shape (n,)
+        Chainage or distance of each sample, m (any order; NaN samples are dropped).
+    acc_mps2 : array_like, shape (n,)
+        Filtered acceleration, m/s^2.
+    grid_m : array_like, shape (k,)
+        Uniform, increasing grid, m.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        m/s^2 on the grid.
+    """
+    pos = np.asarray(position_m, dtype=float)
+    a = np.asarray(acc_mps2, dtype=float)
+    g = np.asarray(grid_m, dtype=float)
+    out = np.full(g.shape, np.nan)
+    ok = np.isfinite(pos) & np.isfinite(a)
+    if g.size == 0 or not ok.any():
+        return out
+    step = float(g[1] - g[0]) if g.size > 1 else 1.0
+    idx = np.rint((pos[ok] - g[0]) / step).astype(np.int64)
+    vals = a[ok]
+    inside = (idx >= 0) & (idx < g.size)
+    idx, vals = idx[inside], vals[inside]
+    if idx.size == 0:
+        return out
+    order = np.lexsort((np.abs(vals), idx))  # by grid index, then |acc| ascending
+    idx, vals = idx[order], vals[order]
+    last = np.concatenate((idx[1:] != idx[:-1], [True]))  # largest |acc| of each grid index
+    filled = np.zeros(g.size, dtype=bool)
+    out[idx[last]] = vals[last]
+    filled[idx[last]] = True
+    hit = np.flatnonzero(filled)
+    if hit.size > 1:
+        i = np.arange(g.size)
+        interp = np.interp(i, hit, out[hit])
+        nxt = np.clip(np.searchsorted(hit, i), 1, hit.size - 1)
+        gap = hit[nxt] - hit[nxt - 1]  # spacing of the samples on both sides of each grid point
+        fill = ~filled & (gap <= 4) & (i > hit[0]) & (i < hit[-1])
+        out[fill] = interp[fill]
+    return out
