@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "user",
     "apikey",
     "reanalyze",
+    "report",
 )
 
 

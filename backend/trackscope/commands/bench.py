@@ -37,11 +37,31 @@ def add_parser(subparsers) -> None:
     q.add_argument("--seed", type=int, default=1)
     q.add_argument("--json", dest="json_path")
     q.set_defaults(func=_speed)
+    rep = sub.add_parser("report", help="exception-report generation time and PDF size (issue 12 targets)")
+    rep.add_argument("--km", type=float, default=20.0, help="line length, km (default 20)")
+    rep.add_argument("--exceptions", type=int, default=50, help="isolated defects built in (default 50)")
+    rep.add_argument("--measure-set", choices=("jp-versine", "en13848", "fra"), default="jp-versine")
+    rep.add_argument("--repeats", type=int, default=3)
+    rep.set_defaults(func=_report)
     r = sub.add_parser("robustness", add_help=False,
                        help="accuracy over speeds, sample rates, noise, parameter errors, mountings, curves "
                             "(options: trackscope bench robustness --help)")
     r.set_defaults(func=_robustness, forward_args=True)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _report(args) -> int:
+    from trackscope.bench.report import run_report_bench
+
+    r = run_report_bench(args.km, args.exceptions, repeats=args.repeats, measure_set=args.measure_set)
+    print(f"Report benchmark: {r['length_km']:g} km line, {r['n_exceptions']} exceptions found "
+          f"({r['n_exceptions_requested']} defects built in), measure set {args.measure_set}, "
+          f"{r['channels']} plotted channels, {r['km_per_page']:g} km per plot page; best of {args.repeats}.")
+    print(f"  build {r['build_s']:.3f} s + PDF {r['pdf_s']:.3f} s + CSV {r['csv_s']:.3f} s = {r['total_s']:.2f} s "
+          f"(target < 5 s: {'met' if r['total_s'] < 5 else 'NOT met'})")
+    print(f"  PDF {r['pdf_bytes'] / 1e6:.2f} MB, {r['pages']} pages (target < 5 MB: "
+          f"{'met' if r['pdf_bytes'] < 5e6 else 'NOT met'})")
+    return 0
 
 
 def _robustness(args) -> int:

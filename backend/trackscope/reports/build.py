@@ -6,6 +6,7 @@ so a report shows exactly the exceedances the analysis stored, in the line's mea
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Iterable
 
@@ -69,6 +70,12 @@ def _positions(line, chainage_m: np.ndarray):
         return None
 
 
+@functools.lru_cache(maxsize=4096)
+def _confidence(measure: str, band_m: tuple, speed_kmh: float | None, channel: str) -> str:
+    # the statement depends on the speed only through v / f_max, v / f_min: 1 km/h steps are plenty
+    return measure_resolution(measure, band_m, speed_kmh, kind=channel).confidence
+
+
 def exceptions_from(exceedances: Iterable[Any], *, line=None, referenced=True, table=None, ride=None,
                     profile: pd.DataFrame | None = None, band_m=(6.0, 60.0), source: str = "") -> list[ReportException]:
     """Report rows from track exceedances and ride exceedances.
@@ -112,8 +119,8 @@ def exceptions_from(exceedances: Iterable[Any], *, line=None, referenced=True, t
         if is_ride:
             confidence = "measured"  # model-free: the acceleration itself
         else:
-            res = measure_resolution(_KIND_MEASURE.get(r["kind"], "versine_10m"), band_m, speed, kind=r["channel"])
-            confidence = res.confidence
+            confidence = _confidence(_KIND_MEASURE.get(r["kind"], "versine_10m"), tuple(band_m),
+                                     None if speed is None else round(speed), r["channel"])
         lat = lon = None
         if pos is not None:
             lat, lon = float(pos[0][i]), float(pos[1][i])

@@ -207,7 +207,7 @@ def _plot_pages(data: ReportData, km_per_page: float) -> list:
     if extent is None or not data.channels:
         return [Paragraph("No analysed distance to plot.", _STYLES["Normal"])]
     step = km_per_page * 1000.0
-    a0 = math.floor(extent[0] / step) * step
+    a0 = math.floor(extent[0] / 100.0) * 100.0  # pages start where the data starts (to 100 m), not at a page multiple
     story = []
     w_pt = PAGE[0] - 2 * MARGIN
     h_avail = PAGE[1] - 2 * MARGIN - 14  # the frame's own padding (6 pt top and bottom) and a margin
