@@ -80,14 +80,18 @@ def _header(data: ReportData) -> list:
     if tol:
         story.append(Paragraph(f"<b>Tolerances</b>: {_esc(tol.get('name', ''))} - source: {_esc(tol.get('source', ''))}",
                                _SMALL))
-        body = [["kind", "channel", "level", "limit", "speed band km/h", "applies to"]]
+        # one row per (quantity, channel, speed band, track type); the levels side by side, least severe first
+        groups: dict[tuple, list[str]] = {}
         for lv in tol.get("levels", []):
             band = lv.get("speed_band_kmh")
-            body.append([lv["kind"], lv["channel"], lv["name"], f"{lv['limit_mm']:.2f} mm",
-                         f"{band[0]:g}-{band[1]:g}" if band else "any", lv.get("applies_to", "any")])
+            key = (lv["kind"], lv["channel"], f"{band[0]:g}-{band[1]:g}" if band else "any", lv.get("applies_to", "any"))
+            groups.setdefault(key, []).append(f"{lv['name']} {lv['limit_mm']:.2f} mm")
         if ride:
             for lv in ride.get("levels", []):
-                body.append(["ride 0.4-10 Hz", lv["channel"], lv["name"], f"{lv['limit_mps2']:.2f} m/s2", "any", "any"])
+                groups.setdefault(("ride 0.4-10 Hz", lv["channel"], "any", "any"), []).append(
+                    f"{lv['name']} {lv['limit_mps2']:.2f} m/s2")
+        body = [["kind", "channel", "speed band km/h", "applies to", "levels (absolute value over the limit)"]]
+        body += [[*key, " | ".join(levels)] for key, levels in groups.items()]
         tt = Table(body, repeatRows=1, hAlign="LEFT")
         tt.setStyle(TableStyle([("FONTSIZE", (0, 0), (-1, -1), 7), ("BACKGROUND", (0, 0), (-1, 0), colors.lightgrey),
                                 ("GRID", (0, 0), (-1, -1), 0.25, colors.grey), ("TOPPADDING", (0, 0), (-1, -1), 1),
