@@ -139,3 +139,68 @@ def test_selected_outputs_in_place_equal_full_states():
     assert xf_sel is None and xs_sel.shape == (2000, 2)
     assert np.allclose(xs_sel, xs_full @ E.T, rtol=0, atol=1e-12 * np.max(np.abs(xs_full)))
     assert np.allclose(info["x_last"], xs_full[-1], atol=1e-12 * np.max(np.abs(xs_full)))
+
+
+def _front_bogie_6dof_model(monkeypatch=None):
+    """The 6DOF vertical model with a front-bogie accelerometer + gyro, tuned as the estimator
+    does for a 13.5 m/s speed class of the conventions test's simulated run (the exact case on
+    which scipy 1.17's QZ reordering failed: dt from a 100 Hz time grid, R from the data)."""
+    from trackscope.estimation.estimator import jerk_density
+    from trackscope.estimation.models import build_model
+    from trackscope.estimation.params import load_vehicle
+    from trackscope.estimation.statespace import (
+        Sensor, build_state_space, discrete_process_noise, discretize)
+
+    mech = build_model(load_vehicle("narrow-gauge-local"), "6dof-vertical")
+    ss = build_state_space(mech, "a", [Sensor("acc", "front_bogie", x_m=0.0),
+                                       Sensor("rate", "front_bogie")])
+    dt_s = float(np.median(np.diff(np.arange(22165) / 100.0)))
+    F, _ = discretize(ss, dt_s)
+    R = np.diag([1.231240589334222e-05, 1.5020732925219229e-09])
+    Q = discrete_process_noise(ss, dt_s, np.full(ss.B_w.shape[1], jerk_density(13.490851409938418)))
+    rows = np.arange(mech.ndof, 2 * mech.ndof)
+    Q[rows, rows] += 1e-4 * R[0, 0] * dt_s
+    return F, ss.H, Q, R
+
+
+def _riccati_limit(F, H, Q, R, P, steps):
+    """Plain Riccati recursion (the time-varying filter's prior covariance) for ``steps`` steps."""
+    for _ in range(steps):
+        P = F @ (P - P @ H.T @ np.linalg.solve(H @ P @ H.T + R, H @ P)) @ F.T + Q
+        P = 0.5 * (P + P.T)
+    return P
+
+
+def _check_front_bogie_steady_state(rm, F, H, Q, R):
+    assert rm.n_unobservable > 0 and rm.steady.spectral_radius < 1.0 - 1e-6
+    # the steady gain is the limit of the time-varying filter: iterate the Riccati recursion of
+    # the observable part from its open-loop-free start (P = Q) far past the closed-loop time
+    # constant (radius ~0.977: 3000 steps shrink the start by 1e-30)
+    P_lim = _riccati_limit(rm.F, rm.H, rm.Q, R, rm.Q.copy(), 3000)
+    K_lim = np.linalg.solve(rm.H @ P_lim @ rm.H.T + R, rm.H @ P_lim).T
+    assert np.max(np.abs(rm.steady.K - K_lim)) < 1e-6 * np.max(np.abs(K_lim))
+
+
+def test_steady_state_of_front_bogie_6dof_model():
+    """scipy 1.17: QZ reordering fails on this model ("very ill-conditioned"); the doubling
+    fallback must give the stabilising solution, equal to the Riccati recursion's limit."""
+    F, H, Q, R = _front_bogie_6dof_model()
+    _check_front_bogie_steady_state(reduce_model(F, H, Q, R), F, H, Q, R)
+
+
+def test_steady_state_without_qz(monkeypatch):
+    """The same model and the test model with scipy's QZ solver failing outright: the doubling
+    algorithm alone gives the steady state (QZ fails on other round-off on other machines)."""
+    def failing_qz(*args, **kwargs):
+        raise np.linalg.LinAlgError("simulated QZ failure")
+
+    F6, H6, Q6, R6 = _front_bogie_6dof_model()
+    F, H, Q, R = _augmented_model(leak_rps=(0.0, 0.0, 0.0))
+    with_qz = reduce_model(F, H, Q, R)
+    monkeypatch.setattr(scipy.linalg, "solve_discrete_are", failing_qz)
+    _check_front_bogie_steady_state(reduce_model(F6, H6, Q6, R6), F6, H6, Q6, R6)
+    without_qz = reduce_model(F, H, Q, R)
+    assert np.allclose(without_qz.steady.K, with_qz.steady.K, rtol=1e-9, atol=0)
+    # and the full model with exact unobservable integrators still has no steady state
+    with pytest.raises(SteadyStateError):
+        steady_state(F, H, Q, R)

@@ -11,7 +11,8 @@ Two implementations of the same estimator are provided:
 ``kalman_rts_fast``
     The exact time-varying filter over the first samples (until the Kalman gain has converged to its
     steady-state value), then the steady-state gain ``K`` from the discrete algebraic Riccati
-    equation (:func:`scipy.linalg.solve_discrete_are`) applied by a compiled LTI recursion; the
+    equation (:func:`scipy.linalg.solve_discrete_are`, or the doubling algorithm where QZ fails)
+    applied by a compiled LTI recursion; the
     smoother uses the exact time-varying RTS gains over that start-up segment and the constant
     steady-state smoother gain elsewhere.  Memory is ``O(n nx)`` (states only) plus
     ``O(N_transient nx^2)`` for the start-up gains, independent of the run length.
@@ -25,8 +26,8 @@ sample 0 is updated with ``z[0]`` before the first prediction.  ``x_filt[k] = x_
 
 The steady-state path needs a stabilising Riccati solution, i.e. every unobservable mode of
 ``(F, H)`` must be stable.  Augmented track-input models have unobservable integrators (the profile
-and its slope); the estimator makes them slowly leaking (see ``estimator.py``) before calling
-``kalman_rts_fast``.  A :class:`SteadyStateError` is raised when no stabilising solution exists.
+and its slope); ``kalman_rts_fast`` splits them off first (:func:`reduce_model`).  A
+:class:`SteadyStateError` is raised when no stabilising solution exists.
 """
 
 from __future__ import annotations
@@ -153,13 +154,9 @@ def steady_state(F, H, Q, R) -> SteadyState:
         # (gain 0 is stabilising) converges monotonically and is robust where the QZ-based
         # solve_discrete_are fails on badly scaled augmented models.
         P = scipy.linalg.solve_discrete_lyapunov(F, Q)
-        P = _refine_riccati(F, H, Q, R, 0.5 * (P + P.T), iterations=60)
+        P = _refine_riccati(F, H, Q, R, 0.5 * (P + P.T), iterations=64)
     else:
-        try:
-            P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise SteadyStateError(f"no stabilising Riccati solution: {exc}") from exc
-    P = _refine_riccati(F, H, Q, R, 0.5 * (P + P.T))
+        P = _solve_dare(F, H, Q, R)
     S = H @ P @ H.T + R
     try:
         K = scipy.linalg.solve(S, H @ P, assume_a="pos").T
@@ -175,6 +172,95 @@ def steady_state(F, H, Q, R) -> SteadyState:
     P_post = 0.5 * (P_post + P_post.T)
     C = _smoother_gain(P_post, F, P)
     return SteadyState(P_prior=P, P_post=P_post, K=K, C=C, spectral_radius=radius)
+
+
+def _solve_dare(F, H, Q, R) -> np.ndarray:
+    """Stabilising solution of the filter DARE: QZ first, the doubling algorithm where QZ fails.
+
+    ``solve_discrete_are`` (QZ with eigenvalue reordering) is accurate on well-conditioned
+    models, but on augmented 6DOF models seen from a bogie (states from 1e-19 to 1e-3 in ``Q``,
+    several closed-loop eigenvalues near 1) its reordering step can fail outright or return a
+    non-stabilising solution, depending on round-off (scipy 1.17: "Reordering of (A, B)
+    failed").  The structure-preserving doubling algorithm (:func:`_doubling_dare`) needs no
+    eigenvalue reordering; both candidates are Newton-refined and the one with the smaller
+    scaled Riccati residual among the stabilising ones is kept.  When neither is stabilising
+    the QZ result (or the doubling one if QZ raised) is returned and :func:`steady_state`
+    raises :class:`SteadyStateError`.
+    """
+    try:
+        P_qz = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
+        P_qz = _refine_riccati(F, H, Q, R, 0.5 * (P_qz + P_qz.T))
+        if _is_stabilising(F, H, R, P_qz) and _riccati_residual(F, H, Q, R, P_qz) < 1e-8:
+            return P_qz
+    except (np.linalg.LinAlgError, ValueError):
+        P_qz = None
+    candidates = [] if P_qz is None else [P_qz]
+    P_sda = _doubling_dare(F, H, Q, R)
+    if P_sda is not None:
+        refined = _refine_riccati(F, H, Q, R, P_sda)
+        candidates += [P_sda, refined]
+    stabilising = [P for P in candidates if _is_stabilising(F, H, R, P)]
+    if stabilising:
+        return min(stabilising, key=lambda P: _riccati_residual(F, H, Q, R, P))
+    if candidates:
+        return candidates[0]
+    raise SteadyStateError("no stabilising Riccati solution: QZ and the doubling algorithm failed")
+
+
+def _doubling_dare(F, H, Q, R, max_iterations: int = 80, rtol: float = 1e-14) -> np.ndarray | None:
+    """Structure-preserving doubling algorithm (Chu, Fan & Lin 2005) for the filter DARE.
+
+    Solves ``P = F P F^T - F P H^T (H P H^T + R)^{-1} H P F^T + Q`` as the control-form DARE
+    ``X = A^T X (I + G X)^{-1} A + Q`` with ``A = F^T``, ``G = H^T R^{-1} H``.  Iteration ``k``
+    equals the Riccati recursion after ``2^k`` steps, so it converges quadratically (error
+    ``~ rho^(2^k)`` for the closed-loop spectral radius ``rho``): a radius of ``1 - 1e-9`` needs
+    about 35 iterations.  Returns ``None`` when it breaks down (singular ``I + G X``, overflow).
+    """
+    nx = F.shape[0]
+    eye = np.eye(nx)
+    A = F.T.copy()
+    G = H.T @ scipy.linalg.solve(R, H, assume_a="pos")
+    G = 0.5 * (G + G.T)
+    X = 0.5 * (Q + Q.T)
+    for _ in range(max_iterations):
+        try:
+            W = eye + G @ X
+            WA = scipy.linalg.solve(W, A)
+            WG = scipy.linalg.solve(W, G)
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        X_new = X + A.T @ X @ WA
+        G = G + A @ WG @ A.T
+        A = A @ WA
+        X_new = 0.5 * (X_new + X_new.T)
+        G = 0.5 * (G + G.T)
+        if not (np.all(np.isfinite(X_new)) and np.all(np.isfinite(A))):
+            return None
+        change = np.max(np.abs(X_new - X)) / max(np.max(np.abs(X_new)), 1e-300)
+        X = X_new
+        if change < rtol:
+            break
+    return X
+
+
+def _is_stabilising(F, H, R, P) -> bool:
+    """``(I - K H) F`` of the gain from ``P`` has spectral radius below ``1 - _RADIUS_MARGIN``."""
+    if not np.all(np.isfinite(P)):
+        return False
+    try:
+        K = scipy.linalg.solve(H @ P @ H.T + R, H @ P, assume_a="pos").T
+    except (np.linalg.LinAlgError, ValueError):
+        return False
+    A = (np.eye(F.shape[0]) - K @ H) @ F
+    return bool(np.max(np.abs(np.linalg.eigvals(A))) < 1.0 - _RADIUS_MARGIN)
+
+
+def _riccati_residual(F, H, Q, R, P) -> float:
+    """Largest Riccati residual scaled by the state standard deviations (unit-free)."""
+    S = H @ P @ H.T + R
+    P_next = F @ (P - P @ H.T @ scipy.linalg.solve(S, H @ P, assume_a="pos")) @ F.T + Q
+    d = np.sqrt(np.maximum(np.diag(P), 1e-300))
+    return float(np.max(np.abs(P_next - P) / np.outer(d, d)))
 
 
 def unobservable_subspace(F, H, *, rtol: float = 1e-9) -> np.ndarray:
