@@ -176,3 +176,16 @@ def test_bad_configuration_is_refused():
                 {"backoff_s": -1}, {"hooks": []}, {"urgent_levels": [""]}):
         with pytest.raises(AlertConfigError):
             AlertConfig.from_dict(bad)
+
+
+def test_cli_alert_send(report, receiver, tmp_path, capsys):
+    from trackscope.cli import main
+
+    (tmp_path / "r.json").write_text(json.dumps(report.to_dict()), encoding="utf-8")
+    (tmp_path / "cfg.json").write_text(json.dumps({"webhook_urls": [receiver.url]}), encoding="utf-8")
+    args = ["alert", "send", str(tmp_path / "r.json"), "--config", str(tmp_path / "cfg.json"),
+            "--store", str(tmp_path / "state.json")]
+    assert main(args) == 0 and len(receiver.bodies) == 2
+    assert main(args) == 0 and len(receiver.bodies) == 2  # deduplicated through the state file
+    (tmp_path / "cfg.json").write_text(json.dumps({"webhook_urls": ["mailto:x"]}), encoding="utf-8")
+    assert main(args) == 2 and "http" in capsys.readouterr().err

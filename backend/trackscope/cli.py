@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "apikey",
     "reanalyze",
     "report",
+    "alert",
 )
 
 

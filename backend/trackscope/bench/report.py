@@ -9,12 +9,15 @@ renderer as a run's report (measures, exceptions, PDF, CSV).
 from __future__ import annotations
 
 import math
+import threading
 import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from trackscope.alerts import AlertConfig, MemoryStore, dispatch, events_from_report
 from trackscope.channels import RIDE_COLUMNS
 from trackscope.ingest.line import Line, Station
 from trackscope.reports import render_csv, render_pdf, report_from_profile
@@ -114,3 +117,46 @@ def run_report_bench(length_km: float = 20.0, n_exceptions: int = 50, repeats: i
     return {"length_km": length_km, "n_exceptions_requested": n_exceptions,
             "n_exceptions": len(data.exceptions), "channels": len(data.channels), **best,
             "pdf_bytes": len(pdf), "pages": pages, "km_per_page": km_per_page}
+
+
+def run_alert_bench(length_km: float = 20.0, n_exceptions: int = 50, seed: int = 1) -> dict[str, Any]:
+    """Time from 'analysis finished' to the alert's arrival at a local webhook receiver.
+
+    The clock starts when the condition profile exists (what the analysis returns); the report data
+    and its PDF are built (as the worker does before alerting), urgent events are taken from it and
+    sent to a receiver on 127.0.0.1; the clock stops when the receiver has the first and the last body.
+
+    Returns
+    -------
+    dict
+        ``n_events``, ``first_s``, ``last_s``, ``report_s``.
+    """
+    line, profile = synthetic_condition(length_km, n_exceptions, seed)
+    received: list[float] = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_POST(self):  # noqa: N802 - http.server API
+            self.rfile.read(int(self.headers["Content-Length"]))
+            received.append(time.monotonic())
+            self.send_response(200)
+            self.end_headers()
+
+        def log_message(self, *args):
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        cfg = AlertConfig(webhook_urls=[f"http://127.0.0.1:{server.server_address[1]}/hook"],
+                          urgent_levels=["maintenance", "urgent"])
+        t0 = time.monotonic()
+        data = report_from_profile(profile, line=line, period="benchmark")
+        render_pdf(data)
+        t_report = time.monotonic() - t0
+        records = dispatch(events_from_report(data, cfg), cfg, MemoryStore(), t_ready=t0)
+    finally:
+        server.shutdown()
+        server.server_close()
+    ok = [r for r in records if r.status == "sent"]
+    return {"n_events": len(records), "n_sent": len(ok), "report_s": t_report,
+            "first_s": (min(received) - t0) if received else None, "last_s": (max(received) - t0) if received else None}

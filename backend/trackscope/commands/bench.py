@@ -43,6 +43,10 @@ def add_parser(subparsers) -> None:
     rep.add_argument("--measure-set", choices=("jp-versine", "en13848", "fra"), default="jp-versine")
     rep.add_argument("--repeats", type=int, default=3)
     rep.set_defaults(func=_report)
+    al = sub.add_parser("alert", help="time from analysis finished to the alert at a local webhook receiver")
+    al.add_argument("--km", type=float, default=20.0)
+    al.add_argument("--exceptions", type=int, default=50)
+    al.set_defaults(func=_alert)
     r = sub.add_parser("robustness", add_help=False,
                        help="accuracy over speeds, sample rates, noise, parameter errors, mountings, curves "
                             "(options: trackscope bench robustness --help)")
@@ -61,6 +65,20 @@ def _report(args) -> int:
           f"(target < 5 s: {'met' if r['total_s'] < 5 else 'NOT met'})")
     print(f"  PDF {r['pdf_bytes'] / 1e6:.2f} MB, {r['pages']} pages (target < 5 MB: "
           f"{'met' if r['pdf_bytes'] < 5e6 else 'NOT met'})")
+    return 0
+
+
+def _alert(args) -> int:
+    from trackscope.bench.report import run_alert_bench
+
+    r = run_alert_bench(args.km, args.exceptions)
+    print(f"Alert benchmark: {args.km:g} km condition, report data + PDF {r['report_s']:.2f} s, "
+          f"{r['n_sent']}/{r['n_events']} alerts sent to a local webhook receiver.")
+    if r["first_s"] is None:
+        print("  nothing received")
+        return 1
+    print(f"  first alert received {r['first_s']:.2f} s, last {r['last_s']:.2f} s after the analysis finished "
+          f"(target < 10 s: {'met' if r['last_s'] < 10 else 'NOT met'})")
     return 0
 
 
