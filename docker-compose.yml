@@ -1,6 +1,5 @@
 # TrackScope for production: web app, scalable analysis workers, PostgreSQL, Redis (Huey queue).
 #
-#   export POSTGRES_PASSWORD=... TRACKSCOPE_SECRET_KEY=...
 #   docker compose up -d --build
 #   docker compose up -d --scale worker=4          # more analysis workers
 #   docker compose logs web | grep -A3 "First start"   # first admin password and API key (printed once)
@@ -16,7 +15,6 @@ x-trackscope-env: &trackscope-env
   TRACKSCOPE_DATA_DIR: /data
   TRACKSCOPE_DATABASE_URL: postgresql+psycopg://trackscope:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/trackscope
   TRACKSCOPE_QUEUE_URL: redis://redis:6379/0
-  TRACKSCOPE_SECRET_KEY: ${TRACKSCOPE_SECRET_KEY:-}
   TRACKSCOPE_MAX_UPLOAD_MB: ${TRACKSCOPE_MAX_UPLOAD_MB:-500}
   TRACKSCOPE_NIGHTLY_CRON: ${TRACKSCOPE_NIGHTLY_CRON:-0 3 * * *}
   TRACKSCOPE_NIGHTLY_PARALLELISM: ${TRACKSCOPE_NIGHTLY_PARALLELISM:-2}

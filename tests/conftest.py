@@ -90,10 +90,6 @@ def database_url(request):
         admin.dispose()
 
 
-TABLES_IN_DELETE_ORDER = ("sessions", "api_keys", "users", "exceedances", "section_results", "analysis_arrays",
-                          "reference_arrays", "jobs")
-
-
 def wipe(url: str) -> None:
     """Delete every row (keeps the schema)."""
     from sqlalchemy import text
@@ -102,8 +98,8 @@ def wipe(url: str) -> None:
 
     with get_engine(url).begin() as c:
         c.execute(text("UPDATE runs SET current_analysis_id = NULL"))
-        for t in ("sessions", "api_keys", "users", "exceedances", "section_results", "analysis_arrays", "analyses",
-                  "runs", "reference_arrays", "reference_recordings", "stations", "sections", "lines", "devices",
+        for t in ("sessions", "api_keys", "users", "exceedances", "section_results", "profile_arrays", "analyses",
+                  "runs", "reference_recordings", "stations", "sections", "lines", "devices",
                   "vehicles", "jobs"):
             c.execute(text(f"DELETE FROM {t}"))
 
@@ -160,7 +156,7 @@ _HASHES: dict[str, str] = {}
 
 def password_hash(password: str) -> str:
     """argon2 hash of a test password, computed once per session (hashing is deliberately slow)."""
-    from trackscope.api.security import hash_password
+    from trackscope.auth.accounts import hash_password
 
     if password not in _HASHES:
         _HASHES[password] = hash_password(password)
@@ -173,7 +169,7 @@ def client(service_db):
     from fastapi.testclient import TestClient
 
     from trackscope.api.app import create_app
-    from trackscope.api.security import create_api_key
+    from trackscope.auth.accounts import create_api_key
     from trackscope.db.session import session_scope
 
     from trackscope.db import models as m

@@ -72,7 +72,7 @@ def test_first_serve_creates_admin_and_loads_demo_once(service_env, service_db, 
 
 def test_user_and_apikey_commands(service_env, service_db):
     """Command-line account management (the storage underneath is covered on both databases by the API tests)."""
-    from trackscope.api.security import verify_password
+    from trackscope.auth.accounts import verify_password
 
     if not service_db.startswith("sqlite"):
         pytest.skip("CLI behaviour does not depend on the database: run once")

@@ -103,8 +103,8 @@ def test_upload_to_results_over_http(service_env, service_db, spawn):
     with session_scope(service_db) as db:
         run_row = db.get(m.Run, run_id)
         assert run_row.current_analysis_id == after[-1].id
-        n_arrays_old = db.scalar(select(text("count(*)")).select_from(m.AnalysisArray)
-                                 .where(m.AnalysisArray.analysis_id == after[0].id))
+        n_arrays_old = db.scalar(select(text("count(*)")).select_from(m.ProfileArray)
+                                 .where(m.ProfileArray.analysis_id == after[0].id))
         assert n_arrays_old == 0
     csv2 = httpx.get(f"{base}/api/v1/runs/{run_id}/profile.csv", headers=h).text
     assert csv2 == csv_text  # same inputs, same algorithm: the same result

@@ -177,7 +177,7 @@ def test_reanalysis_replaces_results_atomically(service_db, tmp_path):
         run = db.get(m.Run, run_id)
         assert run.current_analysis_id == second and run.status == "done"
         assert db.get(m.Analysis, first).status == "superseded"
-        for model in (m.SectionResultRow, m.ExceedanceRow, m.AnalysisArray):
+        for model in (m.SectionResultRow, m.ExceedanceRow, m.ProfileArray):
             assert db.scalar(select(func.count()).select_from(model).where(model.analysis_id == first)) == 0
         assert db.scalar(select(func.count()).select_from(m.SectionResultRow)
                          .where(m.SectionResultRow.run_id == run_id)) == 2

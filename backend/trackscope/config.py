@@ -6,14 +6,13 @@ their parameters as arguments.
 =================================  ==========================================================  ======================
 variable                           meaning                                                     default
 =================================  ==========================================================  ======================
-``TRACKSCOPE_DATA_DIR``            SQLite file, queue file, raw uploads, secret key             ``./data``
+``TRACKSCOPE_DATA_DIR``            SQLite file, queue file, raw uploads                         ``./data``
 ``TRACKSCOPE_DATABASE_URL``        SQLAlchemy URL; ``postgresql+psycopg://...`` in production   SQLite in the data dir
 ``TRACKSCOPE_QUEUE_URL``           ``sqlite:///path`` (Huey SqliteHuey) or ``redis://...``      ``queue.db`` in data dir
 ``TRACKSCOPE_QUEUE_NAME``          Huey queue name (several installations on one Redis)         ``trackscope``
 ``TRACKSCOPE_MAX_UPLOAD_MB``       upload limit, MB (413 above it)                              500
 ``TRACKSCOPE_NIGHTLY_CRON``        crontab (local time) of the nightly re-analysis              ``0 3 * * *``
 ``TRACKSCOPE_NIGHTLY_PARALLELISM`` processes the nightly job analyses with                      2
-``TRACKSCOPE_SECRET_KEY``          signs nothing secret-bearing; generated and kept if absent   ``<data>/secret_key``
 ``TRACKSCOPE_HEARTBEAT_S``         interval of the running analysis' heartbeat, s               10
 ``TRACKSCOPE_STALE_AFTER_S``       a running analysis without heartbeat for this long is        60
                                    picked up again
@@ -28,7 +27,6 @@ variable                           meaning                                      
 from __future__ import annotations
 
 import os
-import secrets
 from functools import lru_cache
 from pathlib import Path
 
@@ -50,7 +48,6 @@ class Settings(BaseSettings):
     max_upload_mb: float = 500.0
     nightly_cron: str = "0 3 * * *"
     nightly_parallelism: int = 2
-    secret_key: str | None = None
     heartbeat_s: float = 10.0
     stale_after_s: float = 60.0
     sweep_interval_s: float = 15.0
@@ -100,18 +97,6 @@ class Settings(BaseSettings):
     @property
     def max_upload_bytes(self) -> int:
         return int(self.max_upload_mb * 1024 * 1024)
-
-    def effective_secret_key(self) -> str:
-        """The secret key: configured, or generated once and kept in ``<data>/secret_key`` (mode 600)."""
-        if self.secret_key:
-            return self.secret_key
-        path = self.data_path / "secret_key"
-        if not path.exists():
-            key = secrets.token_urlsafe(48)
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            with os.fdopen(fd, "w") as fh:
-                fh.write(key)
-        return path.read_text().strip()
 
 
 @lru_cache(maxsize=1)

@@ -1,17 +1,22 @@
-"""The FastAPI application: REST API under /api/v1 (contract: docs/api.md) and the dashboard pages."""
+"""The FastAPI application: REST API under /api/v1 (contract: docs/api.md), its interactive docs, the dashboard
+pages and their static files."""
 
 from __future__ import annotations
 
 import logging
+from importlib import resources
 from pathlib import Path
 from urllib.parse import quote
 
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
+from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from trackscope import __version__
+from trackscope.api.deps import CurrentUser, has_session
+from trackscope.api.routes import api_router
 from trackscope.config import get_settings
 
 log = logging.getLogger("trackscope.api")
@@ -23,6 +28,12 @@ PAGES = {
     "/runs/{run_id}": "run.html",
     "/lines/{code}/sections/{section}": "section.html",
 }
+OPENAPI_URL = "/api/v1/openapi.json"
+#: Swagger UI / ReDoc files, served from the installed ``fastapi_offline`` package (no CDN).
+DOCS_ASSETS_URL = "/api/docs/assets"
+DOCS_ASSETS = {"swagger-ui-bundle.js": "application/javascript", "swagger-ui.css": "text/css",
+               "redoc.standalone.js": "application/javascript", "favicon.png": "image/png"}
+_CACHE = {"Cache-Control": "public, max-age=86400"}
 
 
 def _validation_message(exc: RequestValidationError) -> str:
@@ -36,20 +47,19 @@ def _validation_message(exc: RequestValidationError) -> str:
 
 def create_app(db_url: str | None = None) -> FastAPI:
     """Build the app for ``db_url`` (default: the configured database). Does not migrate."""
-    from trackscope.api import routes
-
     settings = get_settings()
     app = FastAPI(
         title="TrackScope",
         version=__version__,
         description="Track geometry from in-service vehicle responses. Authenticate with the session cookie "
-                    "(POST /api/v1/auth/login) or the X-API-Key header.",
+                    "(POST /api/v1/auth/login; state-changing requests then need the X-CSRF-Token header) or "
+                    "the X-API-Key header.",
         docs_url=None,
         redoc_url=None,
         openapi_url=None,
     )
     app.state.db_url = db_url or settings.db_url
-    app.include_router(routes.router, prefix="/api/v1")
+    app.include_router(api_router)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_request: Request, exc: RequestValidationError):
@@ -58,7 +68,7 @@ def create_app(db_url: str | None = None) -> FastAPI:
     @app.exception_handler(StarletteHTTPException)
     async def _http(_request: Request, exc: StarletteHTTPException):
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
-        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=getattr(exc, "headers", None))
+        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=exc.headers)
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):
@@ -71,32 +81,36 @@ def create_app(db_url: str | None = None) -> FastAPI:
 
 
 def _add_docs(app: FastAPI) -> None:
-    """The OpenAPI page and schema, for logged-in users and API keys only."""
-    from fastapi import Depends
-    from fastapi.openapi.docs import get_swagger_ui_html
+    """The OpenAPI schema (logged-in users and API keys) and its Swagger UI / ReDoc pages (logged-in users),
+    with their JavaScript and CSS served locally."""
+    assets = resources.files("fastapi_offline") / "static"
 
-    from trackscope.api.security import Principal, current_principal
-
-    @app.get("/api/v1/openapi.json", include_in_schema=False)
-    def openapi_schema(p: Principal = Depends(current_principal)):
+    @app.get(OPENAPI_URL, include_in_schema=False)
+    def openapi_schema(p: CurrentUser):
         return JSONResponse(app.openapi())
 
     @app.get("/api/docs", include_in_schema=False)
     def docs_page(request: Request):
-        if not _has_session(request):
+        if not has_session(request):
             return RedirectResponse("/login?next=%2Fapi%2Fdocs", status_code=302)
-        return get_swagger_ui_html(openapi_url="/api/v1/openapi.json", title="TrackScope API")
+        return get_swagger_ui_html(openapi_url=OPENAPI_URL, title="TrackScope API",
+                                   swagger_js_url=f"{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{DOCS_ASSETS_URL}/swagger-ui.css",
+                                   swagger_favicon_url=f"{DOCS_ASSETS_URL}/favicon.png")
 
+    @app.get("/api/redoc", include_in_schema=False)
+    def redoc_page(request: Request):
+        if not has_session(request):
+            return RedirectResponse("/login?next=%2Fapi%2Fredoc", status_code=302)
+        return get_redoc_html(openapi_url=OPENAPI_URL, title="TrackScope API",
+                              redoc_js_url=f"{DOCS_ASSETS_URL}/redoc.standalone.js",
+                              redoc_favicon_url=f"{DOCS_ASSETS_URL}/favicon.png", with_google_fonts=False)
 
-def _has_session(request: Request) -> bool:
-    from trackscope.api.security import SESSION_COOKIE, session_principal
-    from trackscope.db.session import get_sessionmaker
-
-    token = request.cookies.get(SESSION_COOKIE)
-    if not token:
-        return False
-    with get_sessionmaker(request.app.state.db_url)() as db:
-        return session_principal(db, token) is not None
+    @app.get(DOCS_ASSETS_URL + "/{name}", include_in_schema=False)
+    def docs_asset(name: str):
+        if name not in DOCS_ASSETS:
+            raise HTTPException(404, "not found")
+        return Response((assets / name).read_bytes(), media_type=DOCS_ASSETS[name], headers=_CACHE)
 
 
 def _page_file(frontend: Path, name: str) -> Path:
@@ -115,7 +129,7 @@ def _add_pages(app: FastAPI, frontend: Path) -> None:
 
     def make_page(name: str):
         def page(request: Request):
-            if not _has_session(request):
+            if not has_session(request):
                 target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
                 return RedirectResponse(f"/login?next={quote(target, safe='')}", status_code=302)
             return FileResponse(_page_file(frontend, name), media_type="text/html",
@@ -127,15 +141,13 @@ def _add_pages(app: FastAPI, frontend: Path) -> None:
     for route, name in PAGES.items():
         app.get(route, include_in_schema=False)(make_page(name))
 
-    @app.get("/static/vendor/plotly.min.js", include_in_schema=False)
-    def plotly_js():
-        import plotly
+    plotly_js = resources.files("plotly") / "package_data" / "plotly.min.js"
 
-        path = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
-        if not path.is_file():
+    @app.get("/static/vendor/plotly.min.js", include_in_schema=False)
+    def plotly_file():
+        if not plotly_js.is_file():
             raise HTTPException(404, "plotly.min.js not found in the installed plotly package")
-        return FileResponse(path, media_type="application/javascript",
-                            headers={"Cache-Control": "public, max-age=86400"})
+        return FileResponse(str(plotly_js), media_type="application/javascript", headers=_CACHE)
 
     @app.get("/static/{path:path}", include_in_schema=False)
     def static(path: str):

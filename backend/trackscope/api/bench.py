@@ -37,7 +37,7 @@ def bench_profile(db_url: str | None, n_requests: int = 50, length_km: float = 8
     import uvicorn
 
     from trackscope.api.app import create_app
-    from trackscope.api.security import create_api_key
+    from trackscope.auth.accounts import create_api_key
     from trackscope.db import models as m
     from trackscope.db import repo
     from trackscope.db.session import migrate, session_scope

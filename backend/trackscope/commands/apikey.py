@@ -39,7 +39,7 @@ def _setup(args):
 
 
 def create(args: argparse.Namespace) -> int:
-    from trackscope.api.security import create_api_key
+    from trackscope.auth.accounts import create_api_key
     from trackscope.db.session import session_scope
 
     _setup(args)

@@ -31,7 +31,8 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     import uvicorn
 
-    from trackscope.db.demo import bootstrap_admin, load_demo
+    from trackscope.auth.accounts import bootstrap_admin
+    from trackscope.db.demo import load_demo
     from trackscope.db.session import migrate
 
     logging.getLogger("alembic").setLevel(logging.WARNING)

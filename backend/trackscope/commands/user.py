@@ -27,7 +27,7 @@ def add_parser(subparsers) -> None:
 
 
 def create(args: argparse.Namespace) -> int:
-    from trackscope.api.security import create_user
+    from trackscope.auth.accounts import create_user
     from trackscope.config import apply_cli_overrides
     from trackscope.db.session import migrate, session_scope
 

@@ -1,7 +1,7 @@
-"""First-start set-up: the first admin account and API key, and the demo data from ``sample_runs/``.
+"""First-start demo data from ``sample_runs/``.
 
-Everything here is idempotent: a second ``serve`` finds the admin, the lines, the reference and the
-runs (recognised by their SHA-256) already stored and adds nothing.
+Idempotent: a second ``serve`` finds the lines, the reference and the runs (recognised by their SHA-256)
+already stored and adds nothing.
 """
 
 from __future__ import annotations
@@ -9,34 +9,18 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import secrets
 import shutil
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import select
 
-from trackscope.api import security
 from trackscope.config import get_settings
 from trackscope.db import models as m
 from trackscope.db import repo
 from trackscope.db.session import session_scope
 
 log = logging.getLogger("trackscope.demo")
-
-
-def bootstrap_admin(url: str | None = None) -> dict[str, str] | None:
-    """Create user ``admin`` (random password) and an admin API key when no user exists.
-
-    Returns ``{"username", "password", "api_key"}`` (to be printed once) or None. Only hashes are stored.
-    """
-    with session_scope(url) as db:
-        if db.scalar(select(func.count()).select_from(m.User)):
-            return None
-        password = secrets.token_urlsafe(12)
-        security.create_user(db, "admin", password, "admin")
-        _, key = security.create_api_key(db, "bootstrap-admin", "admin")
-        return {"username": "admin", "password": password, "api_key": key}
 
 
 def _is_log(p: Path) -> bool:

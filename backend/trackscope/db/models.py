@@ -3,8 +3,8 @@
 Every schema change goes through an Alembic migration in ``migrations/versions``.
 
 Large numeric arrays (profiles on the 0.25 m grid) are stored as little-endian float32 blobs
-(:class:`AnalysisArray`, :class:`ReferenceArray`) so that a range request slices bytes instead of
-parsing JSON.
+(:class:`ProfileArray`, one table for analyses and reference recordings) so that a range request slices
+bytes instead of parsing JSON.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from typing import Any
 from sqlalchemy import (
     JSON,
     Boolean,
+    CheckConstraint,
     DateTime,
     Float,
     ForeignKey,
@@ -39,7 +40,6 @@ NAMING_CONVENTION = {
 #: Run / analysis states.
 QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
 RUN_STATUSES = (QUEUED, RUNNING, DONE, FAILED)
-ROLES = ("viewer", "engineer", "admin")
 
 
 def utcnow() -> dt.datetime:
@@ -181,7 +181,7 @@ class ReferenceRecording(Base):
     end_m: Mapped[float | None] = mapped_column(Float, nullable=True)
     info: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     line: Mapped[Line] = relationship()
-    arrays: Mapped[list[ReferenceArray]] = relationship(cascade="all, delete-orphan", passive_deletes=True)
+    arrays: Mapped[list[ProfileArray]] = relationship(cascade="all, delete-orphan", passive_deletes=True)
 
 
 # ---------------------------------------------------------------------------------------------- runs
@@ -260,17 +260,25 @@ class Analysis(Base):
         cascade="all, delete-orphan", passive_deletes=True, order_by="SectionResultRow.start_m"
     )
     exceedances: Mapped[list[ExceedanceRow]] = relationship(cascade="all, delete-orphan", passive_deletes=True)
-    arrays: Mapped[list[AnalysisArray]] = relationship(cascade="all, delete-orphan", passive_deletes=True)
+    arrays: Mapped[list[ProfileArray]] = relationship(cascade="all, delete-orphan", passive_deletes=True)
 
 
-class AnalysisArray(Base):
-    """One profile column of one analysis as a little-endian float32 blob on the analysis' grid."""
+class ProfileArray(Base):
+    """One profile column of an analysis or of a reference recording (exactly one owner) as a little-endian
+    blob on the owner's grid: float32 values, or ``distance_m`` as float64 when the grid is irregular."""
 
-    __tablename__ = "analysis_arrays"
-    __table_args__ = (UniqueConstraint("analysis_id", "name"),)
+    __tablename__ = "profile_arrays"
+    __table_args__ = (
+        UniqueConstraint("analysis_id", "name"),
+        UniqueConstraint("reference_id", "name"),
+        CheckConstraint("(analysis_id IS NULL) <> (reference_id IS NULL)", name="one_owner"),
+    )
     id: Mapped[int] = mapped_column(primary_key=True)
-    analysis_id: Mapped[int] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"))
-    #: spec section-3 column name (speed_kmh, vertical_mm, ...) or distance_m (float64) off-grid
+    analysis_id: Mapped[int | None] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"), nullable=True)
+    reference_id: Mapped[int | None] = mapped_column(
+        ForeignKey("reference_recordings.id", ondelete="CASCADE"), nullable=True)
+    #: spec section-3 column name (speed_kmh, vertical_mm, ...), an envelope level ``<column>:<stat>16``, or
+    #: distance_m (float64) off-grid
     name: Mapped[str] = mapped_column(String(50))
     dtype: Mapped[str] = mapped_column(String(10), default="<f4")
     data: Mapped[bytes] = mapped_column(LargeBinary)
@@ -320,18 +328,6 @@ class ExceedanceRow(Base):
     peak_m: Mapped[float] = mapped_column(Float)
     peak_mm: Mapped[float] = mapped_column(Float)
     length_m: Mapped[float] = mapped_column(Float)
-
-
-class ReferenceArray(Base):
-    """One column of a reference recording on its grid (float32 blob)."""
-
-    __tablename__ = "reference_arrays"
-    __table_args__ = (UniqueConstraint("reference_id", "name"),)
-    id: Mapped[int] = mapped_column(primary_key=True)
-    reference_id: Mapped[int] = mapped_column(ForeignKey("reference_recordings.id", ondelete="CASCADE"))
-    name: Mapped[str] = mapped_column(String(50))
-    dtype: Mapped[str] = mapped_column(String(10), default="<f4")
-    data: Mapped[bytes] = mapped_column(LargeBinary)
 
 
 # ---------------------------------------------------------------------------------------------- jobs

@@ -9,18 +9,14 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session as DbSession
 
 from trackscope.db import arrays, blobstore
 from trackscope.db import models as m
-
-
-def _get(obj: Any, name: str, default: Any = None) -> Any:
-    if isinstance(obj, dict):
-        return obj.get(name, default)
-    value = getattr(obj, name, default)
-    return value() if callable(value) and name in ("sections",) else value
+from trackscope.ingest.line import Line, load_line
+from trackscope.ingest.reference import Reference, load_reference
 
 
 def canonical_json(obj: Any) -> str:
@@ -33,8 +29,6 @@ def sha256_json(obj: Any) -> str:
 
 def jsonable(obj: Any) -> Any:
     """Deep copy with NaN/inf -> None and numpy scalars/arrays -> Python (for JSON columns)."""
-    import numpy as np
-
     if isinstance(obj, dict):
         return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -72,136 +66,71 @@ def parse_time(value: Any) -> dt.datetime | None:
 
 
 # ---------------------------------------------------------------------------------------------- lines
-def line_from_definition(definition: dict[str, Any]):
-    """Validate a line definition with trackscope.ingest.line.load_line (ValueError if invalid)."""
-    from trackscope.ingest.line import load_line
-
-    return load_line(definition)
-
-
-def _tolerances_json(line_obj: Any, definition: dict[str, Any]) -> Any:
-    tol = _get(line_obj, "tolerances", None)
-    if tol is None:
-        return definition.get("tolerances")
-    return jsonable(tol)
-
-
 def upsert_line(db: DbSession, definition: dict[str, Any]) -> tuple[m.Line, bool]:
     """Store (or replace) a line, its stations and sections from a line definition.
 
     Returns ``(row, changed)``; ``changed`` is False when an identical definition was stored already.
-    Raises ValueError (incl. the line loader's errors) for an invalid definition.
+    Raises ValueError (the line loader's :class:`~trackscope.ingest.line.LineError`) for an invalid definition.
     """
-    line_obj = line_from_definition(definition)
-    to_dict = getattr(line_obj, "to_dict", None)
-    stored_def = jsonable(to_dict()) if callable(to_dict) else jsonable(definition)
+    line_obj = load_line(definition)
+    stored_def = jsonable(line_obj.to_dict())
     digest = sha256_json(stored_def)
-    code = str(_get(line_obj, "code"))
-    row = db.scalar(select(m.Line).where(m.Line.code == code))
+    row = db.scalar(select(m.Line).where(m.Line.code == line_obj.code))
     if row is not None and row.definition_sha256 == digest:
         return row, False
     if row is None:
-        row = m.Line(code=code)
+        row = m.Line(code=line_obj.code)
         db.add(row)
-    row.name = str(_get(line_obj, "name", "") or "")
+    row.name = line_obj.name or ""
     row.definition = stored_def
     row.definition_sha256 = digest
-    row.tolerances = _tolerances_json(line_obj, definition)
+    row.tolerances = jsonable(line_obj.tolerances) if line_obj.tolerances else None
     row.updated_at = m.utcnow()
-    stations = list(_get(line_obj, "stations", []) or [])
     if row.id is not None:  # replace: delete the old stations/sections first (unique codes per line)
         row.stations.clear()
         row.sections.clear()
         db.flush()
-    row.stations = [
-        m.Station(code=str(_get(s, "code")), name=str(_get(s, "name", "") or ""),
-                  chainage_m=float(_get(s, "chainage_m")), lat_deg=_finite(_get(s, "lat_deg")),
-                  lon_deg=_finite(_get(s, "lon_deg")))
-        for s in stations
-    ]
-    secs = line_obj.sections() if callable(getattr(line_obj, "sections", None)) else _get(line_obj, "sections", [])
-    row.sections = [
-        m.TrackSection(code=str(_get(s, "code")), from_station=str(_get(s, "from_station", None) or _get(s, "from_code")),
-                       to_station=str(_get(s, "to_station", None) or _get(s, "to_code")), start_m=float(_get(s, "start_m")),
-                       end_m=float(_get(s, "end_m")))
-        for s in secs
-    ]
-    length = _get(line_obj, "length_m", None)
-    if length is None and stations:
-        length = max(float(_get(s, "chainage_m")) for s in stations) - min(float(_get(s, "chainage_m")) for s in stations)
-    row.length_m = float(length) if length is not None else None
+    row.stations = [m.Station(code=s.code, name=s.name or "", chainage_m=float(s.chainage_m),
+                              lat_deg=_finite(s.lat_deg), lon_deg=_finite(s.lon_deg)) for s in line_obj.stations]
+    row.sections = [m.TrackSection(code=s.code, from_station=s.from_code, to_station=s.to_code,
+                                   start_m=float(s.start_m), end_m=float(s.end_m)) for s in line_obj.sections()]
+    row.length_m = float(line_obj.length_m)
     db.flush()
     return row, True
 
 
-def line_object(row: m.Line):
+def line_object(row: m.Line) -> Line:
     """The pipeline's Line for a stored line."""
-    return line_from_definition(row.definition)
+    return load_line(row.definition)
 
 
 # ---------------------------------------------------------------------------------------------- references
-REFERENCE_COLUMNS = ("vertical_mm", "lateral_mm", "vertical_versine_mm", "lateral_versine_mm")
-
-
-def _reference_arrays(ref_obj: Any) -> tuple[Any, dict[str, Any]]:
-    """(chainage_m array, {column: array}) from a Reference, whatever its exact attribute names."""
-    import numpy as np
-
-    profile = getattr(ref_obj, "profile", None)
-    if profile is not None and hasattr(profile, "columns"):
-        df = profile
-        dist_col = "chainage_m" if "chainage_m" in df.columns else "distance_m"
-        dist = df[dist_col].to_numpy(float)
-        cols = {c: df[c].to_numpy(float) for c in df.columns if c != dist_col and np.issubdtype(df[c].dtype, np.number)}
-        return dist, cols
-    channels = getattr(ref_obj, "channels", None)
-    if isinstance(channels, dict) and getattr(ref_obj, "chainage_m", None) is not None:
-        return np.asarray(ref_obj.chainage_m, float), {k: np.asarray(v, float) for k, v in channels.items()}
-    dist = None
-    for name in ("chainage_m", "distance_m"):
-        if getattr(ref_obj, name, None) is not None:
-            dist = np.asarray(getattr(ref_obj, name), float)
-            break
-    cols = {}
-    for name in ("vertical_mm", "lateral_mm", "vertical_versine_mm", "lateral_versine_mm", "gauge_mm", "cant_mm",
-                 "curvature_1pm"):
-        v = getattr(ref_obj, name, None)
-        if v is not None:
-            cols[name] = np.asarray(v, float)
-    return dist, cols
-
-
 def store_reference(db: DbSession, line: m.Line, data: bytes, filename: str = "") -> tuple[m.ReferenceRecording, bool]:
     """Validate (trackscope.ingest.reference.load_reference), store the raw file and its arrays.
 
     The new reference becomes the line's current one. Returns ``(row, created)``.
     Raises ValueError for a file the loader rejects.
     """
-    import numpy as np
-
-    from trackscope.ingest.reference import load_reference
-
     sha = hashlib.sha256(data).hexdigest()
     existing = db.scalar(select(m.ReferenceRecording).where(
         m.ReferenceRecording.line_id == line.id, m.ReferenceRecording.sha256 == sha))
     if existing is not None:
         return existing, False
     ref_obj = load_reference(data, line.code)
-    dist, cols = _reference_arrays(ref_obj)
     for old in db.scalars(select(m.ReferenceRecording).where(m.ReferenceRecording.line_id == line.id)):
         old.is_current = False
-    row = m.ReferenceRecording(line_id=line.id, sha256=sha, filename=filename, size_bytes=len(data), is_current=True,
-                               recorded_at=str((getattr(ref_obj, "source", None) or {}).get("recorded_at", "") or "")
-                               or None)
-    if dist is not None and dist.size:
+    recorded_at = ref_obj.source.get("recorded_at")
+    row = m.ReferenceRecording(line_id=line.id, sha256=sha, filename=filename[:255], size_bytes=len(data),
+                               is_current=True, recorded_at=str(recorded_at)[:64] if recorded_at else None)
+    dist = np.asarray(ref_obj.chainage_m, dtype=float)
+    if dist.size:
         order = np.argsort(dist, kind="stable")
         dist = dist[order]
         row.n_points, row.start_m, row.end_m = int(dist.size), float(dist[0]), float(dist[-1])
-        row.arrays = [m.ReferenceArray(name="distance_m", dtype="<f8", data=arrays.encode(dist, "<f8"))]
-        row.arrays += [m.ReferenceArray(name=k, data=arrays.encode(np.asarray(v)[order])) for k, v in cols.items()
-                       if np.asarray(v).shape == dist.shape]
-    summary = getattr(ref_obj, "summary", None)
-    row.info = jsonable(summary() if callable(summary) else {"columns": sorted(cols)})
+        row.arrays = [m.ProfileArray(name="distance_m", dtype="<f8", data=arrays.encode(dist, "<f8"))]
+        row.arrays += [m.ProfileArray(name=k, data=arrays.encode(np.asarray(v, dtype=float)[order]))
+                       for k, v in ref_obj.channels.items() if np.shape(v) == dist.shape]
+    row.info = jsonable(ref_obj.summary())
     blobstore.put_bytes(data)
     db.add(row)
     db.flush()
@@ -209,14 +138,14 @@ def store_reference(db: DbSession, line: m.Line, data: bytes, filename: str = ""
 
 
 def current_reference(db: DbSession, line_id: int) -> m.ReferenceRecording | None:
+    """The line's current reference recording, or None."""
     return db.scalar(select(m.ReferenceRecording).where(
         m.ReferenceRecording.line_id == line_id, m.ReferenceRecording.is_current.is_(True)
     ).order_by(m.ReferenceRecording.id.desc()))
 
 
-def reference_object(row: m.ReferenceRecording, line_code: str):
-    from trackscope.ingest.reference import load_reference
-
+def reference_object(row: m.ReferenceRecording, line_code: str) -> Reference:
+    """The pipeline's Reference for a stored recording (parsed again from the kept raw file)."""
     return load_reference(blobstore.read_bytes(row.sha256), line_code)
 
 
@@ -230,10 +159,21 @@ def _text(value: Any, max_len: int) -> str | None:
     return value[:max_len]
 
 
+def get_or_create_device(db: DbSession, code: str | None) -> m.Device | None:
+    """The device row with this code (created when new), or None for no code."""
+    if not code:
+        return None
+    code = str(code)[:100]
+    dev = db.scalar(select(m.Device).where(m.Device.code == code))
+    if dev is None:
+        dev = m.Device(code=code)
+        db.add(dev)
+        db.flush()
+    return dev
+
+
 def apply_metadata(db: DbSession, run: m.Run, metadata: dict[str, Any]) -> None:
     """Copy the indexed metadata fields onto the run row (bounded text whatever the client sent)."""
-    from trackscope.api.security import get_or_create_device
-
     run.metadata_json = jsonable(metadata)
     run.line_code = _text(metadata.get("line"), 50)
     run.direction = _text(metadata.get("direction"), 20)

@@ -15,7 +15,6 @@ The database is the truth about analysis state:
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import datetime as dt
 import logging
 import os
@@ -30,13 +29,15 @@ import numpy as np
 from sqlalchemy import delete, or_, select, update
 
 from trackscope import ALGORITHM_VERSION
-from trackscope.config import get_settings
+from trackscope.config import get_settings, reset_settings
 from trackscope.db import arrays, blobstore, repo
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
+from trackscope.estimation.params import PRESETS, load_vehicle
+from trackscope.ingest.reader import LogError
+from trackscope.pipeline import PROFILE_COLUMNS, AnalysisOptions, analyze_run
 
 log = logging.getLogger("trackscope.worker")
-PROFILE_COLUMNS = ("speed_kmh", "vertical_mm", "lateral_mm", "vertical_versine_mm", "lateral_versine_mm")
 STAGES = ("parse", "orient", "distance", "filter", "sections")
 
 
@@ -61,10 +62,6 @@ def resolve_vehicle(db, metadata: dict[str, Any]) -> Any:
         return spec
     if not isinstance(spec, str):
         return {"__invalid__": f"metadata 'vehicle' must be a preset name or an object, got {type(spec).__name__}"}
-    try:
-        from trackscope.estimation.params import PRESETS
-    except ImportError:  # pragma: no cover
-        PRESETS = {}
     if spec in PRESETS:
         return spec
     row = db.scalar(select(m.Vehicle).where(m.Vehicle.name == spec))
@@ -78,18 +75,9 @@ def _vehicle_params(spec: Any) -> Any:
     if isinstance(spec, dict) and "__invalid__" in spec:
         return spec
     try:
-        from trackscope.estimation.params import load_vehicle
-
-        v = load_vehicle(spec)
-        return v.to_dict() if hasattr(v, "to_dict") else dataclasses.asdict(v)
-    except Exception as exc:  # an invalid vehicle fails the analysis later with the loader's message
+        return load_vehicle(spec).to_dict()
+    except ValueError as exc:  # an invalid vehicle fails the analysis later with the loader's message
         return {"invalid": repr(spec), "error": str(exc)}
-
-
-def default_options():
-    from trackscope.pipeline import AnalysisOptions
-
-    return AnalysisOptions()
 
 
 def analysis_inputs(db, run: m.Run) -> dict[str, Any]:
@@ -102,7 +90,7 @@ def analysis_inputs(db, run: m.Run) -> dict[str, Any]:
     ref = repo.current_reference(db, line.id) if line is not None else None
     metadata = run.metadata_json or {}
     vehicle = resolve_vehicle(db, metadata)
-    options = dataclasses.replace(default_options(), vehicle=vehicle)
+    options = AnalysisOptions(vehicle=vehicle)
     digest = repo.sha256_json({
         "vehicle": _vehicle_params(vehicle),
         "line": line.definition_sha256 if line else None,
@@ -182,7 +170,7 @@ class _Reporter:
 
 
 # ---------------------------------------------------------------------------------------------- write
-def _section_row(analysis: m.Analysis, run: m.Run, sec: Any, line_code: str | None) -> m.SectionResultRow:
+def _section_row(run: m.Run, sec: Any, line_code: str | None) -> m.SectionResultRow:
     d = repo.jsonable(sec.to_dict())
     sds = d.get("sd_200m") or []
 
@@ -236,32 +224,32 @@ def write_results(run_id: int, token: str, result: Any, *, inputs_hash: str, opt
             an.grid_start_m, an.grid_m = grid
         else:
             an.grid_start_m, an.grid_m = (float(dist[0]) if dist.size else 0.0), 0.25
-            an.arrays.append(m.AnalysisArray(name="distance_m", dtype="<f8", data=arrays.encode(dist, "<f8")))
+            an.arrays.append(m.ProfileArray(name="distance_m", dtype="<f8", data=arrays.encode(dist, "<f8")))
         for col in PROFILE_COLUMNS:
+            if col == "distance_m":
+                continue
             values = profile[col].to_numpy(float) if col in profile else np.full(dist.size, np.nan)
-            an.arrays.append(m.AnalysisArray(name=col, data=arrays.encode(values)))
+            an.arrays.append(m.ProfileArray(name=col, data=arrays.encode(values)))
             if grid is not None and dist.size:
                 # 4 m envelope level: long-range requests read 16x less and keep the spikes.
                 for stat, level in zip(("mean", "min", "max"), arrays.envelope_level(values)):
-                    an.arrays.append(m.AnalysisArray(name=f"{col}:{stat}{arrays.LEVEL}", data=arrays.encode(level)))
+                    an.arrays.append(m.ProfileArray(name=f"{col}:{stat}{arrays.LEVEL}", data=arrays.encode(level)))
         db.add(an)
         db.flush()
         for sec in result.sections:
-            an.sections.append(_section_row(an, run, sec, run.line_code if result.referenced else None))
+            an.sections.append(_section_row(run, sec, run.line_code if result.referenced else None))
         for e in result.exceedances:
             an.exceedances.append(m.ExceedanceRow(
                 run_id=run_id, section_code=_section_of(e.peak_m, result.sections), channel=e.channel, kind=e.kind,
                 level=e.level, threshold_mm=float(e.threshold_mm), start_m=float(e.start_m), end_m=float(e.end_m),
                 peak_m=float(e.peak_m), peak_mm=float(e.peak_mm), length_m=float(e.length_m)))
         db.flush()
-        old_id = run.current_analysis_id
         res = db.execute(update(m.Run).where(m.Run.id == run_id, m.Run.claim_token == token).values(
             status=m.DONE, current_analysis_id=an.id, claim_token=None, stage=None, progress=1.0, error=None,
             heartbeat_at=m.utcnow()).execution_options(synchronize_session=False))
         if res.rowcount != 1:
             raise LostClaim(f"run {run_id} was taken over while its results were written")
         _supersede(db, run_id, keep_id=an.id)
-        del old_id
         return an.id
 
 
@@ -273,7 +261,7 @@ def _supersede(db, run_id: int, keep_id: int | None) -> None:
     ids = list(db.scalars(others))
     if not ids:
         return
-    for table in (m.SectionResultRow, m.ExceedanceRow, m.AnalysisArray):
+    for table in (m.SectionResultRow, m.ExceedanceRow, m.ProfileArray):
         db.execute(delete(table).where(table.analysis_id.in_(ids)).execution_options(synchronize_session=False))
     db.execute(update(m.Analysis).where(m.Analysis.id.in_(ids), m.Analysis.status == m.DONE)
                .values(status="superseded").execution_options(synchronize_session=False))
@@ -297,8 +285,6 @@ def write_failure(run_id: int, token: str, message: str, *, inputs_hash: str, op
 def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...] = (m.QUEUED,),
             url: str | None = None) -> str:
     """Claim and analyse one run in this process. Returns ``done``, ``failed`` or ``skipped``."""
-    from trackscope.ingest.reader import LogError
-
     token = claim(run_id, allow_from=allow_from, url=url)
     if token is None:
         return "skipped"
@@ -322,8 +308,6 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
         if isinstance(options.vehicle, dict) and "__invalid__" in options.vehicle:
             raise LogError(options.vehicle["__invalid__"])
         log.info("analysing run %s (attempt %s)", run_id, attempts)
-        from trackscope.pipeline import analyze_run
-
         with _Reporter(run_id, token, url) as rep:
             result = analyze_run(raw_path, metadata, line=line_obj, reference=ref_obj, options=options,
                                  progress=rep.progress)
@@ -349,8 +333,6 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
 def execute_in_child(run_id: int, trigger: str, allow_from: tuple[str, ...], env: dict[str, str]) -> str:
     """Entry point of an analysis child process (spawned): adopt the parent's settings, then :func:`execute`."""
     os.environ.update(env)
-    from trackscope.config import reset_settings
-
     reset_settings()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return execute(run_id, trigger=trigger, allow_from=allow_from)
@@ -398,14 +380,10 @@ def watch_parent(parent_pid: int, interval_s: float = 1.0) -> None:
 
 
 def warm_up() -> None:
-    """Import the analysis code (and load numba's cached kernels) in a fresh worker process."""
-    import trackscope.pipeline  # noqa: F401
-
-    try:
-        import trackscope.estimation.estimator  # noqa: F401
-        import trackscope.estimation.kalman  # noqa: F401
-    except ImportError:
-        pass
+    """Submitted once to every fresh analysis process, so that the first upload does not wait for the
+    estimator and its numba kernels to load."""
+    # Local import: the web process imports this module too but never runs the estimator itself.
+    from trackscope.estimation import estimator  # noqa: F401
 
 
 def settings_env() -> dict[str, str]:

@@ -1,36 +1,29 @@
-"""Accounts, sessions, API keys and the FastAPI dependencies that enforce them.
+"""User accounts, login sessions and API keys (callers own the transaction unless a function says otherwise).
 
 - Passwords: argon2id (argon2-cffi ``PasswordHasher``).
-- Browser sessions: a random token in the HttpOnly ``ts_session`` cookie; the table keeps its SHA-256.
-  State-changing requests authenticated by the cookie must send ``X-CSRF-Token`` equal to the
-  ``ts_csrf`` cookie and to the session's token (double submit, checked server-side too).
-- API keys (header ``X-API-Key``): ``ts_<prefix>_<secret>``; only the SHA-256 is stored (the key has
-  256 bits of entropy, so a fast hash is the standard choice); revocable, per device, with a role.
+- Browser sessions: a random token (the ``ts_session`` cookie); the ``sessions`` table keeps its SHA-256,
+  the CSRF token of the session and the expiry (``TRACKSCOPE_SESSION_HOURS``).
+- API keys ``ts_<prefix>_<secret>``: only the SHA-256 is stored (the key has 256 bits of entropy, so a fast
+  hash is the standard choice); revocable, per device, with a role.
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import hashlib
-import hmac
 import secrets
 from dataclasses import dataclass
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
-from fastapi import Depends, HTTPException, Request
-from sqlalchemy import select
+from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session as DbSession
 
+from trackscope.auth.roles import check_role, has_role
 from trackscope.config import get_settings
 from trackscope.db import models as m
-
-SESSION_COOKIE = "ts_session"
-CSRF_COOKIE = "ts_csrf"
-CSRF_HEADER = "X-CSRF-Token"
-API_KEY_HEADER = "X-API-Key"
-ROLE_RANK = {"viewer": 0, "engineer": 1, "admin": 2}
-SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
+from trackscope.db import repo
+from trackscope.db.session import session_scope
 
 _hasher = PasswordHasher()
 
@@ -41,6 +34,7 @@ def hash_password(password: str) -> str:
 
 
 def verify_password(password_hash: str, password: str) -> bool:
+    """True when ``password`` matches the stored argon2 hash."""
     try:
         return _hasher.verify(password_hash, password)
     except (VerificationError, InvalidHashError):
@@ -48,13 +42,13 @@ def verify_password(password_hash: str, password: str) -> bool:
 
 
 def sha256_hex(text: str) -> str:
+    """Hex SHA-256 of a token or key (what the tables store instead of the secret)."""
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def check_role(role: str) -> str:
-    if role not in ROLE_RANK:
-        raise ValueError(f"role must be one of {', '.join(ROLE_RANK)}, got {role!r}")
-    return role
+def _aware(t: dt.datetime) -> dt.datetime:
+    # SQLite returns naive datetimes (stored as UTC).
+    return t if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
 
 
 # ---------------------------------------------------------------------------------------------- creation
@@ -72,19 +66,8 @@ def create_user(db: DbSession, username: str, password: str, role: str = "engine
     return user
 
 
-def get_or_create_device(db: DbSession, code: str | None) -> m.Device | None:
-    if not code:
-        return None
-    code = str(code)[:100]
-    dev = db.scalar(select(m.Device).where(m.Device.code == code))
-    if dev is None:
-        dev = m.Device(code=code)
-        db.add(dev)
-        db.flush()
-    return dev
-
-
-def create_api_key(db: DbSession, name: str, role: str = "engineer", device: str | None = None) -> tuple[m.ApiKey, str]:
+def create_api_key(db: DbSession, name: str, role: str = "engineer", device: str | None = None
+                   ) -> tuple[m.ApiKey, str]:
     """Add an API key (caller commits); returns the row and the key itself (shown once, never stored)."""
     if not name:
         raise ValueError("an API key needs a name")
@@ -92,10 +75,18 @@ def create_api_key(db: DbSession, name: str, role: str = "engineer", device: str
     prefix = secrets.token_hex(4)
     key = f"ts_{prefix}_{secrets.token_urlsafe(32)}"
     row = m.ApiKey(name=name, prefix=prefix, key_hash=sha256_hex(key), role=role,
-                   device=get_or_create_device(db, device))
+                   device=repo.get_or_create_device(db, device))
     db.add(row)
     db.flush()
     return row, key
+
+
+def authenticate(db: DbSession, username: str, password: str) -> m.User | None:
+    """The active user with this name and password, or None."""
+    user = db.scalar(select(m.User).where(m.User.username == username))
+    if user is None or not user.active or not verify_password(user.password_hash, password):
+        return None
+    return user
 
 
 def create_session(db: DbSession, user: m.User) -> tuple[str, str]:
@@ -107,6 +98,26 @@ def create_session(db: DbSession, user: m.User) -> tuple[str, str]:
                      expires_at=m.utcnow() + dt.timedelta(hours=hours)))
     db.flush()
     return token, csrf
+
+
+def end_session(db: DbSession, token: str | None) -> None:
+    """Delete the session of a cookie token (logout; caller commits)."""
+    if token:
+        db.execute(delete(m.Session).where(m.Session.token_hash == sha256_hex(token)))
+
+
+def bootstrap_admin(url: str | None = None) -> dict[str, str] | None:
+    """Create user ``admin`` (random password) and an admin API key when no user exists.
+
+    Returns ``{"username", "password", "api_key"}`` (to be printed once) or None. Only hashes are stored.
+    """
+    with session_scope(url) as db:
+        if db.scalar(select(func.count()).select_from(m.User)):
+            return None
+        password = secrets.token_urlsafe(12)
+        create_user(db, "admin", password, "admin")
+        _, key = create_api_key(db, "bootstrap-admin", "admin")
+        return {"username": "admin", "password": password, "api_key": key}
 
 
 # ---------------------------------------------------------------------------------------------- principal
@@ -123,16 +134,12 @@ class Principal:
     csrf_token: str | None = None
 
     def has(self, role: str) -> bool:
-        return ROLE_RANK[self.role] >= ROLE_RANK[role]
-
-
-def _aware(t: dt.datetime) -> dt.datetime:
-    # SQLite returns naive datetimes (stored as UTC).
-    return t if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
+        """True when the caller has at least ``role``."""
+        return has_role(self.role, role)
 
 
 def session_principal(db: DbSession, token: str | None) -> Principal | None:
-    """The principal of a session cookie, or None when absent / expired / unknown."""
+    """The principal of a session cookie token, or None when absent / expired / unknown / user disabled."""
     if not token:
         return None
     row = db.scalar(select(m.Session).where(m.Session.token_hash == sha256_hex(token)))
@@ -143,6 +150,7 @@ def session_principal(db: DbSession, token: str | None) -> Principal | None:
 
 
 def apikey_principal(db: DbSession, key: str) -> Principal | None:
+    """The principal of an API key, or None when unknown or revoked (records the last use, throttled)."""
     row = db.scalar(select(m.ApiKey).where(m.ApiKey.key_hash == sha256_hex(key)))
     if row is None or row.revoked_at is not None:
         return None
@@ -152,44 +160,3 @@ def apikey_principal(db: DbSession, key: str) -> Principal | None:
         db.commit()
     return Principal(name=f"apikey:{row.name}", role=row.role, kind="apikey", api_key_id=row.id,
                      device_code=row.device.code if row.device else None)
-
-
-def get_db(request: Request):
-    """Request-scoped database session."""
-    from trackscope.db.session import get_sessionmaker
-
-    db = get_sessionmaker(request.app.state.db_url)()
-    try:
-        yield db
-    finally:
-        db.close()
-
-
-def current_principal(request: Request, db: DbSession = Depends(get_db)) -> Principal:
-    """Authenticate the request (API key first, then session cookie); 401 / 403 otherwise."""
-    key = request.headers.get(API_KEY_HEADER)
-    if key:
-        p = apikey_principal(db, key.strip())
-        if p is None:
-            raise HTTPException(401, "invalid or revoked API key")
-        return p
-    p = session_principal(db, request.cookies.get(SESSION_COOKIE))
-    if p is None:
-        raise HTTPException(401, "not logged in")
-    if request.method not in SAFE_METHODS:
-        header = request.headers.get(CSRF_HEADER) or ""
-        cookie = request.cookies.get(CSRF_COOKIE) or ""
-        if not header or not hmac.compare_digest(header, cookie) or not hmac.compare_digest(header, p.csrf_token or ""):
-            raise HTTPException(403, "missing or wrong CSRF token (send header X-CSRF-Token = ts_csrf cookie)")
-    return p
-
-
-def require(role: str):
-    """Dependency factory: the caller must have at least ``role``."""
-
-    def _dep(p: Principal = Depends(current_principal)) -> Principal:
-        if not p.has(role):
-            raise HTTPException(403, f"requires role {role}")
-        return p
-
-    return _dep

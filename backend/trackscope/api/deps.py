@@ -1,0 +1,84 @@
+"""FastAPI dependencies of the routes, as ``Annotated`` aliases.
+
+``DbSession`` is a request-scoped database session; ``CurrentUser`` authenticates the request (API key
+first, then the session cookie; state-changing requests with the cookie need the CSRF header);
+``ViewerKey`` / ``EngineerKey`` / ``AdminKey`` additionally require that role.
+"""
+
+from __future__ import annotations
+
+import hmac
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+from sqlalchemy.orm import Session
+
+from trackscope.auth.accounts import Principal, apikey_principal, session_principal
+from trackscope.db.session import get_sessionmaker
+
+SESSION_COOKIE = "ts_session"
+CSRF_COOKIE = "ts_csrf"
+CSRF_HEADER = "X-CSRF-Token"
+API_KEY_HEADER = "X-API-Key"
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+def get_db(request: Request) -> Iterator[Session]:
+    """Request-scoped database session on the app's database."""
+    db = get_sessionmaker(request.app.state.db_url)()
+    try:
+        yield db
+    finally:
+        db.close()
+
+
+DbSession = Annotated[Session, Depends(get_db)]
+
+
+def current_principal(request: Request, db: DbSession) -> Principal:
+    """Authenticate the request (API key first, then session cookie); 401 / 403 otherwise."""
+    key = request.headers.get(API_KEY_HEADER)
+    if key:
+        p = apikey_principal(db, key.strip())
+        if p is None:
+            raise HTTPException(401, "invalid or revoked API key")
+        return p
+    p = session_principal(db, request.cookies.get(SESSION_COOKIE))
+    if p is None:
+        raise HTTPException(401, "not logged in")
+    if request.method not in SAFE_METHODS:
+        header = request.headers.get(CSRF_HEADER) or ""
+        cookie = request.cookies.get(CSRF_COOKIE) or ""
+        if not header or not hmac.compare_digest(header, cookie) or not hmac.compare_digest(header, p.csrf_token or ""):
+            raise HTTPException(403, "missing or wrong CSRF token (send header X-CSRF-Token = ts_csrf cookie)")
+    return p
+
+
+CurrentUser = Annotated[Principal, Depends(current_principal)]
+
+
+def require(role: str):
+    """Dependency: the authenticated caller must have at least ``role`` (403 otherwise)."""
+
+    def _dep(p: CurrentUser) -> Principal:
+        if not p.has(role):
+            raise HTTPException(403, f"requires role {role}")
+        return p
+
+    _dep.__name__ = f"require_{role}"
+    return _dep
+
+
+ViewerKey = Annotated[Principal, Depends(require("viewer"))]
+EngineerKey = Annotated[Principal, Depends(require("engineer"))]
+AdminKey = Annotated[Principal, Depends(require("admin"))]
+
+
+def has_session(request: Request) -> bool:
+    """True when the request carries a valid session cookie (for the HTML pages, which redirect otherwise)."""
+    token = request.cookies.get(SESSION_COOKIE)
+    if not token:
+        return False
+    with get_sessionmaker(request.app.state.db_url)() as db:
+        return session_principal(db, token) is not None

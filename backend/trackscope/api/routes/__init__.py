@@ -1,0 +1,18 @@
+"""The REST API under ``/api/v1`` (contract: docs/api.md), one module per resource.
+
+A new resource adds a module with ``router = APIRouter(prefix=..., tags=[...])`` and lists it in
+:data:`RESOURCE_ROUTERS`.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from trackscope.api.routes import admin, auth, health, lines, references, results, runs, vehicles
+
+RESOURCE_ROUTERS = (health.router, auth.router, runs.router, results.router, lines.router, references.router,
+                    vehicles.router, admin.router)
+
+api_router = APIRouter(prefix="/api/v1")
+for _router in RESOURCE_ROUTERS:
+    api_router.include_router(_router)
