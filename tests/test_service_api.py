@@ -31,7 +31,8 @@ def test_pages_redirect_to_login_without_session(client):
     r = client.get("/runs/5", follow_redirects=False)
     assert r.status_code == 302
     assert r.headers["location"] == "/login?next=%2Fruns%2F5"
-    assert client.get("/login").status_code in (200, 404)  # 404 only if frontend/ is absent
+    page = client.get("/login")
+    assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
 
 
 def test_login_session_csrf_and_roles(client, service_db):
@@ -77,7 +78,9 @@ def test_upload_duplicate_and_run_listing(client, service_db):
     run_id = body["id"]
     files, form = multipart_log(log, "a-again.csv", meta)
     r2 = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.eng_key})
-    assert r2.status_code == 200 and r2.json() == {**body, "duplicate": True}
+    dup = r2.json()
+    assert r2.status_code == 200 and dup["id"] == run_id and dup["duplicate"] is True
+    assert dup["metadata_differs"] is False and f"run {run_id}" in dup["message"]
     assert count(service_db, m.Run) == 1
     run = client.get(f"/api/v1/runs/{run_id}", headers={"X-API-Key": client.view_key}).json()
     assert run["status"] == "queued" and run["train"] == "EMU-9" and run["device"] == "phone-1"
@@ -197,27 +200,6 @@ def test_openapi_documents_the_api_for_logged_in_users(client):
     login(client, "view", "view-pass")
     page = client.get("/api/docs")
     assert page.status_code == 200 and "swagger" in page.text.lower()
-
-
-@pytest.mark.parametrize("meta", [
-    {"direction": 5, "train": "x" * 500, "device": {"id": 3}, "started_at": 12345, "line": None},
-    {"vehicle": ["not", "a", "preset"], "from_station": 1.5, "to_station": True, "started_at": "yesterday"},
-    {"sensor": "phone", "line": "L" * 80},
-    {"vehicle": "no-such-preset"},
-])
-def test_odd_metadata_never_gives_500(client, meta):
-    import hashlib
-
-    data = make_log(12, seed=int(hashlib.sha256(json.dumps(meta).encode()).hexdigest()[:6], 16))
-    files, form = multipart_log(data, "odd.csv", meta)
-    r = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.eng_key})
-    assert r.status_code in (201, 422), r.text
-    if r.status_code == 201:
-        run = client.get(f"/api/v1/runs/{r.json()['id']}", headers={"X-API-Key": client.eng_key}).json()
-        assert all(run["metadata"][k] == v for k, v in meta.items())  # kept as sent
-        assert run["train"] is None or len(run["train"]) <= 100
-    else:
-        assert isinstance(r.json()["detail"], str)
 
 
 @pytest.mark.parametrize("line", [

@@ -45,7 +45,8 @@ def test_first_serve_creates_admin_and_loads_demo_once(service_env, service_db, 
     with httpx.Client(base_url=base) as c:
         r = c.post("/api/v1/auth/login", json={"username": "admin", "password": password})
         assert r.status_code == 200 and r.json()["role"] == "admin"
-        assert c.get("/").status_code in (200, 404)  # logged in: the page itself (404 only without frontend/)
+        page = c.get("/")  # logged in: the page itself
+        assert page.status_code == 200 and 'type="module"' in page.text
     h = {"X-API-Key": key}
     wait_for(lambda: httpx.get(f"{base}/api/v1/runs", headers=h).json()["total"] == 1, 60, 0.3,
              "the demo run to be stored")
@@ -116,11 +117,14 @@ def test_reanalyze_command_spreads_over_processes(service_env, service_db, monke
     human = run_cli(service_env, *args).stdout
     assert "re-analysed 3 run(s) with 2 process(es)" in human and "3 done, 0 failed" in human
     rate = float(re.search(r"([0-9.]+) runs/min", human).group(1))
-    assert rate > 0
+    elapsed_s = float(re.search(r"in ([0-9.]+) s", human).group(1))
     with session_scope(service_db) as db:
         job = db.scalar(select(m.JobRecord).order_by(m.JobRecord.id.desc()))
         assert job.kind == "manual" and job.status == "done" and job.n_done == 3 and job.parallelism == 2
-        assert job.runs_per_min is not None and abs(job.runs_per_min - rate) < 0.1
+        # the printed rate is the job's: 3 analysed runs over the job's measured wall time
+        assert job.runs_per_min == pytest.approx(3 / (job.details["elapsed_s"] / 60.0), rel=1e-6)
+        assert rate == pytest.approx(job.runs_per_min, abs=0.05)
+        assert elapsed_s == pytest.approx(job.details["elapsed_s"], abs=0.05)
         for i in ids:
             assert db.get(m.Run, i).status == "done"
             assert list(db.scalars(select(m.Analysis.status).where(m.Analysis.run_id == i))) == ["done"]

@@ -16,6 +16,7 @@ from sqlalchemy import select, text
 from trackscope.db import models as m
 from trackscope.db.session import get_engine, session_scope
 
+STAGES = ("parse", "orient", "distance", "filter", "sections")
 PROFILE_HEADER = ["distance_m", "speed_kmh", "vertical_mm", "lateral_mm", "vertical_versine_mm", "lateral_versine_mm"]
 
 
@@ -71,9 +72,10 @@ def test_upload_to_results_over_http(service_env, service_db, spawn):
 
     run = wait_for(progressed, 120, 0.1, "the analysis to finish")
     assert run["status"] == "done", (run["error"], server.output()[-3000:])
-    assert seen_stages <= {"parse", "orient", "distance", "filter", "sections"}
+    assert seen_stages and seen_stages <= set(STAGES), seen_stages  # polled: at least one stage seen
     assert run["device"] == "phone-3" and run["analysis"]["algorithm_version"]
-    assert set(run["analysis"]["timings_s"]) <= {"parse", "orient", "distance", "filter", "sections"}
+    assert set(run["analysis"]["timings_s"]) == set(STAGES)
+    assert all(t >= 0 for t in run["analysis"]["timings_s"].values())
     h = {"X-API-Key": key}
     prof = httpx.get(f"{base}/api/v1/runs/{run_id}/profile?channel=both&kind=profile&max_points=100", headers=h).json()
     assert prof["grid_m"] == 0.25 and len(prof["distance_m"]) <= 101
@@ -108,13 +110,21 @@ def test_upload_to_results_over_http(service_env, service_db, spawn):
         assert n_arrays_old == 0
     csv2 = httpx.get(f"{base}/api/v1/runs/{run_id}/profile.csv", headers=h).text
     assert csv2 == csv_text  # same inputs, same algorithm: the same result
-    # a problem found only during the analysis: the run fails with a clear message, shown by the API
+    # an unknown line is refused at the door
     r = upload(base, key, make_log(15, seed=22), metadata={"line": "NO-SUCH-LINE"})
+    assert r.status_code == 422 and "NO-SUCH-LINE" in r.json()["detail"]
+    # a problem found only during the analysis (here: the line vanished from the database after the upload):
+    # the run fails with a clear message, shown by the API and written to the server's log
+    r = upload(base, key, make_log(15, seed=22))
     assert r.status_code == 201
-    bad = wait_status(base, key, r.json()["id"], timeout_s=60)
-    assert bad["status"] == "failed" and "NO-SUCH-LINE" in bad["error"]
-    prof = httpx.get(f"{base}/api/v1/runs/{bad['id']}/profile", headers=h)
-    assert prof.status_code == 409 and "NO-SUCH-LINE" in prof.json()["detail"]
+    run_id = wait_status(base, key, r.json()["id"], timeout_s=60)["id"]
+    with session_scope(service_db) as db:
+        db.get(m.Run, run_id).line_code = "GONE-LINE"
+    assert httpx.post(f"{base}/api/v1/runs/{run_id}/reanalyze", headers=h).status_code == 202
+    bad = wait_status(base, key, run_id, statuses=("failed",), timeout_s=60)
+    assert "GONE-LINE" in bad["error"]
+    wait_for(lambda: f"analysis of run {run_id} failed: " in server.output(), 10, 0.2, "the failure in the log")
+    assert "GONE-LINE" in server.output().split(f"analysis of run {run_id} failed: ", 1)[1].splitlines()[0]
 
 
 def test_worker_killed_mid_analysis_completes_once(service_env, service_db, spawn):

@@ -26,28 +26,31 @@ COMMAND_MODULES = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the top-level parser with every available subcommand."""
+def build_parser(commands: tuple[str, ...] = COMMAND_MODULES) -> argparse.ArgumentParser:
+    """The top-level parser with the subcommands ``commands`` (default: all).
+
+    A command module that cannot be imported is an error, never silently left out.
+    """
     parser = argparse.ArgumentParser(
         prog="trackscope",
         description="Track geometry from in-service train accelerations and angular rates.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(f"trackscope.commands.{name}")
-        except ModuleNotFoundError as exc:
-            # A subcommand not written yet is simply absent; any other import error is a bug.
-            if exc.name != f"trackscope.commands.{name}":
-                raise
-            continue
-        module.add_parser(sub)
+    for name in commands:
+        importlib.import_module(f"trackscope.commands.{name}").add_parser(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the process exit code."""
-    parser = build_parser()
+    """Run the command line; returns the process exit code.
+
+    Only the module of the command given is imported (each imports what it needs at its top), so that
+    ``trackscope validate`` does not load the web service nor ``trackscope serve`` the simulator; a
+    listing (``trackscope``, ``trackscope --help``) imports every command module.
+    """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser((first,) if first in COMMAND_MODULES else COMMAND_MODULES)
     # A subcommand that forwards its options to another module's parser sets
     # ``forward_args=True``; for every other one unknown options are an error, as usual.
     args, extra = parser.parse_known_args(argv)

@@ -38,7 +38,23 @@ class ReceivedFile:
 
 
 def too_large(limit_bytes: int) -> HTTPException:
-    return HTTPException(413, f"upload larger than the limit of {limit_bytes / 1048576:.0f} MB")
+    """413 naming the limit."""
+    size = f"{limit_bytes / 1048576:.0f} MB" if limit_bytes >= 1048576 else f"{limit_bytes // 1024} KiB"
+    return HTTPException(413, f"upload larger than the limit of {size}")
+
+
+async def read_small_body(request: Request, limit_bytes: int) -> bytes:
+    """The whole request body, refused with 413 as soon as it passes ``limit_bytes`` (JSON bodies we parse
+    ourselves, so that their size and nesting are bounded before a parser sees them)."""
+    length = request.headers.get("content-length")
+    if length is not None and length.isdigit() and int(length) > limit_bytes:
+        raise too_large(limit_bytes)
+    buf = bytearray()
+    async for chunk in request.stream():
+        buf += chunk
+        if len(buf) > limit_bytes:
+            raise too_large(limit_bytes)
+    return bytes(buf)
 
 
 async def receive_multipart(request: Request, tmp_dir: Path, limit_bytes: int, file_field: str = "file") -> ReceivedFile:

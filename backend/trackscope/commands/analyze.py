@@ -1,4 +1,9 @@
-"""``trackscope analyze``: analyse one run log and write the profile result CSV (spec section 3)."""
+"""``trackscope analyze``: analyse one run log and write the profile result CSV (spec section 3).
+
+Exit status (as ``trackscope validate``): 0 when the result was written (warnings may be printed), 1 when
+an input is rejected (log, metadata, vehicle, line or reference; the one-line reason is printed), 2 for a
+usage problem.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +12,22 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from trackscope.estimation.params import load_vehicle
+from trackscope.ingest.line import load_line
+from trackscope.ingest.metadata import check_metadata, read_metadata, read_sidecar
+from trackscope.ingest.reader import LogError
+from trackscope.ingest.reference import load_reference
+from trackscope.pipeline import AnalysisOptions, analyze_run
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "analyze",
         help="analyse a run log into a profile CSV (and a per-section JSON summary)",
-        description="Analyse a run log (log v1, .csv or .csv.gz) into vertical and lateral track irregularity.",
+        description="Analyse a run log (log v1, .csv or .csv.gz) into vertical and lateral track irregularity. "
+                    "Exit status 0 done, 1 an input rejected, 2 usage.",
     )
     p.add_argument("log", type=Path, help="run log v1 (.csv or .csv.gz)")
     p.add_argument("--meta", type=Path, help="metadata JSON (default: the log's sidecar .json when present)")
@@ -29,45 +44,29 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _inputs(args: argparse.Namespace):
+    """Metadata, line, reference and vehicle of the analysis; ValueError (LogError, ParameterError, ...) with
+    a one-line message for any that cannot be used."""
+    metadata = read_metadata(args.meta) if args.meta else read_sidecar(args.log)
+    check_metadata(metadata, allow_vehicle_files=True)
+    line = load_line(args.line) if args.line else None
+    reference = load_reference(args.reference, line_code=line.code if line else None) if args.reference else None
+    vehicle = load_vehicle(args.vehicle) if args.vehicle else None
+    return metadata, line, reference, vehicle
+
+
 def run(args: argparse.Namespace) -> int:
-    from trackscope.ingest.reader import LogError
-    from trackscope.pipeline import AnalysisOptions, analyze_run, read_sidecar
-
-    metadata = None
     try:
-        if args.meta:
-            metadata = json.loads(args.meta.read_text(encoding="utf-8"))
-        else:
-            metadata = read_sidecar(args.log)
-    except (OSError, json.JSONDecodeError) as exc:
-        print(f"error: cannot read metadata: {exc}", file=sys.stderr)
-        return 2
-    line = reference = None
-    try:
-        if args.line:
-            from trackscope.ingest.line import load_line
-
-            line = load_line(args.line)
-        if args.reference:
-            from trackscope.ingest.reference import load_reference
-
-            reference = load_reference(args.reference, line_code=getattr(line, "code", None))
+        metadata, line, reference, vehicle = _inputs(args)
     except (OSError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    vehicle = None
-    if args.vehicle:
-        vpath = Path(args.vehicle)
-        vehicle = json.loads(vpath.read_text(encoding="utf-8")) if vpath.is_file() else args.vehicle
+        print(f"rejected: {exc}", file=sys.stderr)
+        return 1
     options = AnalysisOptions(formulation=args.formulation, model=args.model, vehicle=vehicle, method=args.method)
     try:
         result = analyze_run(args.log, metadata, line=line, reference=reference, options=options)
-    except LogError as exc:
+    except (LogError, ValueError) as exc:  # the log, or parameters the estimator refuses
         print(f"rejected: {exc}", file=sys.stderr)
         return 1
-    except ValueError as exc:  # bad parameters, metadata
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(result.profile_csv(), encoding="utf-8")
     summary_path = args.summary or (args.out.with_suffix(".json") if line is not None else None)
@@ -87,8 +86,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _json_default(obj):
-    import numpy as np
-
     if isinstance(obj, (np.floating, np.integer)):
         return obj.item()
     if isinstance(obj, np.ndarray):

@@ -1,4 +1,8 @@
-"""``trackscope validate LOG``: check a run log and print the verdict.
+"""``trackscope validate LOG``: check a run log and its metadata and print the verdict.
+
+The metadata is checked by the same validator as the service's uploads
+(:func:`trackscope.ingest.metadata.check_metadata`), and with ``--line`` against the line it names
+(line code, stations, direction), as the service checks it against its stored lines.
 
 Exit status 0 when the log can be analysed (warnings may be printed), 1 when it is
 rejected (the one-line reason is printed), 2 for a usage problem.
@@ -7,8 +11,12 @@ rejected (the one-line reason is printed), 2 for a usage problem.
 from __future__ import annotations
 
 import json
-import os
 import sys
+
+from trackscope.ingest.line import load_line
+from trackscope.ingest.metadata import MetadataError, check_metadata, check_on_line, read_metadata, sidecar_path
+from trackscope.ingest.prepare import prepare_run
+from trackscope.ingest.reader import LogError, load_and_validate
 
 
 def add_parser(subparsers) -> None:
@@ -22,6 +30,8 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("log", help="log file (.csv or .csv.gz); '-' reads standard input")
     p.add_argument("--metadata", "-m", help="metadata JSON file (default: the sidecar, if any)")
+    p.add_argument("--line", help="line definition (JSON or CSV): check the metadata's line, stations and "
+                                  "direction against it")
     p.add_argument("--full", action="store_true",
                    help="also estimate the orientation and fuse speed/distance (reports tilt and "
                    "distance uncertainty)")
@@ -30,27 +40,27 @@ def add_parser(subparsers) -> None:
 
 
 def _verdict(args) -> tuple[int, dict]:
-    from trackscope.ingest.reader import LogError, load_and_validate, read_metadata, sidecar_path
-
     out: dict = {"log": args.log, "ok": False, "errors": [], "warnings": [], "facts": {}}
     try:
         metadata = None
         meta_path = args.metadata
-        if meta_path is None and args.log != "-" and os.path.exists(sidecar_path(args.log)):
-            meta_path = sidecar_path(args.log)
+        if meta_path is None and args.log != "-" and sidecar_path(args.log).is_file():
+            meta_path = str(sidecar_path(args.log))
         if meta_path is not None:
             metadata = read_metadata(meta_path)
             out["metadata"] = meta_path
+        meta = check_metadata(metadata, allow_vehicle_files=True)
+        if args.line:
+            _check_line(meta, args.line)
         source = sys.stdin.buffer if args.log == "-" else args.log
+        name = "stdin" if args.log == "-" else None
         if args.full:
-            from trackscope.ingest.prepare import prepare_run
-
-            prepared = prepare_run(source, metadata, name="stdin" if args.log == "-" else None)
+            prepared = prepare_run(source, metadata, name=name)
             report = prepared.report
             out["warnings"] = prepared.warnings
             out["summary"] = prepared.summary
         else:
-            _, report = load_and_validate(source, metadata, name="stdin" if args.log == "-" else None)
+            _, report = load_and_validate(source, metadata, name=name)
             out["warnings"] = report.warnings
         out["facts"] = report.facts
         out["ok"] = True
@@ -58,6 +68,17 @@ def _verdict(args) -> tuple[int, dict]:
     except LogError as exc:
         out["errors"] = [str(exc)]
         return 1, out
+
+
+def _check_line(meta, line_source: str) -> None:
+    """The line part of the metadata check against a line file (the service does it against its database)."""
+    try:
+        line = load_line(line_source)
+    except (OSError, ValueError) as exc:
+        raise MetadataError(f"line {line_source}: {exc}") from None
+    if meta.line is not None and meta.line != line.code:
+        raise MetadataError(f"metadata line {meta.line!r} is not the line of {line_source} ({line.code!r})")
+    check_on_line(meta, line.code, {s.code: s.chainage_m for s in line.stations})
 
 
 def run(args) -> int:

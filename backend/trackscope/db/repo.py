@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import datetime as dt
 import hashlib
 import json
 import math
@@ -10,12 +9,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session as DbSession
 
 from trackscope.db import arrays, blobstore
 from trackscope.db import models as m
 from trackscope.ingest.line import Line, load_line
+from trackscope.ingest.metadata import MetadataError, RunMetadata, check_metadata, check_on_line
 from trackscope.ingest.reference import Reference, load_reference
 
 
@@ -50,19 +50,6 @@ def _finite(v: Any) -> float | None:
     except (TypeError, ValueError):
         return None
     return f if math.isfinite(f) else None
-
-
-def parse_time(value: Any) -> dt.datetime | None:
-    """ISO-8601 text -> aware datetime (UTC if no offset), None if absent/unparseable."""
-    if not value:
-        return None
-    try:
-        t = dt.datetime.fromisoformat(str(value).replace("Z", "+00:00"))
-    except (ValueError, TypeError, OverflowError):
-        return None
-    # Normalised to UTC: SQLite keeps no offset, so an aware time must be stored as UTC wall time
-    # (08:05+09:00 would otherwise come back as 08:05 UTC). The original text stays in the metadata.
-    return t.astimezone(dt.timezone.utc) if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
 
 
 # ---------------------------------------------------------------------------------------------- lines
@@ -150,15 +137,6 @@ def reference_object(row: m.ReferenceRecording, line_code: str) -> Reference:
 
 
 # ---------------------------------------------------------------------------------------------- runs
-def _text(value: Any, max_len: int) -> str | None:
-    """Metadata value -> bounded text for an indexed column (None when absent)."""
-    if value is None or value == "":
-        return None
-    if not isinstance(value, str):
-        value = json.dumps(value) if isinstance(value, (dict, list)) else str(value)
-    return value[:max_len]
-
-
 def get_or_create_device(db: DbSession, code: str | None) -> m.Device | None:
     """The device row with this code (created when new), or None for no code."""
     if not code:
@@ -172,20 +150,36 @@ def get_or_create_device(db: DbSession, code: str | None) -> m.Device | None:
     return dev
 
 
-def apply_metadata(db: DbSession, run: m.Run, metadata: dict[str, Any]) -> None:
-    """Copy the indexed metadata fields onto the run row (bounded text whatever the client sent)."""
-    run.metadata_json = jsonable(metadata)
-    run.line_code = _text(metadata.get("line"), 50)
-    run.direction = _text(metadata.get("direction"), 20)
-    run.from_station = _text(metadata.get("from_station"), 50)
-    run.to_station = _text(metadata.get("to_station"), 50)
-    run.train = _text(metadata.get("train"), 100)
-    veh = metadata.get("vehicle")
-    if isinstance(veh, dict):
-        veh = veh.get("name") or veh.get("base") or "custom"
-    run.vehicle = _text(veh, 100)
-    run.started_at = parse_time(metadata.get("started_at"))
-    dev = get_or_create_device(db, _text(metadata.get("device"), 100))
+def check_run_metadata(db: DbSession, metadata: dict[str, Any] | None) -> RunMetadata:
+    """The one metadata validator (:func:`trackscope.ingest.metadata.check_metadata`) plus what only the
+    database knows: stored vehicle names, the line, and its stations.
+
+    Raises
+    ------
+    MetadataError
+        The first problem, as one line.
+    """
+    meta = check_metadata(metadata, vehicles=set(db.scalars(select(m.Vehicle.name))))
+    if meta.line is not None:
+        line = db.scalar(select(m.Line).where(m.Line.code == meta.line))
+        if line is None:
+            known = ", ".join(db.scalars(select(m.Line.code).order_by(m.Line.code))) or "none stored"
+            raise MetadataError(f"metadata line {meta.line!r} is unknown (lines: {known})")
+        check_on_line(meta, line.code, {s.code: s.chainage_m for s in line.stations})
+    return meta
+
+
+def apply_metadata(db: DbSession, run: m.Run, meta: RunMetadata) -> None:
+    """Store checked metadata on the run row: the whole object and its indexed fields."""
+    run.metadata_json = jsonable(meta.raw)
+    run.line_code = meta.line
+    run.direction = meta.direction
+    run.from_station = meta.from_station
+    run.to_station = meta.to_station
+    run.train = meta.train
+    run.vehicle = meta.vehicle_name
+    run.started_at = meta.started_at
+    dev = get_or_create_device(db, meta.device)
     run.device_id = dev.id if dev else None
 
 
@@ -195,7 +189,17 @@ def add_run(db: DbSession, *, tmp_path: Path, sha256: str, size_bytes: int, file
 
     Returns ``(run, duplicate)``; a duplicate (same SHA-256) leaves the existing run unchanged and
     removes the temp file. On failure the stored file is removed again and the error re-raised.
+
+    Raises
+    ------
+    MetadataError
+        Metadata that :func:`check_run_metadata` refuses (nothing stored).
     """
+    try:
+        meta = check_run_metadata(db, metadata)
+    except MetadataError:
+        tmp_path.unlink(missing_ok=True)
+        raise
     existing = db.scalar(select(m.Run).where(m.Run.sha256 == sha256))
     if existing is not None:
         tmp_path.unlink(missing_ok=True)
@@ -204,7 +208,7 @@ def add_run(db: DbSession, *, tmp_path: Path, sha256: str, size_bytes: int, file
     try:
         run = m.Run(sha256=sha256, filename=filename[:255], size_bytes=size_bytes, uploaded_by=uploaded_by,
                     status=m.QUEUED, queued_at=m.utcnow())
-        apply_metadata(db, run, metadata)
+        apply_metadata(db, run, meta)
         db.add(run)
         db.commit()
     except Exception:
@@ -217,3 +221,24 @@ def add_run(db: DbSession, *, tmp_path: Path, sha256: str, size_bytes: int, file
             blobstore.discard(sha256)
         raise
     return run, False
+
+
+def delete_run(db: DbSession, run_id: int) -> str | None:
+    """Delete a run with its analyses, section results, exceedances and profile arrays (caller commits).
+
+    Returns the SHA-256 of the raw file when no other row needs it: the caller removes it with
+    :func:`trackscope.db.blobstore.discard` after the commit. None for an unknown run.
+    """
+    run = db.get(m.Run, run_id)
+    if run is None:
+        return None
+    sha = run.sha256
+    # The results go with their analyses (ON DELETE CASCADE); the run's pointer to its current analysis first,
+    # so that no row refers to a deleted one at any moment.
+    db.execute(update(m.Run).where(m.Run.id == run_id).values(current_analysis_id=None)
+               .execution_options(synchronize_session=False))
+    db.execute(delete(m.Analysis).where(m.Analysis.run_id == run_id).execution_options(synchronize_session=False))
+    db.execute(delete(m.Run).where(m.Run.id == run_id).execution_options(synchronize_session=False))
+    db.expunge(run)
+    shared = db.scalar(select(m.ReferenceRecording.id).where(m.ReferenceRecording.sha256 == sha).limit(1))
+    return None if shared is not None else sha

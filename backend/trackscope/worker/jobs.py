@@ -317,8 +317,9 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
     except LostClaim as exc:
         log.warning("%s", exc)
         return "skipped"
-    except (LogError, ValueError) as exc:
+    except (LogError, ValueError) as exc:  # a problem of the input: the run says why, and so does the log
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        log.warning("analysis of run %s failed: %s", run_id, message)
     except Exception as exc:  # a bug: keep the details in the log, a clear line in the run
         log.error("analysis of run %s crashed:\n%s", run_id, traceback.format_exc())
         message = f"internal error during analysis: {type(exc).__name__}: {exc}".splitlines()[0]

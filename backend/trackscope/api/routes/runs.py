@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import json
+import logging
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from sqlalchemy import func, select
 
 from trackscope.api import views
-from trackscope.api.deps import DbSession, EngineerKey, ViewerKey
+from trackscope.api.deps import AdminKey, DbSession, EngineerKey, ViewerKey
 from trackscope.api.schemas import (
     ERRORS,
     RunCreated,
@@ -23,57 +23,66 @@ from trackscope.api.schemas import (
     err,
     multipart_body,
 )
-from trackscope.api.upload import receive_multipart
+from trackscope.api.upload import read_small_body, receive_multipart
 from trackscope.config import get_settings
 from trackscope.db import models as m
-from trackscope.db import repo
+from trackscope.db import blobstore, repo
+from trackscope.ingest.metadata import MAX_BYTES, parse_metadata_text
 from trackscope.ingest.reader import LogError, load_and_validate
 from trackscope.worker import jobs, queue
 
 router = APIRouter(prefix="/runs", tags=["runs"])
+log = logging.getLogger("trackscope.api")
 
 
-def _parse_metadata(text: str | None) -> dict[str, Any]:
-    if text is None or not text.strip():
-        return {}
-    try:
-        meta = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise HTTPException(422, f"metadata is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}")
-    if not isinstance(meta, dict):
-        raise HTTPException(422, "metadata must be a JSON object")
-    return meta
+def _duplicate_body(run: m.Run, sent: dict[str, Any] | None) -> dict[str, Any]:
+    differs = sent is not None and repo.jsonable(sent) != (run.metadata_json or {})
+    message = f"this file was uploaded before as run {run.id}; nothing was stored"
+    if differs:
+        message += (" and its metadata was NOT changed (it differs from what you sent): "
+                    f"PATCH /api/v1/runs/{run.id} to correct it")
+    return {"id": run.id, "status": run.status, "status_url": f"/api/v1/runs/{run.id}", "duplicate": True,
+            "metadata_differs": differs, "message": message, "sha256": run.sha256}
 
 
 @router.post("", status_code=201, response_model=RunCreated, openapi_extra=multipart_body(RunUploadForm),
-             responses={200: {"model": RunCreated, "description": "the same file was uploaded before"},
+             responses={200: {"model": RunCreated, "description": "the same file was uploaded before (nothing "
+                                                                  "changed; metadata_differs tells whether the "
+                                                                  "sent metadata differs from the stored run's)"},
                         413: err("upload larger than TRACKSCOPE_MAX_UPLOAD_MB"), **ERRORS})
 async def upload_run(request: Request, p: EngineerKey, db: DbSession):
-    """Upload a log (multipart ``file`` + optional ``metadata`` JSON). Validated before anything is stored."""
+    """Upload a log (multipart ``file`` + optional ``metadata`` JSON).
+
+    Metadata and log are validated before anything is stored: 422 with one message otherwise (unknown line,
+    vehicle or station, bad direction or ``started_at``, ... or the log validator's verdict).
+    """
     s = get_settings()
     rec = await receive_multipart(request, s.tmp_dir, s.max_upload_bytes)
     try:
-        metadata = _parse_metadata(rec.fields.get("metadata"))
+        text = rec.fields.get("metadata")
+        sent = parse_metadata_text(text) if text is not None and text.strip() else None
+        metadata = dict(sent or {})
         if p.device_code and not metadata.get("device"):
             metadata["device"] = p.device_code
+        repo.check_run_metadata(db, metadata)
         existing = db.scalar(select(m.Run).where(m.Run.sha256 == rec.sha256))
-        if existing is None:
-            try:
-                await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename)
-            except LogError as exc:
-                raise HTTPException(422, str(exc)) from None
-            run, duplicate = await run_in_threadpool(
-                repo.add_run, db, tmp_path=rec.path, sha256=rec.sha256, size_bytes=rec.size_bytes,
-                filename=rec.filename, metadata=metadata, uploaded_by=p.name)
-        else:
-            run, duplicate = existing, True
+        if existing is not None:
+            return JSONResponse(RunCreated(**_duplicate_body(existing, None if sent is None else metadata))
+                                .model_dump(), status_code=200)
+        await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename)
+        run, duplicate = await run_in_threadpool(
+            repo.add_run, db, tmp_path=rec.path, sha256=rec.sha256, size_bytes=rec.size_bytes,
+            filename=rec.filename, metadata=metadata, uploaded_by=p.name)
+    except LogError as exc:  # MetadataError included
+        raise HTTPException(422, str(exc)) from None
     finally:
         rec.cleanup()
-    if not duplicate:
-        queue.enqueue(run.id)
-    body = {"id": run.id, "status": run.status, "status_url": f"/api/v1/runs/{run.id}", "duplicate": duplicate,
-            "sha256": run.sha256}
-    return JSONResponse(RunCreated(**body).model_dump(), status_code=200 if duplicate else 201)
+    if duplicate:  # stored by a concurrent upload of the same file a moment ago
+        return JSONResponse(RunCreated(**_duplicate_body(run, metadata)).model_dump(), status_code=200)
+    queue.enqueue(run.id)
+    body = RunCreated(id=run.id, status=run.status, status_url=f"/api/v1/runs/{run.id}", duplicate=False,
+                      sha256=run.sha256)
+    return JSONResponse(body.model_dump(), status_code=201)
 
 
 @router.get("", response_model=RunList, responses=ERRORS)
@@ -107,3 +116,48 @@ def reanalyze_run(run_id: int, p: EngineerKey, db: DbSession):
     db.commit()
     queue.enqueue(run_id, "manual")
     return JSONResponse({"id": run_id, "status": m.QUEUED, "status_url": f"/api/v1/runs/{run_id}"}, status_code=202)
+
+
+@router.patch("/{run_id}", response_model=RunDetail,
+              openapi_extra={"requestBody": {"required": True, "content": {"application/json": {"schema": {
+                  "type": "object", "additionalProperties": True,
+                  "description": "metadata keys to set (log format v1 section 2); a key set to null is removed "
+                                 "(JSON merge patch of the top level)"}}}}},
+              responses={404: err("unknown run"), 409: err("the run is being analysed"),
+                         413: err("body too large"), **ERRORS})
+async def patch_run(run_id: int, request: Request, p: EngineerKey, db: DbSession):
+    """Correct a run's metadata: the merged metadata is validated like an upload's (and the stored log with
+    it), stored, and the run is queued for analysis again. The previous results stay served until then."""
+    run = views.get_run(db, run_id)
+    try:
+        patch = parse_metadata_text(await read_small_body(request, MAX_BYTES), "request body")
+        if run.status == m.RUNNING:
+            raise HTTPException(409, f"run {run_id} is being analysed; correct it when the analysis has finished")
+        metadata = {k: v for k, v in {**(run.metadata_json or {}), **patch}.items() if v is not None}
+        meta = repo.check_run_metadata(db, metadata)
+        await run_in_threadpool(load_and_validate, blobstore.path_for(run.sha256), metadata, name=run.filename)
+    except LogError as exc:
+        raise HTTPException(422, str(exc)) from None
+    repo.apply_metadata(db, run, meta)
+    db.flush()
+    if run.status != m.QUEUED and not jobs.request_reanalysis(db, run_id):
+        db.rollback()
+        raise HTTPException(409, f"run {run_id} is being analysed; correct it when the analysis has finished")
+    db.commit()
+    queue.enqueue(run_id, "edit")
+    db.refresh(run)
+    return views.run_detail(run)
+
+
+@router.delete("/{run_id}", status_code=204, response_class=Response,
+               responses={404: err("unknown run"), **ERRORS})
+def delete_run(run_id: int, p: AdminKey, db: DbSession):
+    """Delete a run with its stored raw file, analyses and results (admin). An analysis still running for it
+    is discarded (its claim is gone)."""
+    views.get_run(db, run_id)
+    sha = repo.delete_run(db, run_id)
+    db.commit()
+    if sha is not None:
+        blobstore.discard(sha)
+    log.info("run %s deleted by %s", run_id, p.name)
+    return Response(status_code=204)
