@@ -1,10 +1,12 @@
 """End to end: simulate a run log, analyse it with the one pipeline function, score against the truth.
 
-The accuracy bounds are stated targets for a short constant-speed run (FRA class 4, 90 km/h,
-5 % noise, car-body phone above the front bogie), scored over the run less 50 m at each end against
-the simulator's truth under the sensor, band-limited with the spec's 6-60 m filter. They are not tuned
-to the output: the seed-study targets of issue 2 are RMSD <= 20 % and CC >= 0.97 for vertical from
-car-body sensors, which this end-to-end path (ingest, orientation, distance fusion included) must meet.
+Setting: 1500 m constant-speed run (FRA class 4, 90 km/h, 5 % noise, tilted car-body phone above
+the front bogie, seed 11), scored over the run less 50 m at each end against the simulator's truth
+under the sensor, band-limited with the spec's 6-60 m filter, uncorrected.  The accuracy bounds
+are regression bounds (docs/verification.md): the value this run reached, with the margins of
+``tests/accuracy.py`` (RMSD + 2 points, CC - 0.003, gain - 0.02).  The targets of issue 2 (RMSD <=
+20 %, CC >= 0.97 for vertical from car-body sensors) are far looser; the bounds are what tells a
+regression.
 """
 
 from __future__ import annotations
@@ -13,9 +15,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from accuracy import check_accuracy, record
 from trackscope.pipeline import PROFILE_COLUMNS, analyze_run, profile_to_csv, read_sidecar
 from trackscope.simulate.run import simulate_run
-from trackscope.track.stats import cc, rmsd_pct
+
+#: Measured 2026-12-17 on seed 11 (RMSD %, CC, gain).  Seeds 12 and 13 of the same setting:
+#: see docs/verification.md.
+MEASURED = {"vertical": (6.03, 0.9986, 0.9674), "lateral": (7.17, 0.9981, 0.9595)}
 
 
 def _join_truth(result, truth_path):
@@ -34,28 +40,42 @@ def simulated(tmp_path_factory):
     return out
 
 
-def test_profile_matches_truth(simulated):
-    result = analyze_run(simulated, read_sidecar(simulated))
+@pytest.fixture(scope="module")
+def analysed(simulated):
+    return analyze_run(simulated, read_sidecar(simulated))
+
+
+def test_profile_matches_truth(simulated, analysed):
+    result = analysed
     assert list(result.profile.columns) == list(PROFILE_COLUMNS)
     grid = np.diff(result.profile["distance_m"].to_numpy())
     assert np.allclose(grid, 0.25)
     joined = _join_truth(result, str(simulated).replace(".csv.gz", ".truth.csv"))
-    assert len(joined) > 4000
-    for ch, rmsd_max, cc_min in (("vertical", 20.0, 0.97), ("lateral", 20.0, 0.97)):
-        truth = joined[f"{ch}_bandpassed_mm"].to_numpy()
-        est = joined[f"{ch}_mm"].to_numpy()
-        assert rmsd_pct(truth, est) <= rmsd_max, ch
-        assert cc(truth, est) >= cc_min, ch
+    assert len(joined) > 5500  # 1400 m scored at 0.25 m
+    for ch in ("vertical", "lateral"):
+        rmsd, c, g = MEASURED[ch]
+        check_accuracy(f"pipeline seed 11 {ch}", joined[f"{ch}_bandpassed_mm"].to_numpy(), joined[f"{ch}_mm"].to_numpy(),
+                       rmsd_max_pct=rmsd + 2.0, cc_min=c - 0.003, gain_min=g - 0.02, min_pairs=5500)
     assert set(result.timings_s) >= {"parse", "orient", "distance", "filter", "sections"}
+    assert all(v >= 0.0 for v in result.timings_s.values())
 
 
-def test_profile_csv_empty_cells_not_zero(simulated):
-    result = analyze_run(simulated, read_sidecar(simulated))
-    text = profile_to_csv(result.profile)
-    header, first = text.splitlines()[:2]
-    assert header == ",".join(PROFILE_COLUMNS)
-    # The ends of the run cannot be band-limited: they are empty, never zero.
-    assert ",," in first or first.endswith(",")
+def test_profile_csv_empty_cells_not_zero(analysed):
+    profile = analysed.profile
+    text = profile_to_csv(profile)
+    lines = text.splitlines()
+    assert lines[0] == ",".join(PROFILE_COLUMNS)
+    assert len(lines) == len(profile) + 1
+    # The ends of the run cannot be band-limited: they are empty, never zero, and every NaN of the
+    # frame is an empty cell of the text (and nothing else is).
+    first = lines[1].split(",")
+    for col in ("vertical_mm", "lateral_mm", "vertical_versine_mm", "lateral_versine_mm"):
+        i = PROFILE_COLUMNS.index(col)
+        assert np.isnan(profile[col].iloc[0]) and first[i] == "", col
+        cells = [row.split(",")[i] for row in lines[1:]]
+        assert [c == "" for c in cells] == list(profile[col].isna()), col
+        assert "nan" not in {c.lower() for c in cells}
+    assert profile["vertical_mm"].notna().sum() > 5000
 
 
 def test_sign_flip_of_track_flips_estimate(tmp_path):
@@ -71,10 +91,16 @@ def test_sign_flip_of_track_flips_estimate(tmp_path):
                      vertical_profile=(x, sign * v), lateral_profile=(x, sign * l))
         outs.append(analyze_run(path, read_sidecar(path)).profile)
     a, b = outs
+    assert np.array_equal(a["distance_m"], b["distance_m"])
     for ch in ("vertical_mm", "lateral_mm"):
         ok = np.isfinite(a[ch]) & np.isfinite(b[ch])
-        assert ok.sum() > 2000
-        assert np.corrcoef(a[ch][ok], -b[ch][ok])[0, 1] > 0.99
+        assert ok.sum() > 3500
+        assert np.array_equal(np.isfinite(a[ch]), np.isfinite(b[ch]))
+        # no noise, same GNSS draws: the analysis is linear in the motion, so the mirrored track
+        # gives the negated estimate up to the nonlinear steps (tilt from gravity, curve checks)
+        rel = float(np.sqrt(np.mean((a[ch][ok] + b[ch][ok]) ** 2) / np.mean(a[ch][ok] ** 2)))
+        record(f"sign flip {ch}", {"relative_difference": rel}, {"max": 0.008})
+        assert rel < 0.008, (ch, rel)  # measured 0.0040 (vertical), 0.0042 (lateral)
 
 
 def test_too_slow_run_warns_and_leaves_cells_empty(tmp_path):
@@ -97,7 +123,7 @@ def test_trim_edges_blanks_both_ends_of_every_stretch():
     assert np.isfinite(values).sum() == 160  # the input is not modified
 
 
-def test_run_that_cannot_be_placed_falls_back_to_travelled_distance(simulated):
+def test_run_that_cannot_be_placed_falls_back_to_travelled_distance(simulated, analysed):
     """A line without station positions or alignment cannot be map-matched: the run is analysed on
     travelled distance, without sections, and the warnings say so (no crash, no invented chainage)."""
     from trackscope.ingest.line import load_line
@@ -108,4 +134,5 @@ def test_run_that_cannot_be_placed_falls_back_to_travelled_distance(simulated):
     result = analyze_run(simulated, read_sidecar(simulated), line=line)
     assert not result.referenced and result.sections == []
     assert any("could not be placed" in w for w in result.warnings)
-    assert np.isfinite(result.profile["vertical_mm"]).sum() > 4000
+    # the same analysis as without the line, on travelled distance
+    pd.testing.assert_frame_equal(result.profile, analysed.profile)
