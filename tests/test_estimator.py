@@ -19,8 +19,27 @@ from trackscope.estimation.models import build_model
 from trackscope.estimation.params import load_vehicle
 from trackscope.estimation.statespace import Sensor, build_state_space, discrete_process_noise, discretize
 from trackscope.track.stats import compare
+from accuracy import check_scores, record
 
 SHORT = seed.StudySetup(length_m=1000.0, score_from_m=50.0, score_to_m=950.0, seed=5)
+
+#: Regression bounds (docs/verification.md): scores measured 2026-12-17 on SHORT (seed 5, 6DOF
+#: responses, 5 % noise, leading-wheel truth, 50-950 m), as (RMSD %, CC, gain); a test allows
+#: RMSD + 2 points, CC - 0.003 and gain - 0.02 (at most 1.05).
+MEASURED = {
+    ("vertical", "T", "a"): (5.82, 0.9986, 0.9755),
+    ("lateral", "S", "a"): (9.42, 0.9961, 0.9596),
+    ("vertical", "M3", "a"): (9.46, 0.9962, 0.9560),
+    ("vertical", "T", "b"): (5.78, 0.9986, 0.9758),
+    ("vertical", "T", "conventional"): (59.94, 0.8053, 0.5775),
+    ("vertical", "front_bogie", "a"): (9.52, 0.9955, 0.9984),  # R from the data
+    ("vertical", "speed ramp", "a"): (11.07, 0.9941, 0.9661),  # seed 4, 15 -> 30 m/s, 60-(end-60) m
+}
+
+
+def _check(label, key, s, min_pairs=3500):
+    rmsd, c, g = MEASURED[key]
+    return check_scores(label, s, rmsd_max_pct=rmsd + 2.0, cc_min=c - 0.003, gain_min=g - 0.02, min_pairs=min_pairs)
 
 
 @pytest.fixture(scope="module")
@@ -75,36 +94,36 @@ def test_observable_reduction_does_not_change_in_band_estimate(vertical_run):
 
 
 @pytest.mark.parametrize(
-    "channel, set_name, model, max_rmsd, min_cc",
-    [("vertical", "T", "4dof", 25.0, 0.97), ("lateral", "S", "4dof", 25.0, 0.97),
-     ("vertical", "M3", "6dof", 25.0, 0.97)],
+    "channel, set_name, model",
+    [("vertical", "T", "4dof"), ("lateral", "S", "4dof"), ("vertical", "M3", "6dof")],
 )
-def test_end_to_end_accuracy(channel, set_name, model, max_rmsd, min_cc, vertical_run, lateral_run):
-    """6DOF forward simulation (5 % noise, FRA class 4, 90 km/h) -> estimate; leading-wheel truth.
-
-    Stated accuracy on this 1000 m run: RMSD <= 25 %, CC >= 0.97 (uncorrected, 50-950 m).
-    """
+def test_end_to_end_accuracy(channel, set_name, model, vertical_run, lateral_run):
+    """6DOF forward simulation (5 % noise, FRA class 4, 90 km/h) -> estimate; leading-wheel truth,
+    uncorrected, 50-950 m.  The bench seed targets (T 20 %, S 10 %, M3 15 %) are far looser than
+    what the code reaches; the bounds are regression bounds."""
     run = vertical_run if channel == "vertical" else lateral_run
     est = seed.estimate_set(run, channel, model, set_name, "a", SHORT)
-    s = seed.score(run, est, SHORT)
-    assert s["n"] > 3500
-    assert s["rmsd_pct"] <= max_rmsd, s
-    assert s["cc"] >= min_cc, s
+    _check(f"estimator {set_name} seed 5", (channel, set_name, "a"), seed.score(run, est, SHORT))
 
 
-def test_misplaced_estimate_fails_accuracy(vertical_run):
-    """Guard: the same estimate shifted by 2 m (a lever error) fails the stated accuracy."""
+@pytest.mark.parametrize("shift_m", [1.0, 2.0])
+def test_misplaced_estimate_fails_accuracy(vertical_run, shift_m):
+    """Guard: the same estimate shifted by 1 or 2 m (a lever or placement error) fails the bound."""
     est = seed.estimate_set(vertical_run, "vertical", "4dof", "T", "a", SHORT)
-    est.profile_mm = np.roll(est.profile_mm, 8)
-    assert seed.score(vertical_run, est, SHORT)["rmsd_pct"] > 25.0
+    est.profile_mm = np.roll(est.profile_mm, int(round(shift_m / 0.25)))
+    s = seed.score(vertical_run, est, SHORT)
+    assert s["rmsd_pct"] > MEASURED[("vertical", "T", "a")][0] + 2.0 + 5.0, s
 
 
 def test_formulations_b_and_conventional_run(vertical_run):
+    """(b) fed with the raw signals carries the information of (a) (docs/estimation-filter.md); the
+    conventional ASKF estimates the unobservable profile state and is far worse (bench seed:
+    RMSD ~60 %, CC 0.80)."""
     b = seed.estimate_set(vertical_run, "vertical", "4dof", "T", "b", SHORT)
     conv = seed.estimate_set(vertical_run, "vertical", "4dof", "T", "conventional", SHORT)
-    sb, sc = seed.score(vertical_run, b, SHORT), seed.score(vertical_run, conv, SHORT)
-    assert sb["cc"] > 0.9
-    assert sc["cc"] > 0.5 and conv.diagnostics["method"] == "reference"
+    assert conv.diagnostics["method"] == "reference"
+    _check("estimator T formulation b", ("vertical", "T", "b"), seed.score(vertical_run, b, SHORT))
+    _check("estimator T conventional", ("vertical", "T", "conventional"), seed.score(vertical_run, conv, SHORT))
 
 
 def test_stop_gives_nan_not_zero():
@@ -136,10 +155,10 @@ def test_variable_speed_uses_speed_classes():
     assert len(classes) >= 3
     qs = [c["jerk_density_m2ps5"] for c in classes]
     assert all(b > a for a, b in zip(qs, qs[1:]))
-    from trackscope.track.stats import compare as cmp
     truth = seed.truth_on_grid(run, est.distance_m)
     m = (est.distance_m > 60) & (est.distance_m < run.distance_m[-1] - 60)
-    assert cmp(truth[m], est.profile_mm[m])["cc"] > 0.95
+    _check("estimator 15->30 m/s ramp", ("vertical", "speed ramp", "a"), compare(truth[m], est.profile_mm[m]),
+           min_pairs=4500)
 
 
 def test_jerk_density_scales_with_speed_to_the_fifth():
@@ -177,8 +196,7 @@ def test_front_bogie_sensor_meets_accuracy(vertical_run):
     assert est.diagnostics["model"] == "6dof-vertical"
     # the rear bogie's axles are seen only through the car body: no weight
     assert est.diagnostics["input_weights"][2] == est.diagnostics["input_weights"][3] == 0.0
-    s = seed.score(vertical_run, est, SHORT)
-    assert s["rmsd_pct"] <= 25.0 and s["cc"] >= 0.97, s
+    _check("estimator front-bogie sensor seed 5", ("vertical", "front_bogie", "a"), seed.score(vertical_run, est, SHORT))
 
 
 def test_clean_data_is_not_worse_than_noisy_data():
@@ -188,4 +206,5 @@ def test_clean_data_is_not_worse_than_noisy_data():
         setup = seed.StudySetup(seed=1, noise_pct=noise, known_noise=False)
         run = seed.simulate_6dof("vertical", setup)
         out[noise] = seed.score(run, seed.estimate_set(run, "vertical", "4dof", "T", "a", setup), setup)
+        record(f"estimator T seed 1 R from data, noise {noise} %", out[noise], {})
     assert out[0.0]["rmsd_pct"] <= out[5.0]["rmsd_pct"] + 1.0, out
