@@ -29,9 +29,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from accuracy import record
 from trackscope.estimation.params import load_vehicle
 from trackscope.pipeline import analyze_run, read_sidecar
 from trackscope.simulate.run import simulate_run
+from trackscope.track.filters import bandpass_distance
 
 G0 = 9.80665  # m/s^2 per g (spec section 1)
 EARTH_R_M = 6_371_000.0
@@ -61,7 +63,9 @@ def _relative_difference(a: pd.DataFrame, b: pd.DataFrame, column: str) -> float
     va, vb = m[f"{column}_a"].to_numpy(), m[f"{column}_b"].to_numpy()
     ok = np.isfinite(va) & np.isfinite(vb)
     assert ok.sum() > 1000, "too few common samples"
-    return float(np.sqrt(np.mean((va[ok] - vb[ok]) ** 2)) / np.sqrt(np.mean(va[ok] ** 2)))
+    rel = float(np.sqrt(np.mean((va[ok] - vb[ok]) ** 2)) / np.sqrt(np.mean(va[ok] ** 2)))
+    record(f"relative difference {column}", {"rel": rel}, {})
+    return rel
 
 
 def _hand_built_log(
@@ -195,14 +199,59 @@ def default_run(sim_dir):
     return run, meta, analyze_run(run["log"], meta).profile
 
 
-def _assert_defect_signs(profile, dip_at_m=DIP_AT_M, kink_at_m=KINK_AT_M, tol_m=1.0):
+@pytest.fixture(scope="module")
+def sim_truth(default_run):
+    """Band-limited truth extremes (dip, kink) under the sensor from the simulator's truth file."""
+    truth = pd.read_csv(default_run[0]["truth"], comment="#")
+    return (_extreme(truth, "vertical_bandpassed_mm", DIP_AT_M)[1], _extreme(truth, "lateral_bandpassed_mm", KINK_AT_M)[1])
+
+
+#: Simulated runs (seed 3, 90 km/h, class 6): measured 2026-12-17 dip -11.02 mm at 299.75 m, kink
+#: +8.43 mm at 449.25 m, against -11.38 / +8.74 mm band-limited truth at 300.0 / 449.75 m
+#: (ratios 0.968 / 0.964); every mounting, convention and tilt below gives the same to 1e-4.
+SIM_TOL_M = (0.5, 1.0)
+SIM_MIN_RATIO = (0.92, 0.92)
+#: Relative RMS difference of two analyses of the same motion written another way (convention,
+#: mounting): measured 0 (conventions) and <= 2.9e-7 (mountings: the CSV's 9 significant digits).
+SAME_MOTION_REL = 1e-5
+#: ... and of a tilted device against the level one: measured <= 1.1e-4.
+TILT_REL = 5e-4
+
+
+def _assert_defect_signs(profile, dip_at_m=DIP_AT_M, kink_at_m=KINK_AT_M, tol_m=(1.0, 1.0), truth_mm=None,
+                         min_ratio=None):
+    """Sign and position of the dip and the kink extremes, and (``truth_mm``) their size.
+
+    ``tol_m`` is (dip, kink) in m; ``truth_mm`` the band-limited truth's extreme (dip, kink) and
+    ``min_ratio`` the smallest estimate / truth ratio accepted for each (at most 1.05).
+    """
     d_at, d_val = _extreme(profile, "vertical_mm", dip_at_m)
     k_at, k_val = _extreme(profile, "lateral_mm", kink_at_m)
+    record("defect extremes", {"d_at": d_at, "d_val": d_val, "k_at": k_at, "k_val": k_val,
+                               "d_ratio": d_val / truth_mm[0] if truth_mm else None,
+                               "k_ratio": k_val / truth_mm[1] if truth_mm else None}, {})
     assert d_val < 0, f"vertical dip came out {d_val:+.2f} mm (rail lower must be negative)"
-    assert abs(d_at - dip_at_m) <= tol_m, f"dip found at {d_at} m, expected {dip_at_m} +- {tol_m} m"
+    assert abs(d_at - dip_at_m) <= tol_m[0], f"dip found at {d_at} m, expected {dip_at_m} +- {tol_m[0]} m"
     assert k_val > 0, f"lateral kink to the right came out {k_val:+.2f} mm (must be positive)"
-    assert abs(k_at - kink_at_m) <= tol_m, f"kink found at {k_at} m, expected {kink_at_m} +- {tol_m} m"
+    assert abs(k_at - kink_at_m) <= tol_m[1], f"kink found at {k_at} m, expected {kink_at_m} +- {tol_m[1]} m"
+    if truth_mm is not None:
+        for name, val, true_val, lo in (("dip", d_val, truth_mm[0], min_ratio[0]), ("kink", k_val, truth_mm[1], min_ratio[1])):
+            assert lo <= val / true_val <= 1.05, f"{name}: {val:+.2f} mm against {true_val:+.2f} mm band-limited truth"
     return d_val, k_val
+
+
+def _bandpassed_bump_extreme(centre_m, length_m, size_mm):
+    """Extreme of a raised cosine after the spec's band-pass (what a perfect analyser reports)."""
+    x = np.arange(0.0, 2.0 * centre_m, 0.25)
+    bp = bandpass_distance(_cosine_bump(x, centre_m, length_m, size_mm), 0.25)
+    return float(bp[np.argmax(np.abs(bp))])
+
+
+#: Hand-built log: measured 2026-12-17 (both conventions): dip -7.63 mm at 299.5 m, kink +4.63 mm
+#: at 449.0 m, against -9.17 / +6.11 mm band-limited truth (ratios 0.832 / 0.757: the rigidly
+#: following body of the hand-built log is not the suspended model the filter inverts).
+HAND_BUILT_TOL_M = (0.75, 1.0)
+HAND_BUILT_MIN_RATIO = (0.80, 0.73)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -211,10 +260,8 @@ def _assert_defect_signs(profile, dip_at_m=DIP_AT_M, kink_at_m=KINK_AT_M, tol_m=
 def test_hand_built_log_dip_negative_kink_positive(convention):
     log, meta = _hand_built_log(convention=convention)
     profile = analyze_run(log, meta).profile
-    d_val, k_val = _assert_defect_signs(profile, 300.0, 450.0)
-    # The 6-60 m band keeps most of a 24 m raised cosine; a band-passed 15 mm / 10 mm bump keeps
-    # well over a third of its peak, so a correct chain cannot return a token value.
-    assert d_val < -5.0 and k_val > 3.0, (d_val, k_val)
+    truth = (_bandpassed_bump_extreme(300.0, 24.0, -15.0), _bandpassed_bump_extreme(450.0, 24.0, 10.0))
+    _assert_defect_signs(profile, 300.0, 450.0, HAND_BUILT_TOL_M, truth, HAND_BUILT_MIN_RATIO)
 
 
 def test_hand_built_log_convention_inferred_from_gravity():
@@ -224,16 +271,16 @@ def test_hand_built_log_convention_inferred_from_gravity():
         log, meta = _hand_built_log(convention=convention)
         del meta["sensor"]["acc_convention"]
         results[convention] = analyze_run(log, meta).profile
-        _assert_defect_signs(results[convention], 300.0, 450.0)
+        _assert_defect_signs(results[convention], 300.0, 450.0, HAND_BUILT_TOL_M)
     for ch in ("vertical_mm", "lateral_mm"):
-        assert _relative_difference(results["ios"], results["android"], ch) < 0.02
+        assert _relative_difference(results["ios"], results["android"], ch) < SAME_MOTION_REL  # measured 0
 
 
 # ----------------------------------------------------------------------------------------------
 # simulated logs
-def test_default_mounting_signs_and_positions(default_run):
+def test_default_mounting_signs_and_positions(default_run, sim_truth):
     _, _, profile = default_run
-    _assert_defect_signs(profile)
+    _assert_defect_signs(profile, DIP_AT_M, KINK_AT_M, SIM_TOL_M, sim_truth, SIM_MIN_RATIO)
 
 
 def test_ios_and_android_same_motion(sim_dir, default_run):
@@ -241,7 +288,7 @@ def test_ios_and_android_same_motion(sim_dir, default_run):
     run, meta, profile = default_run
     android = _simulate(sim_dir, "android", acc_convention="android")
     p_android = analyze_run(android["log"], read_sidecar(android["log"])).profile
-    _assert_defect_signs(p_android)
+    _assert_defect_signs(p_android, DIP_AT_M, KINK_AT_M, SIM_TOL_M)
     df = pd.read_csv(run["log"], comment="#")
     for c in ("acc_x_g", "acc_y_g", "acc_z_g"):
         df[c] = -df[c]
@@ -251,8 +298,8 @@ def test_ios_and_android_same_motion(sim_dir, default_run):
     p_negated = analyze_run(buf.getvalue().encode(), meta2).profile
     for ch in ("vertical_mm", "lateral_mm"):
         # Same motion and same noise realisation: any difference beyond rounding is a convention bug.
-        assert _relative_difference(profile, p_android, ch) < 0.02, ch
-        assert _relative_difference(profile, p_negated, ch) < 0.02, ch
+        assert _relative_difference(profile, p_android, ch) < SAME_MOTION_REL, ch
+        assert _relative_difference(profile, p_negated, ch) < SAME_MOTION_REL, ch
 
 
 @pytest.mark.parametrize(
@@ -269,9 +316,9 @@ def test_other_mountings_via_sensor_axes(default_run, axes):
     log = _remount(run["log"], axes)
     meta2 = dict(meta, sensor=dict(meta["sensor"], axes=axes))
     remounted = analyze_run(log, meta2).profile
-    _assert_defect_signs(remounted)
+    _assert_defect_signs(remounted, DIP_AT_M, KINK_AT_M, SIM_TOL_M)
     for ch in ("vertical_mm", "lateral_mm"):
-        assert _relative_difference(profile, remounted, ch) < 0.02, ch
+        assert _relative_difference(profile, remounted, ch) < SAME_MOTION_REL, ch
 
 
 def test_other_mounting_with_convention_inferred(default_run):
@@ -286,21 +333,22 @@ def test_other_mounting_with_convention_inferred(default_run):
     sensor = {k: v for k, v in meta["sensor"].items() if k != "acc_convention"}
     sensor["axes"] = axes
     p = analyze_run(buf.getvalue().encode(), dict(meta, sensor=sensor)).profile
-    _assert_defect_signs(p)
+    _assert_defect_signs(p, DIP_AT_M, KINK_AT_M, SIM_TOL_M)
     for ch in ("vertical_mm", "lateral_mm"):
-        assert _relative_difference(profile, p, ch) < 0.02, ch
+        assert _relative_difference(profile, p, ch) < SAME_MOTION_REL, ch
 
 
 @pytest.mark.parametrize("tilt_deg", [(3.0, -2.0), (-4.0, 5.0)])
 def test_tilted_mounting(sim_dir, default_run, tilt_deg):
     """A few degrees of tilt: uncorrected, 5 deg would leak sin(5 deg) = 9 % of the other plane's
-    acceleration and of gravity; corrected, the result must match the level device's within 5 %."""
+    acceleration and of gravity; corrected, the result matches the level device's (measured to
+    1.1e-4)."""
     _, _, profile = default_run
     run = _simulate(sim_dir, f"tilt_{tilt_deg[0]}_{tilt_deg[1]}", tilt_deg=tilt_deg)
     tilted = analyze_run(run["log"], read_sidecar(run["log"])).profile
-    _assert_defect_signs(tilted)
+    _assert_defect_signs(tilted, DIP_AT_M, KINK_AT_M, SIM_TOL_M)
     for ch in ("vertical_mm", "lateral_mm"):
-        assert _relative_difference(profile, tilted, ch) < 0.05, ch
+        assert _relative_difference(profile, tilted, ch) < TILT_REL, ch
 
 
 # ----------------------------------------------------------------------------------------------
@@ -327,7 +375,21 @@ def line_runs(tmp_path_factory):
         meta = read_sidecar(run["log"])
         out[direction] = analyze_run(run["log"], meta, line=line).profile
         out[f"{direction}_input"] = (run["log"], meta, line)
+        # band-limited true track, up frame, on the chainage grid
+        true = pd.read_csv(run["profile"])
+        grid = np.arange(true["chainage_m"].iloc[0], true["chainage_m"].iloc[-1], 0.25)
+        bp = {c: bandpass_distance(np.interp(grid, true["chainage_m"], true[c]), 0.25) for c in ("vertical_mm", "lateral_mm")}
+        truth = pd.DataFrame({"distance_m": grid, **bp})
+        out[f"{direction}_truth"] = (_extreme(truth, "vertical_mm", 0.5 * (LINE_DIP[0] + LINE_DIP[1]))[1],
+                                     _extreme(truth, "lateral_mm", 0.5 * (LINE_KINK[0] + LINE_KINK[1]))[1])
     return out
+
+
+#: DEMO line runs (seed 11): measured 2026-12-17 dip -9.31 / -9.34 mm (up / down) at 1607.75 /
+#: 1607.5 m (centre 1608 m), kink +6.58 / +6.57 mm at 1908.25 m (centre 1908 m); estimate / band-
+#: limited truth 0.974 / 0.977 (dip), 0.971 / 0.969 (kink).
+LINE_TOL_M = (0.75, 0.5)
+LINE_MIN_RATIO = (0.92, 0.92)
 
 
 @pytest.mark.slow
@@ -339,7 +401,7 @@ def test_line_run_signs_in_up_frame(line_runs, direction):
     profile = line_runs[direction]
     dip_c = 0.5 * (LINE_DIP[0] + LINE_DIP[1])
     kink_c = 0.5 * (LINE_KINK[0] + LINE_KINK[1])
-    _assert_defect_signs(profile, dip_c, kink_c, tol_m=1.0)
+    _assert_defect_signs(profile, dip_c, kink_c, LINE_TOL_M, line_runs[f"{direction}_truth"], LINE_MIN_RATIO)
 
 
 @pytest.mark.slow
@@ -349,7 +411,9 @@ def test_down_run_without_declared_direction(line_runs):
     log, meta, line = line_runs["down_input"]
     meta = {k: v for k, v in meta.items() if k not in ("direction", "from_station", "to_station")}
     profile = analyze_run(log, meta, line=line).profile
-    _assert_defect_signs(profile, 0.5 * (LINE_DIP[0] + LINE_DIP[1]), 0.5 * (LINE_KINK[0] + LINE_KINK[1]))
+    _assert_defect_signs(profile, 0.5 * (LINE_DIP[0] + LINE_DIP[1]), 0.5 * (LINE_KINK[0] + LINE_KINK[1]), LINE_TOL_M,
+                         line_runs["down_truth"], LINE_MIN_RATIO)
+    pd.testing.assert_frame_equal(profile, line_runs["down"])  # the direction found is the declared one
 
 
 @pytest.mark.slow
@@ -362,7 +426,10 @@ def test_line_run_up_and_down_agree(line_runs):
         a, b = m[f"{ch}_u"].to_numpy(), m[f"{ch}_d"].to_numpy()
         ok = np.isfinite(a) & np.isfinite(b)
         corr = float(np.corrcoef(a[ok], b[ok])[0, 1])
-        assert corr > 0.8, f"{ch}: up/down correlation {corr:.2f} on the straight 1400-2200 m"
+        record(f"up/down correlation {ch}", {"cc": corr, "n": int(ok.sum())}, {})
+        assert ok.sum() > 3000
+        # measured 0.9950 (vertical), 0.9949 (lateral)
+        assert corr > 0.992, f"{ch}: up/down correlation {corr:.4f} on the straight 1400-2200 m"
 
 
 @pytest.mark.slow
@@ -386,5 +453,8 @@ def test_sensor_x_m_means_the_same_point_on_the_bogie(tmp_path):
         p = analyze_run(run["log"], m, line=line).profile
         ok = np.isfinite(p["vertical_mm"].to_numpy())
         first[on] = (float(p["distance_m"][ok].iloc[0]), float(p["distance_m"][ok].iloc[-1]))
+    record("bogie vs car-body placement", {"first": first}, {})
     for k in (0, 1):
-        assert abs(first["front_bogie"][k] - first["car_body"][k]) <= 1.0, first
+        # measured: the same first and last chainage (37.75 / 3212.75 m); a lever read from the
+        # bogie centre would move them by l_c = 7.2 m
+        assert abs(first["front_bogie"][k] - first["car_body"][k]) <= 0.25, first
