@@ -15,6 +15,7 @@ Data flow (one direction only)::
 from __future__ import annotations
 
 import io
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +25,17 @@ import numpy as np
 import pandas as pd
 
 from trackscope import ALGORITHM_VERSION
+from trackscope.estimation.estimator import ChannelEstimate, EstimatorOptions, estimate_channel
+from trackscope.estimation.params import VehicleParams, load_vehicle
+from trackscope.ingest.curves import remove_curving
+from trackscope.ingest.line import Line, Placement, place_run
+from trackscope.ingest.prepare import Piece, prepare_run
+from trackscope.ingest.reference import Reference, align_to_reference, score_against_reference
 from trackscope.results import Exceedance, SectionResult
+from trackscope.track.psd import profile_psd
+from trackscope.track.stats import segment_sd
+from trackscope.track.tolerances import KIND_CHORD_M, find_exceedances
+from trackscope.track.versine import mid_chord_offset, versine
 
 #: Spec section 3: profile result columns, in order.
 PROFILE_COLUMNS = (
@@ -151,12 +162,205 @@ class _Stopwatch:
         return self.timings
 
 
+@dataclass(frozen=True)
+class RunSetup:
+    """What the analysis of one run takes from its metadata and options (:func:`run_setup`).
+
+    Attributes
+    ----------
+    vehicle : VehicleParams
+        The vehicle model's parameters (options' vehicle, else the metadata's, else the default
+        preset).
+    sensor_on : str
+        Body carrying the sensor (``"car_body"``, ``"front_bogie"``, ``"rear_bogie"``).
+    sensor_x_m : float or None
+        Sensor position forward of the car-body centre as given in the metadata, m.
+    lever_m : float
+        Sensor position forward of the car-body centre used for placement and curving, m (spec
+        section 2: default above the front bogie, ``l_c``).
+    direction : str or None
+        Running direction from the metadata (``"up"`` / ``"down"``).
+    from_station, to_station : str or None
+    estimator : EstimatorOptions
+    """
+
+    vehicle: VehicleParams
+    sensor_on: str
+    sensor_x_m: float | None
+    lever_m: float
+    direction: str | None
+    from_station: str | None
+    to_station: str | None
+    estimator: EstimatorOptions
+
+
+def run_setup(metadata: dict[str, Any], options: AnalysisOptions) -> RunSetup:
+    """The vehicle, sensor and estimator options of one run.
+
+    Parameters
+    ----------
+    metadata : dict
+        Run metadata (spec section 2).
+    options : AnalysisOptions
+
+    Returns
+    -------
+    RunSetup
+    """
+    vehicle = load_vehicle(options.vehicle or metadata.get("vehicle") or "narrow-gauge-local")
+    sensor_meta = metadata.get("sensor") or {}
+    sensor_x_m = sensor_meta.get("x_m")
+    return RunSetup(
+        vehicle=vehicle,
+        sensor_on=sensor_meta.get("on", "car_body"),
+        sensor_x_m=sensor_x_m,
+        lever_m=float(sensor_x_m) if sensor_x_m is not None else float(vehicle.half_car_body_base_m),
+        direction=metadata.get("direction"),
+        from_station=metadata.get("from_station"),
+        to_station=metadata.get("to_station"),
+        estimator=EstimatorOptions(formulation=options.formulation, model=options.model,
+                                   band_m=tuple(options.band_m), method=options.method),
+    )
+
+
+@dataclass
+class PieceAnalysis:
+    """One piece of a run after placement and estimation.
+
+    Attributes
+    ----------
+    piece : Piece
+    estimates : dict of str to ChannelEstimate
+        ``"vertical"`` and ``"lateral"``, edge-trimmed.
+    chainage_m : ndarray (n,) or None
+        Line chainage of every sample; None when not placed (analysed on travelled distance).
+    placement : Placement or None
+    curving : dict
+        ``remove_curving``'s info for this piece.
+    """
+
+    piece: Piece
+    estimates: dict[str, ChannelEstimate]
+    chainage_m: np.ndarray | None
+    placement: Placement | None = None
+    curving: dict[str, Any] = field(default_factory=dict)
+
+
+def place_piece(piece: Piece, line: Line, reference: Reference | None, setup: RunSetup,
+                direction: str | None) -> tuple[Placement, np.ndarray | None]:
+    """Place one piece on the line's chainage.
+
+    Returns
+    -------
+    placement : Placement
+    chainage_m : ndarray (n,) or None
+        None when less than half the piece was placed (no usable GNSS and no station to start
+        from): it is analysed on travelled distance instead of an invented chainage; the
+        placement's warning says why.
+    """
+    placement = place_run(
+        piece.t_s,
+        piece.distance_m,
+        piece.lat_deg,
+        piece.lon_deg,
+        piece.gyro_rps[:, 2],
+        piece.speed_mps,
+        line,
+        direction,
+        from_station=setup.from_station,
+        to_station=setup.to_station,
+        reference_curvature=_reference_curvature(reference),
+        # The yaw gyro sees the curvature averaged over the bogie base around the body
+        # centre, which lies sensor_x_m behind the GNSS antenna (the phone).
+        sensor_x_m=setup.lever_m,
+        half_base_m=setup.vehicle.half_car_body_base_m,
+        distance_sigma_m=piece.distance_sigma_m,
+    )
+    chainage = np.asarray(placement.chainage_m, dtype=float)
+    if np.isfinite(chainage).mean() < 0.5:
+        return placement, None
+    return placement, chainage
+
+
+def estimation_inputs(piece: Piece, chainage_m, line: Line | None, direction: str | None,
+                      setup: RunSetup) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict[str, Any]]:
+    """The estimator's measurements of one piece, with the quasi-static curving response removed.
+
+    Returns
+    -------
+    channels : dict
+        ``{"vertical": (acc_mps2, pitch_rate_rps), "lateral": (acc_mps2, yaw_rate_rps)}``.
+    curving : dict
+        ``remove_curving``'s info.
+    """
+    acc_vert = piece.acc_mps2[:, 2]
+    pitch_rate = piece.gyro_rps[:, 1]
+    acc_lat, yaw_rate, curving = remove_curving(
+        piece.acc_mps2[:, 0],
+        piece.gyro_rps[:, 2],
+        piece.gyro_rps[:, 0],
+        piece.speed_mps,
+        chainage_m=chainage_m,
+        line=line,
+        direction=direction or "up",
+        vehicle=setup.vehicle,
+        fs_hz=piece.fs_hz,
+        t_s=piece.t_s,
+        sensor_x_m=setup.lever_m,
+        acc_vertical_mps2=acc_vert,
+        pitch_rate_rps=pitch_rate,
+    )
+    # The body's roll with the cant leaks into the vertical accelerometer and the pitch gyro;
+    # the curving model returns both channels with that coupling taken out.
+    acc_vert = np.asarray(curving.get("acc_vertical_mps2", acc_vert), dtype=float)
+    pitch_rate = np.asarray(curving.get("pitch_rate_rps", pitch_rate), dtype=float)
+    return {"vertical": (acc_vert, pitch_rate), "lateral": (acc_lat, yaw_rate)}, curving
+
+
+def estimate_piece(piece: Piece, channels: dict[str, tuple[np.ndarray, np.ndarray]], setup: RunSetup,
+                   edge_trim_m: float, report: Callable[[float], None] | None = None
+                   ) -> dict[str, ChannelEstimate]:
+    """Both channels' profile estimates of one piece, with the stretch ends blanked.
+
+    Parameters
+    ----------
+    piece : Piece
+    channels : dict
+        As returned by :func:`estimation_inputs`.
+    setup : RunSetup
+    edge_trim_m : float
+        Length blanked at both ends of every analysed stretch, m (:func:`trim_edges`).
+    report : callable(fraction), optional
+        Called after each channel with the fraction of this piece done.
+    """
+    est = {}
+    for k, channel in enumerate(CHANNELS):
+        acc, rate = channels[channel]
+        est[channel] = estimate_channel(
+            channel,
+            piece.t_s,
+            acc,
+            rate,
+            piece.speed_mps,
+            piece.distance_m,
+            setup.vehicle,
+            sensor_on=setup.sensor_on,
+            sensor_x_m=setup.sensor_x_m,
+            options=setup.estimator,
+        )
+        if report is not None:
+            report((k + 1) / len(CHANNELS))
+    for channel_est in est.values():
+        channel_est.profile_mm = trim_edges(channel_est.profile_mm, setup.estimator.grid_m, edge_trim_m)
+    return est
+
+
 def analyze_run(
     log: str | Path | bytes | BinaryIO,
     metadata: dict[str, Any] | None = None,
     *,
-    line: Any = None,
-    reference: Any = None,
+    line: Line | None = None,
+    reference: Reference | None = None,
     options: AnalysisOptions | None = None,
     progress: ProgressFn | None = None,
 ) -> AnalysisResult:
@@ -169,9 +373,9 @@ def analyze_run(
     metadata : dict, optional
         Run metadata (spec section 2). When ``log`` is a path and ``metadata`` is None, the sidecar
         ``.json`` with the same base name is read by the caller (see :func:`read_sidecar`).
-    line : trackscope.ingest.line.Line, optional
+    line : Line, optional
         Line definition; when given the run is placed on its chainage and split into sections.
-    reference : trackscope.ingest.reference.Reference, optional
+    reference : Reference, optional
         Track-recording-car reference of the same line, used for scores (and as curvature source).
     options : AnalysisOptions, optional
     progress : callable(stage, fraction), optional
@@ -185,11 +389,13 @@ def analyze_run(
     ------
     trackscope.ingest.reader.LogError
         The log is invalid (a one-line human-readable message).
-    """
-    from trackscope.estimation.estimator import EstimatorOptions, estimate_channel
-    from trackscope.estimation.params import load_vehicle
-    from trackscope.ingest.prepare import prepare_run
 
+    Notes
+    -----
+    The steps: ``prepare_run`` (ingest), :func:`run_setup`, per piece :func:`place_piece`,
+    :func:`estimation_inputs` and :func:`estimate_piece`, then :func:`profile_from_pieces` and
+    :func:`evaluate_profile`.
+    """
     options = options or AnalysisOptions()
     metadata = dict(metadata or {})
     watch = _Stopwatch(progress)
@@ -204,142 +410,52 @@ def analyze_run(
     watch.stage("parse")
     prepared = prepare_run(log, metadata, fs_hz=options.fs_hz, progress=ingest_progress)
     warnings.extend(prepared.warnings)
-
-    vehicle = load_vehicle(options.vehicle or metadata.get("vehicle") or "narrow-gauge-local")
-    sensor_meta = metadata.get("sensor") or {}
-    sensor_on = sensor_meta.get("on", "car_body")
-    sensor_x_m = sensor_meta.get("x_m")
-    direction = metadata.get("direction")
-    # Sensor position forward of the car-body centre, whichever body carries it (spec section 2:
-    # default above the front bogie, l_c).
-    lever_m = float(sensor_x_m) if sensor_x_m is not None else float(vehicle.half_car_body_base_m)
-    est_options = EstimatorOptions(
-        formulation=options.formulation,
-        model=options.model,
-        band_m=tuple(options.band_m),
-        method=options.method,
-    )
+    setup = run_setup(metadata, options)
 
     watch.stage("filter")
-    pieces_out = []
-    placements = []
+    direction = setup.direction
+    pieces: list[PieceAnalysis] = []
     unplaced = False
     n_pieces = len(prepared.pieces)
     for i, piece in enumerate(prepared.pieces):
-        acc_lat = piece.acc_mps2[:, 0]
-        acc_vert = piece.acc_mps2[:, 2]
-        roll_rate = piece.gyro_rps[:, 0]
-        pitch_rate = piece.gyro_rps[:, 1]
-        yaw_rate = piece.gyro_rps[:, 2]
-        chainage = None
+        placement, chainage = None, None
         if line is not None:
-            from trackscope.ingest.line import place_run
-
-            placement = place_run(
-                piece.t_s,
-                piece.distance_m,
-                piece.lat_deg,
-                piece.lon_deg,
-                yaw_rate,
-                piece.speed_mps,
-                line,
-                direction,
-                from_station=metadata.get("from_station"),
-                to_station=metadata.get("to_station"),
-                reference_curvature=_reference_curvature(reference),
-                # The yaw gyro sees the curvature averaged over the bogie base around the body
-                # centre, which lies sensor_x_m behind the GNSS antenna (the phone).
-                sensor_x_m=lever_m,
-                half_base_m=vehicle.half_car_body_base_m,
-                distance_sigma_m=getattr(piece, "distance_sigma_m", None),
-            )
-            placements.append(placement)
-            warnings.extend(getattr(placement, "warnings", []) or [])
-            chainage = np.asarray(placement.chainage_m, dtype=float)
-            if np.isfinite(chainage).mean() < 0.5:
-                # Not placed (no usable GNSS and no station to start from): analyse on travelled
-                # distance instead of inventing a chainage; the placement's warning says why.
-                chainage = None
+            placement, chainage = place_piece(piece, line, reference, setup, direction)
+            warnings.extend(placement.warnings)
+            if chainage is None:
                 unplaced = True
             else:
                 direction = placement.direction or direction
-        from trackscope.ingest.curves import remove_curving
-
-        acc_lat, yaw_rate, curve_info = remove_curving(
-            acc_lat,
-            yaw_rate,
-            roll_rate,
-            piece.speed_mps,
-            chainage_m=chainage,
-            line=line,
-            direction=direction or "up",
-            vehicle=vehicle,
-            fs_hz=piece.fs_hz,
-            t_s=piece.t_s,
-            sensor_x_m=lever_m,
-            acc_vertical_mps2=acc_vert,
-            pitch_rate_rps=pitch_rate,
-        )
-        # The body's roll with the cant leaks into the vertical accelerometer and the pitch gyro;
-        # the curving model returns both channels with that coupling taken out.
-        acc_vert = np.asarray(curve_info.get("acc_vertical_mps2", acc_vert), dtype=float)
-        pitch_rate = np.asarray(curve_info.get("pitch_rate_rps", pitch_rate), dtype=float)
-        est = {}
-        for channel, acc, rate in (("vertical", acc_vert, pitch_rate), ("lateral", acc_lat, yaw_rate)):
-            est[channel] = estimate_channel(
-                channel,
-                piece.t_s,
-                acc,
-                rate,
-                piece.speed_mps,
-                piece.distance_m,
-                vehicle,
-                sensor_on=sensor_on,
-                sensor_x_m=sensor_x_m,
-                options=est_options,
-            )
-            watch.report((i + (0.5 if channel == "vertical" else 1.0)) / max(n_pieces, 1))
-        for channel_est in est.values():
-            channel_est.profile_mm = trim_edges(channel_est.profile_mm, est_options.grid_m, options.edge_trim_m)
-        pieces_out.append((piece, est, chainage))
+        channels, curving = estimation_inputs(piece, chainage, line, direction, setup)
+        est = estimate_piece(piece, channels, setup, options.edge_trim_m,
+                             report=lambda f, i=i: watch.report((i + f) / max(n_pieces, 1)))
+        pieces.append(PieceAnalysis(piece, est, chainage, placement, curving))
 
     watch.stage("sections")
     placed = line is not None and not unplaced
     if line is not None and unplaced:
-        warnings.append(f"the run could not be placed on line {getattr(line, 'code', '?')}: "
+        warnings.append(f"the run could not be placed on line {line.code}: "
                         "results are on travelled distance, without sections")
-        # chainage of pieces that were placed cannot be mixed with travelled distance of the rest
-        pieces_out = [(piece, est, None) for piece, est, _c in pieces_out]
-    pos, speed_kmh, vert, lat = _gather_estimates(pieces_out, referenced=placed, direction=direction)
-    alignment_info = None
-    scores_as_placed = None
-    if placed and reference is not None and len(pos):
-        scores_as_placed = _scores(_grid_profile(pos, speed_kmh, vert, lat), line, reference)
-        pos, alignment_info = _fine_align(pos, vert, reference)
-    profile = _grid_profile(pos, speed_kmh, vert, lat)
+    profile, alignment_info, scores_as_placed = profile_from_pieces(pieces, placed=placed, direction=direction,
+                                                                    line=line, reference=reference)
     referenced = placed and len(profile) > 0
     if not np.isfinite(profile["vertical_mm"].to_numpy()).any():
         warnings.append(
             f"nothing analysed: the train never ran fast enough long enough "
-            f"(at least {est_options.min_speed_mps * 3.6:.0f} km/h over a few hundred metres is needed)"
+            f"(at least {setup.estimator.min_speed_mps * 3.6:.0f} km/h over a few hundred metres is needed)"
         )
     result = AnalysisResult(profile=profile, referenced=referenced, warnings=warnings)
-    _add_versines(profile)
-    result.psd = _run_psd(profile, options.band_m)
-    tables = _tolerance_tables(line)
-    result.exceedances = _find_all_exceedances(profile, tables, line if referenced else None)
-    if referenced:
-        result.sections = _section_results(profile, line, reference, result.exceedances, options.band_m)
+    evaluate_profile(result, line, reference, options.band_m)
     result.summary = {
         "algorithm_version": ALGORITHM_VERSION,
         "options": options.to_dict(),
-        "vehicle": vehicle.name,
+        "vehicle": setup.vehicle.name,
         "direction": direction,
         "referenced": referenced,
         "n_pieces": n_pieces,
         "length_m": float(np.nansum(np.isfinite(profile["vertical_mm"].to_numpy())) * GRID_M),
         "ingest": prepared.summary,
-        "placement": [_placement_summary(p) for p in placements],
+        "placement": [p.placement.summary() for p in pieces if p.placement is not None],
         "sd_200m_run": _run_sd(profile),
         "reference_alignment": alignment_info,
         "scores_as_placed": scores_as_placed,
@@ -347,6 +463,58 @@ def analyze_run(
     result.timings_s = watch.done()
     result.summary["timings_s"] = result.timings_s
     return result
+
+
+def profile_from_pieces(pieces: list[PieceAnalysis], *, placed: bool, direction: str | None,
+                        line: Line | None, reference: Reference | None
+                        ) -> tuple[pd.DataFrame, dict[str, Any] | None, dict[str, Any] | None]:
+    """The run's profile on one 0.25 m grid of chainage (placed) or travelled distance.
+
+    With a reference on a placed run, the chainage is fine-aligned to it (the scores before that
+    alignment are returned too).
+
+    Returns
+    -------
+    profile : pandas.DataFrame
+        ``distance_m``, ``speed_kmh``, ``vertical_mm``, ``lateral_mm`` (versines are added by
+        :func:`evaluate_profile`).
+    alignment : dict or None
+        The fine alignment's summary.
+    scores_as_placed : dict or None
+        Per-section scores against the reference before the fine alignment.
+    """
+    # chainage of pieces that were placed cannot be mixed with travelled distance of the rest
+    pos, speed_kmh, vert, lat = _gather_estimates(pieces, referenced=placed, direction=direction)
+    alignment_info = None
+    scores_as_placed = None
+    if placed and reference is not None and len(pos):
+        scores_as_placed = _scores(_grid_profile(pos, speed_kmh, vert, lat), line, reference)
+        pos, alignment_info = _fine_align(pos, vert, reference)
+    return _grid_profile(pos, speed_kmh, vert, lat), alignment_info, scores_as_placed
+
+
+def evaluate_profile(result: AnalysisResult, line: Line | None, reference: Reference | None,
+                     band_m) -> None:
+    """Versines, PSD, exceedances and (when referenced) section results of ``result.profile``, in place.
+
+    Parameters
+    ----------
+    result : AnalysisResult
+        Its ``profile`` gets the versine columns; ``psd``, ``exceedances`` and ``sections`` are
+        set.  ``result.referenced`` says whether the profile is on the line's chainage.
+    line : Line or None
+        The run's line: its tolerance table applies even to a run that could not be placed; its
+        curves and sections only to a referenced profile.
+    reference : Reference or None
+    band_m : (float, float)
+    """
+    profile = result.profile
+    _add_versines(profile)
+    result.psd = _run_psd(profile, band_m)
+    result.exceedances = _find_all_exceedances(profile, _tolerance_tables(line),
+                                               line if result.referenced else None)
+    if result.referenced:
+        result.sections = _section_results(profile, line, reference, result.exceedances, band_m)
 
 
 def trim_edges(values: np.ndarray, grid_m: float, edge_m: float) -> np.ndarray:
@@ -381,8 +549,6 @@ def read_sidecar(log_path: str | Path) -> dict[str, Any] | None:
 
     ``run.csv.gz`` and ``run.csv`` both look for ``run.json``.
     """
-    import json
-
     p = Path(log_path)
     base = p.name
     for suffix in (".csv.gz", ".gz", ".csv"):
@@ -399,20 +565,13 @@ def read_sidecar(log_path: str | Path) -> dict[str, Any] | None:
 # assembly helpers
 
 
-def _reference_curvature(reference: Any):
-    if reference is None:
+def _reference_curvature(reference: Reference | None):
+    if reference is None or "curvature_1pm" not in reference.channels:
         return None
-    ch = getattr(reference, "channels", {}) or {}
-    if "curvature_1pm" in ch:
-        return (np.asarray(reference.chainage_m, float), np.asarray(ch["curvature_1pm"], float))
-    return None
+    return (np.asarray(reference.chainage_m, float), np.asarray(reference.channels["curvature_1pm"], float))
 
 
-def _placement_summary(p: Any) -> dict[str, Any]:
-    return p.summary()
-
-
-def _gather_estimates(pieces_out, *, referenced: bool, direction: str | None):
+def _gather_estimates(pieces: list[PieceAnalysis], *, referenced: bool, direction: str | None):
     """Concatenate the per-piece channel estimates, ordered by position (chainage or distance).
 
     Returns
@@ -421,8 +580,9 @@ def _gather_estimates(pieces_out, *, referenced: bool, direction: str | None):
         Empty arrays when nothing was estimated.
     """
     rows_pos, rows_speed, rows_v, rows_l = [], [], [], []
-    for piece, est, chainage in pieces_out:
-        ev, el = est["vertical"], est["lateral"]
+    for pa in pieces:
+        piece, chainage = pa.piece, pa.chainage_m
+        ev, el = pa.estimates["vertical"], pa.estimates["lateral"]
         pos = np.asarray(ev.distance_m, float)
         lat = np.interp(pos, el.distance_m, el.profile_mm, left=np.nan, right=np.nan)
         speed_mps = np.interp(pos, piece.distance_m, piece.speed_mps, left=np.nan, right=np.nan)
@@ -480,8 +640,6 @@ def _fine_align(pos, vert, reference) -> tuple[np.ndarray, dict[str, Any]]:
     recording car's own runs are synchronised; the shift is bounded (a few metres per 300 m window)
     and reported, and it is a positional correction only: no spectral phase is borrowed.
     """
-    from trackscope.ingest.reference import align_to_reference
-
     finite = np.isfinite(pos)
     corrected, info = align_to_reference(pos[finite], vert[finite], reference, "vertical")
     out = pos.copy()
@@ -498,15 +656,11 @@ def _json_info(info: dict[str, Any]) -> dict[str, Any]:
 
 
 def _add_versines(profile: pd.DataFrame) -> None:
-    from trackscope.track.versine import versine
-
     for ch in CHANNELS:
         profile[f"{ch}_versine_mm"] = versine(profile[f"{ch}_mm"].to_numpy(), GRID_M, 10.0)
 
 
 def _run_psd(profile: pd.DataFrame, band_m) -> dict[str, Any]:
-    from trackscope.track.psd import profile_psd
-
     out = {}
     for ch in CHANNELS:
         values = profile[f"{ch}_mm"].to_numpy()
@@ -518,8 +672,6 @@ def _run_psd(profile: pd.DataFrame, band_m) -> dict[str, Any]:
 
 
 def _run_sd(profile: pd.DataFrame) -> dict[str, Any]:
-    from trackscope.track.stats import segment_sd
-
     out = {}
     for ch in CHANNELS:
         segs = segment_sd(profile["distance_m"].to_numpy(), profile[f"{ch}_mm"].to_numpy(), 200.0)
@@ -540,9 +692,6 @@ def _find_all_exceedances(profile: pd.DataFrame, tables: list[Any], line: Any = 
 
     Rows of other kinds (e.g. ``sd_200m``) are evaluated per section, not per point.
     """
-    from trackscope.track.tolerances import KIND_CHORD_M, find_exceedances
-    from trackscope.track.versine import mid_chord_offset
-
     found: list[Exceedance] = []
     pos = profile["distance_m"].to_numpy()
     speed_kmh = profile["speed_kmh"].to_numpy()
@@ -565,9 +714,6 @@ def _find_all_exceedances(profile: pd.DataFrame, tables: list[Any], line: Any = 
 
 
 def _section_results(profile, line, reference, exceedances, band_m) -> list[SectionResult]:
-    from trackscope.track.psd import profile_psd
-    from trackscope.track.stats import segment_sd
-
     pos = profile["distance_m"].to_numpy()
     results = []
     level_rank = _level_ranks(_tolerance_tables(line))
@@ -605,9 +751,7 @@ def _section_results(profile, line, reference, exceedances, band_m) -> list[Sect
         if sec.exceedances:
             sec.worst_level = max(sec.exceedances, key=lambda e: level_rank.get(e.level, 0)).level
         if reference is not None:
-            from trackscope.ingest.reference import score_against_reference
-
-            sec.scores = {
+                    sec.scores = {
                 ch: score_against_reference(pos, profile[f"{ch}_mm"].to_numpy(), reference, ch, start_m, end_m)
                 for ch in CHANNELS
             }
@@ -617,8 +761,6 @@ def _section_results(profile, line, reference, exceedances, band_m) -> list[Sect
 
 def _scores(profile: pd.DataFrame, line, reference) -> dict[str, Any]:
     """Per-section scores against the reference for a profile on chainage (before fine alignment)."""
-    from trackscope.ingest.reference import score_against_reference
-
     pos = profile["distance_m"].to_numpy()
     out = {}
     for code, _a, _b, start_m, end_m in line.sections():
