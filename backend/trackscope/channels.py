@@ -62,9 +62,9 @@ def run_channels(pieces, profile: pd.DataFrame, *, line=None, table=None, refere
 
     Parameters
     ----------
-    pieces : iterable of (piece, estimates, chainage)
-        The pipeline's per-piece tuples: ``piece`` a :class:`trackscope.ingest.prepare.Piece`,
-        ``chainage`` its per-sample chainage (m) or None when the run is not on the line.
+    pieces : iterable of trackscope.pipeline.PieceAnalysis
+        The pipeline's pieces: ``.piece`` a :class:`trackscope.ingest.prepare.Piece`, ``.chainage_m``
+        its per-sample chainage (m) or None when the run is not on the line.
     profile : pandas.DataFrame
         The run's profile (``distance_m``, ``speed_kmh``, ``vertical_mm``, ``lateral_mm``).
     line : trackscope.ingest.line.Line, optional
@@ -102,7 +102,8 @@ def run_channels(pieces, profile: pd.DataFrame, *, line=None, table=None, refere
     ride_ex: list[RideExceedance] = []
     for channel, column, axis in (("vertical", RIDE_COLUMNS["vertical"], 2), ("lateral", RIDE_COLUMNS["lateral"], 0)):
         at, values = [], []
-        for piece, _est, chainage in pieces:
+        for analysed in pieces:
+            piece, chainage = analysed.piece, analysed.chainage_m
             moving = np.asarray(piece.speed_mps, dtype=float) >= _MIN_RIDE_SPEED_MPS
             acc = ride_filter(np.asarray(piece.acc_mps2[:, axis], dtype=float), piece.fs_hz)
             where = np.asarray(piece.distance_m, dtype=float) if chainage is None or not referenced else chainage
