@@ -87,26 +87,30 @@ def test_removal_restores_the_straight_track_signals(runs):
                                     fs_hz=pc.fs_hz, t_s=pc.t_s, acc_vertical_mps2=pc.acc_mps2[:, 2],
                                     pitch_rate_rps=pc.gyro_rps[:, 1])
     assert info["mode"] == "design"
-    assert info["roll_coefficient"] == pytest.approx(0.3, abs=0.08)
+    assert info["roll_coefficient"] == pytest.approx(0.3, abs=0.02)  # measured 0.302
     assert info["max_quasi_static_lateral_mps2"] > 0.3
-    for corrected, raw, clean in ((lat, pc.acc_mps2[:, 0], p0.acc_mps2[:, 0]), (yaw, pc.gyro_rps[:, 2], p0.gyro_rps[:, 2]),
-                                  (info["acc_vertical_mps2"], pc.acc_mps2[:, 2], p0.acc_mps2[:, 2]),
-                                  (info["pitch_rate_rps"], pc.gyro_rps[:, 1], p0.gyro_rps[:, 1])):
+    # in-band error left / curving signal, and left / straight-track signal; measured 2026-12-17:
+    # lateral acc 0.101 / 0.0033, yaw 0.026 / 0.0019, vertical acc 0.051 / 8e-5, pitch 0.074 / 5.2e-4
+    for corrected, raw, clean, max_left, max_signal in (
+            (lat, pc.acc_mps2[:, 0], p0.acc_mps2[:, 0], 0.13, 0.005),
+            (yaw, pc.gyro_rps[:, 2], p0.gyro_rps[:, 2], 0.05, 0.003),
+            (info["acc_vertical_mps2"], pc.acc_mps2[:, 2], p0.acc_mps2[:, 2], 0.08, 0.0005),
+            (info["pitch_rate_rps"], pc.gyro_rps[:, 1], p0.gyro_rps[:, 1], 0.10, 0.001)):
         ref = _bandpassed(pc, clean)
         before = _bandpassed(pc, raw - clean)
         after = _bandpassed(pc, corrected - clean)
-        assert np.nanstd(after) < 0.3 * np.nanstd(before)
-        assert np.nanstd(after) < 0.02 * np.nanstd(ref)
+        assert np.nanstd(after) < max_left * np.nanstd(before)
+        assert np.nanstd(after) < max_signal * np.nanstd(ref)
     # without the line, the curves are recovered from the yaw rate itself
     lat_m, yaw_m, info_m = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], None, pc.speed_mps, vehicle=veh,
                                           fs_hz=pc.fs_hz, t_s=pc.t_s)
     assert info_m["mode"] == "measured" and info_m["n_curves"] == 2
     radii = sorted(abs(c["radius_m"]) for c in info_m["curves"])
-    assert radii == [pytest.approx(500, rel=0.05), pytest.approx(700, rel=0.05)]
+    assert radii == [pytest.approx(500, abs=3.0), pytest.approx(700, abs=3.0)]  # measured 500.6, 701.0 m
     # down run: the first curve met (chainage 2200-2900, R = -700, left-hand looking up) turns right
     assert info_m["curves"][0]["radius_m"] > 0
     before = np.nanstd(_bandpassed(pc, pc.gyro_rps[:, 2] - p0.gyro_rps[:, 2]))
-    assert np.nanstd(_bandpassed(pc, yaw_m - p0.gyro_rps[:, 2])) < 0.7 * before
+    assert np.nanstd(_bandpassed(pc, yaw_m - p0.gyro_rps[:, 2])) < 0.45 * before  # measured 0.41
 
 
 def test_lateral_estimates_in_curves_as_good_as_on_straight_track(runs):
@@ -132,8 +136,9 @@ def test_lateral_estimates_in_curves_as_good_as_on_straight_track(runs):
     lat, yaw, _ = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], None, pc.speed_mps, chainage_m=chain,
                                  line=line, direction="down", vehicle=veh, fs_hz=pc.fs_hz, t_s=pc.t_s)
     corrected = curve_rmse(lat, yaw, pc)
-    assert uncorrected > 1.5 * straight_track
-    assert corrected < 1.15 * straight_track
+    # measured 2026-12-17: straight 0.176 mm, uncorrected 0.561 mm (3.19x), corrected 0.175 mm (0.994x)
+    assert uncorrected > 2.9 * straight_track
+    assert corrected < 1.03 * straight_track
 
 
 def test_detect_curves_on_a_clean_record():
@@ -225,11 +230,14 @@ def test_removal_without_a_line_of_a_curve_cut_by_the_run_start_or_end(cut_runs,
     lat, yaw, info = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], pc.gyro_rps[:, 0], pc.speed_mps,
                                     vehicle=veh, fs_hz=pc.fs_hz, t_s=pc.t_s, sensor_x_m=0.0)
     assert info["mode"] == "measured" and info["n_curves"] == 1
-    assert info["curves"][0]["radius_m"] == pytest.approx(600.0, rel=0.03)
+    assert info["curves"][0]["radius_m"] == pytest.approx(600.0, rel=0.01)  # measured 598.2 / 601.5 m
     # No stop, no quiet stretch: the tilt comes from the whole-run mean, which includes the
-    # curve's lateral acceleration; the fit finds that offset instead of a cant.
-    assert info["lateral_offset_mps2"] == pytest.approx(-np.mean(extras["extra_lateral_acc_mps2"]), abs=0.02)
-    for corrected, clean, spike in ((lat, p0.acc_mps2[:, 0], 0.15), (yaw, p0.gyro_rps[:, 2], 0.005)):
+    # curve's lateral acceleration; the fit finds that offset instead of a cant (measured within
+    # 0.0007 / 0.0033 m/s^2 of it).
+    assert info["lateral_offset_mps2"] == pytest.approx(-np.mean(extras["extra_lateral_acc_mps2"]), abs=0.006)
+    # in-band error / signal and spike, measured (start / end): lateral acc 0.033 / 0.030 and
+    # 0.073 / 0.030 m/s^2; yaw 0.038 / 0.024 and 0.0029 / 0.0005 rad/s
+    for corrected, clean, spike in ((lat, p0.acc_mps2[:, 0], 0.09), (yaw, p0.gyro_rps[:, 2], 0.0035)):
         err = corrected - clean
-        assert np.nanstd(_bandpassed(pc, err)) < 0.07 * np.nanstd(_bandpassed(pc, clean))
+        assert np.nanstd(_bandpassed(pc, err)) < 0.05 * np.nanstd(_bandpassed(pc, clean))
         assert np.max(np.abs(err - np.median(err))) < spike

@@ -38,8 +38,9 @@ def test_restored_waveforms_match_the_true_track(line, written):
     for ch, key in (("vertical", "vertical_m"), ("lateral", "lateral_m")):
         t = _truth_bp(track, g, key)
         r = bandpass_distance(ref.channels[f"{ch}_mm"], 0.25)
-        assert cc(t[inner], r[inner]) > 0.97, ch
-        assert rmse(t[inner], r[inner]) < 0.25 * np.std(t[inner]), ch
+        # measured 2026-12-17: CC 0.9989 / 0.9984, RMSE 0.048 / 0.056 of the SD (vertical / lateral)
+        assert cc(t[inner], r[inner]) > 0.995, ch
+        assert rmse(t[inner], r[inner]) < 0.07 * np.std(t[inner]), ch
 
 
 def test_signs_kink_to_the_right_and_dip_down(line, written):
@@ -98,7 +99,9 @@ def test_scores(line, written):
     est = np.interp(g, np.arange(0, 3000.25, 0.25), truth)
     s = score_against_reference(g, est, ref, "vertical", 500, 2500)
     assert s["n"] == len(g)
-    assert s["cc"] > 0.97 and s["rmsd_pct"] < 25 and s["rmse_mm"] < 0.5
+    # the truth itself against the reference restored from versines: measured CC 0.9988, RMSD
+    # 4.93 %, RMSE 0.157 mm (3 m misplaced: CC 0.698, RMSD 77.8 %)
+    assert s["cc"] > 0.9958 and s["rmsd_pct"] < 6.9 and s["rmse_mm"] < 0.2
     shifted = score_against_reference(g + 3.0, est, ref, "vertical", 500, 2500)  # 3 m misplaced
     assert shifted["cc"] < s["cc"] and shifted["rmse_mm"] > s["rmse_mm"]
     none = score_against_reference(g, est, ref, "vertical", 5000, 6000)
@@ -120,4 +123,4 @@ def test_align_to_reference_removes_a_residual_chainage_error(line, written):
     before = np.sqrt(np.mean((placed - true_c)[inner] ** 2))
     after = np.sqrt(np.mean((corrected - true_c)[inner] ** 2))
     assert info["n_used"] >= 10
-    assert before > 0.4 and after < 0.1
+    assert before > 0.4 and after < 0.05  # measured 0.452 -> 0.034 m
