@@ -159,13 +159,16 @@ def test_sidecar_and_metadata(tmp_path):
         read_metadata(p)
 
 
-def _only_log_errors(data: bytes) -> None:
+def _only_log_errors(data: bytes) -> bool:
+    """True when the bytes were accepted; a refusal must be a one-line LogError, nothing else."""
     try:
         raw = read_log(data)
         validate_log(raw)
     except LogError as exc:
         msg = str(exc)
         assert msg and "\n" not in msg
+        return False
+    return True
 
 
 def test_fuzz_random_bytes():
@@ -175,22 +178,32 @@ def test_fuzz_random_bytes():
         data = rng.bytes(n)
         if k % 3 == 0:
             data = gzip.compress(data)[: int(rng.integers(0, n + 30))]
-        _only_log_errors(data)
+        # random bytes are never a log: refused, not accepted as an empty or odd run
+        assert not _only_log_errors(data), k
 
 
 def test_fuzz_truncations_and_mutations(good):
     rng = np.random.default_rng(7)
     plain = log_bytes(good.iloc[:1500])
     gz = gzip.compress(plain)
+    assert _only_log_errors(plain) and _only_log_errors(gz)
+    header_end = plain.index(b"\n", plain.index(b"time_s"))
     for _ in range(60):
-        _only_log_errors(plain[: int(rng.integers(0, len(plain)))])
+        cut = int(rng.integers(0, len(plain)))
+        accepted = _only_log_errors(plain[:cut])
+        if cut <= header_end:
+            assert not accepted, cut  # no header, no data: refused
         _only_log_errors(gz[: int(rng.integers(0, len(gz)))])
     alphabet = np.frombuffer(b"0123456789.,-e\n\r#;x\x00\xff ", dtype=np.uint8)
+    outcomes = []
     for _ in range(120):
         arr = np.frombuffer(plain, dtype=np.uint8).copy()
         pos = rng.integers(0, arr.size, int(rng.integers(1, 20)))
         arr[pos] = rng.choice(alphabet, pos.size)
-        _only_log_errors(arr.tobytes())
+        outcomes.append(_only_log_errors(arr.tobytes()))
+    # a few flipped characters are sometimes harmless and sometimes fatal: both must happen, so
+    # the reader neither refuses every imperfect log nor accepts anything
+    assert 0 < sum(outcomes) < len(outcomes), sum(outcomes)
 
 
 def test_load_and_validate_raises_the_first_error(good):

@@ -111,6 +111,6 @@ def test_segment_sd_feeds_sd_exceedances():
 
 def test_hunting_wavelength_dissertation_value():
     assert hunting_wavelength_m() == pytest.approx(43.1, abs=0.1)  # dissertation: 43 m
-    assert hunting_frequency_hz(25.0) == pytest.approx(25.0 / hunting_wavelength_m())
+    assert hunting_frequency_hz(25.0) == pytest.approx(25.0 / 43.1, abs=0.002)  # v / L_h at 90 km/h
     # larger conicity -> shorter wavelength
     assert hunting_wavelength_m(conicity=0.1) < hunting_wavelength_m(conicity=0.05)
