@@ -131,8 +131,12 @@ def test_lateral_sign():
         lateral_sign("sideways")
 
 
-@pytest.mark.parametrize("direction, seed", [("up", 0), ("down", 1), ("up", 2), ("down", 3)])
-def test_placement_after_curvature_alignment_is_within_a_metre(direction, seed):
+# measured 2026-12-17: max |error| between the first and last transition, over the whole moving
+# run, and the placement residual (m); the bounds add 0.2 / 0.3 / 0.1 m (the product target is 1 m)
+@pytest.mark.parametrize("direction, seed, anchored_m, moving_m, residual_m", [
+    ("up", 0, 0.59, 1.05, 0.087), ("down", 1, 0.64, 1.73, 0.212), ("up", 2, 0.37, 0.41, 0.093),
+    ("down", 3, 0.78, 0.84, 0.204)])
+def test_placement_after_curvature_alignment_is_within_a_metre(direction, seed, anchored_m, moving_m, residual_m):
     line = make_line()
     run = synthetic_run(line, direction, seed, outages=[(200, 320)])
     p = place_run(run["t"], run["d"], run["lat"], run["lon"], run["yaw"], run["speed"], line, None,
@@ -143,9 +147,9 @@ def test_placement_after_curvature_alignment_is_within_a_metre(direction, seed):
     moving = run["v"] > 1
     err = p.chainage_m - run["c"]
     anchored = moving & (run["c"] > 1200) & (run["c"] < 9000)  # between the first and last transition
-    assert np.abs(err[anchored]).max() < 1.0
-    assert np.abs(err[moving]).max() < 3.0
-    assert p.residual_m < 0.5
+    assert np.abs(err[anchored]).max() < min(anchored_m + 0.2, 1.0)
+    assert np.abs(err[moving]).max() < moving_m + 0.3
+    assert p.residual_m < residual_m + 0.1
     assert p.matched_stations == (["A", "B", "C"] if direction == "up" else ["C", "B", "A"])
     # GNSS alone is clearly worse: the curvature alignment is what brings it under a metre
     g = place_run(run["t"], run["d"], run["lat"], run["lon"], np.zeros_like(run["yaw"]), run["speed"], line, direction)
@@ -160,7 +164,7 @@ def test_placement_without_gnss_from_the_start_station_and_curvature():
                   sensor_x_m=7.0, half_base_m=6.95)
     assert p.method == "curvature"
     anchored = (run["v"] > 1) & (run["c"] > 1200) & (run["c"] < 9000)
-    assert np.abs(p.chainage_m - run["c"])[anchored].max() < 1.5
+    assert np.abs(p.chainage_m - run["c"])[anchored].max() < 0.6  # measured 0.38 m
 
 
 def test_unplaceable_run_says_so():
@@ -180,7 +184,7 @@ def test_placement_with_a_recording_car_curvature_instead_of_the_design():
                   reference_curvature=(g, measured), sensor_x_m=7.0, half_base_m=6.95)
     assert p.method == "gnss+curvature" and p.details["n_anchors"] >= 6
     anchored = (run["v"] > 1) & (run["c"] > 1200) & (run["c"] < 9000)
-    assert np.abs(p.chainage_m - run["c"])[anchored].max() < 1.0
+    assert np.abs(p.chainage_m - run["c"])[anchored].max() < 0.6  # measured 0.40 m
 
 
 def test_straight_line_gnss_only_and_stations_only():
@@ -194,7 +198,8 @@ def test_straight_line_gnss_only_and_stations_only():
     lon = np.where(np.isfinite(lat), lon, np.nan)
     p = place_run(t, c, lat, lon, np.zeros_like(t), v, line, None)
     assert p.method == "gnss" and p.direction == "up" and p.details.get("n_anchors", 0) == 0
-    assert np.abs(p.chainage_m - c).max() < 3.0
+    # measured 0.000 m: on a straight line the distance scaled to the fixes is the chainage
+    assert np.abs(p.chainage_m - c).max() < 0.1
     assert any("GNSS only" in w for w in p.warnings)
     s = place_run(t, c, None, None, np.zeros_like(t), v, line, None, from_station="B", to_station="A")
     assert s.method == "stations" and s.direction == "down"
