@@ -189,19 +189,31 @@ def _run(mutation: str | None, tests: list[str], extra: list[str], workdir: Path
             "scores": scores}
 
 
+def _short(test_id: str) -> str:
+    """``tests/test_x.py::test_y[p]`` -> ``test_x.py::test_y[p]`` (parameters may contain '/')."""
+    path, _, name = test_id.partition("::")
+    return f"{Path(path).name}::{name}"
+
+
 def _markdown(baseline: dict, results: list[dict], command: str) -> str:
     lines = [f"`{command}`", "",
              f"Baseline (no mutation): {len(baseline['passed'])} passed, {len(baseline['failed'])} failed"
-             + (": " + ", ".join(f"`{t}`" for t in baseline["failed"]) if baseline["failed"] else "") + ".", "",
-             "| mutation | caught | tests that fail only under the mutation |", "|---|---|---|"]
+             + (": " + ", ".join(f"`{_short(t)}`" for t in baseline["failed"]) if baseline["failed"] else "") + ".", "",
+             "| mutation | tests that fail only under it | by file |", "|---|---|---|"]
+    details = []
     for r in results:
         if not r["applied"]:
             lines.append(f"| {r['mutation']} | **not applied**: {r['message'][0]} | |")
             continue
         new = [t for t in r["failed"] if t not in baseline["failed"]]
-        names = "<br>".join(f"`{t.split('/')[-1]}`" for t in new) or "**none**"
-        lines.append(f"| {r['mutation']} | {len(new)} tests | {names} |")
-    return "\n".join(lines)
+        per_file: dict[str, int] = {}
+        for t in new:
+            f = Path(t.partition("::")[0]).name
+            per_file[f] = per_file.get(f, 0) + 1
+        by_file = ", ".join(f"{f} {n}" for f, n in per_file.items()) or "**none: not caught**"
+        lines.append(f"| {r['mutation']} | {len(new)} | {by_file} |")
+        details.append(f"* **{r['mutation']}**: " + (", ".join(f"`{_short(t)}`" for t in new) or "none"))
+    return "\n".join(lines + ["", "Failing tests:", ""] + details)
 
 
 def main(argv=None) -> int:
@@ -210,10 +222,15 @@ def main(argv=None) -> int:
     p.add_argument("--tests", nargs="+", default=DEFAULT_TESTS, help="test files or node ids (default: the science tests)")
     p.add_argument("--markdown", help="also write the table to this file")
     p.add_argument("--json", dest="json_path", help="write every run's failures and scores as JSON")
+    p.add_argument("--render", metavar="JSON", help="only print the table of an earlier --json file")
     p.add_argument("pytest_args", nargs="*", help="after --: passed to pytest")
     args = p.parse_args(argv)
     mutations = args.mutation or list(MUTATIONS)
     command = "scripts/mutation_check.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.render:
+        stored = json.loads(Path(args.render).read_text(encoding="utf-8"))
+        print(_markdown(stored["baseline"], stored["mutations"], stored.get("command", command)))
+        return 0
     with tempfile.TemporaryDirectory(prefix="trackscope-mutants-") as tmp:
         work = Path(tmp)
         print(f"baseline: {len(args.tests)} test files ...", file=sys.stderr, flush=True)
@@ -238,7 +255,8 @@ def main(argv=None) -> int:
     if args.markdown:
         Path(args.markdown).write_text(table + "\n", encoding="utf-8")
     if args.json_path:
-        Path(args.json_path).write_text(json.dumps({"baseline": baseline, "mutations": results}, indent=1, default=float),
+        Path(args.json_path).write_text(json.dumps({"command": command.strip(), "baseline": baseline, "mutations": results},
+                                                   indent=1, default=float),
                                         encoding="utf-8")
     ok = all(r["applied"] and any(t not in baseline["failed"] for t in r["failed"]) for r in results)
     return 0 if ok else 1
