@@ -5,6 +5,7 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy import create_engine
 
+from trackscope.config import get_settings
 from trackscope.db.models import Base
 
 config = context.config
@@ -12,12 +13,7 @@ target_metadata = Base.metadata
 
 
 def _url() -> str:
-    url = config.get_main_option("sqlalchemy.url")
-    if not url:
-        from trackscope.config import get_settings
-
-        url = get_settings().db_url
-    return url
+    return config.get_main_option("sqlalchemy.url") or get_settings().db_url
 
 
 def run_offline() -> None:

@@ -13,7 +13,6 @@ import os
 import secrets
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from trackscope.net import free_port  # noqa: F401  (re-exported for the test modules)
+
 # The in-process service (TestClient tests) uses a private data dir; set before trackscope.worker.queue
 # is imported, because the Huey instance reads the settings at import time.
 _SESSION_DIR = Path(tempfile.mkdtemp(prefix="trackscope-tests-"))
@@ -30,6 +31,7 @@ os.environ["TRACKSCOPE_DATA_DIR"] = str(_SESSION_DIR / "inproc")
 os.environ.pop("TRACKSCOPE_DATABASE_URL", None)
 os.environ.pop("TRACKSCOPE_QUEUE_URL", None)
 os.environ.setdefault("TRACKSCOPE_SAMPLE_RUNS_DIR", str(_SESSION_DIR / "no-demo"))
+os.environ["TRACKSCOPE_CONFIG"] = ""  # no configuration file of the machine's user leaks into the tests
 
 REPO = Path(__file__).resolve().parents[1]
 TRACKSCOPE = str(Path(sys.executable).with_name("trackscope"))
@@ -193,12 +195,6 @@ def login(client, username: str, password: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- subprocesses
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class Proc:
     """A `trackscope ...` subprocess in its own process group, with its output in a file."""
 

@@ -264,7 +264,7 @@ def test_nightly_schedule_is_the_configured_local_crontab():
     cron = queue.parse_cron("0 3 * * *")
     assert cron(dt.datetime(2026, 12, 12, 3, 0)) and not cron(dt.datetime(2026, 12, 12, 3, 1))
     assert not cron(dt.datetime(2026, 12, 12, 4, 0))
-    assert queue.huey.utc is False  # crontabs are evaluated in local time
+    assert queue.get_queue().huey.utc is False  # crontabs are evaluated in local time
     with pytest.raises(ValueError):
         queue.parse_cron("0 3 * *")
 
@@ -277,3 +277,52 @@ def test_metadata_may_come_as_a_file_part(client):
     assert r.status_code == 201, r.text
     run = client.get(f"/api/v1/runs/{r.json()['id']}", headers={"X-API-Key": client.eng_key}).json()
     assert run["train"] == "EMU-77"
+
+
+def test_login_cookie_flags(client, monkeypatch):
+    from trackscope.config import reset_settings
+
+    r = client.post("/api/v1/auth/login", json={"username": "eng", "password": "eng-pass"})
+    cookies = {c.split("=", 1)[0]: c.lower() for c in r.headers.get_list("set-cookie")}
+    session, csrf = cookies["ts_session"], cookies["ts_csrf"]
+    assert "httponly" in session and "samesite=lax" in session and "path=/" in session
+    assert "httponly" not in csrf and "samesite=lax" in csrf  # the page's JS reads it for the CSRF header
+    assert "max-age=43200" in session and "max-age=43200" in csrf  # TRACKSCOPE_SESSION_HOURS = 12
+    assert "secure" not in session.replace("samesite", "")
+    monkeypatch.setenv("TRACKSCOPE_COOKIE_SECURE", "true")
+    reset_settings()
+    r = client.post("/api/v1/auth/login", json={"username": "eng", "password": "eng-pass"})
+    assert all("; secure" in c.lower() for c in r.headers.get_list("set-cookie"))
+
+
+def test_session_expires(client, service_db):
+    import datetime as dt
+
+    login(client, "view", "view-pass")
+    assert client.get("/api/v1/auth/me").status_code == 200
+    assert client.get("/runs", follow_redirects=False).status_code == 200
+    with session_scope(service_db) as db:
+        for s in db.scalars(select(m.Session)):
+            s.expires_at = m.utcnow() - dt.timedelta(seconds=1)
+    assert client.get("/api/v1/auth/me").status_code == 401
+    assert client.get("/runs", follow_redirects=False).status_code == 302
+    # the sweep's housekeeping deletes expired sessions
+    from trackscope.worker import jobs
+
+    jobs.sweep(lambda run_id: None, url=service_db)
+    assert count(service_db, m.Session) == 0
+
+
+@pytest.mark.parametrize("path", ["/static/../pyproject.toml", "/static/%2e%2e/%2e%2e/etc/passwd",
+                                  "/static/js/../../migrations/env.py", "/static//etc/passwd", "/static/js",
+                                  "/static/nope.js"])
+def test_static_files_cannot_leave_the_frontend(client, path):
+    r = client.get(path)
+    assert r.status_code == 404, (path, r.status_code, r.text[:200])
+
+
+def test_static_files_are_served(client):
+    r = client.get("/static/js/api.js")
+    assert r.status_code == 200 and "export" in r.text
+    r = client.get("/static/vendor/plotly.min.js")
+    assert r.status_code == 200 and len(r.content) > 1_000_000

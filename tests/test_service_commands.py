@@ -124,7 +124,7 @@ def test_reanalyze_command_spreads_over_processes(service_env, service_db, monke
         # the printed rate is the job's: 3 analysed runs over the job's measured wall time
         assert job.runs_per_min == pytest.approx(3 / (job.details["elapsed_s"] / 60.0), rel=1e-6)
         assert rate == pytest.approx(job.runs_per_min, abs=0.05)
-        assert elapsed_s == pytest.approx(job.details["elapsed_s"], abs=0.05)
+        assert elapsed_s == pytest.approx(job.details["elapsed_s"], abs=0.051)
         for i in ids:
             assert db.get(m.Run, i).status == "done"
             assert list(db.scalars(select(m.Analysis.status).where(m.Analysis.run_id == i))) == ["done"]

@@ -240,9 +240,9 @@ def test_nightly_selects_changed_inputs_and_runs_once_per_slot(service_db, tmp_p
     # the scheduled task itself (Huey periodic task, run here in-process): real analysis in a child process
     from trackscope.worker import queue
 
-    first = queue.nightly_task.call_local()
+    first = queue.get_queue().nightly_task.call_local()
     assert first is not None and first["n_selected"] == 1 and first["n_done"] == 1, first
-    assert queue.nightly_task.call_local() is None  # same night: the slot is taken, nothing runs twice
+    assert queue.get_queue().nightly_task.call_local() is None  # same night: the slot is taken, nothing runs twice
     after = stale_runs(service_db)
     with session_scope(service_db) as db:
         others = [(r.id, r.filename, r.uploaded_by) for r in db.scalars(select(m.Run).where(m.Run.id != run_id))]

@@ -26,7 +26,7 @@ COMMAND_MODULES = (
 )
 
 
-def build_parser(commands: tuple[str, ...] = COMMAND_MODULES) -> argparse.ArgumentParser:
+def build_parser(commands: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
     """The top-level parser with the subcommands ``commands`` (default: all).
 
     A command module that cannot be imported is an error, never silently left out.
@@ -36,7 +36,7 @@ def build_parser(commands: tuple[str, ...] = COMMAND_MODULES) -> argparse.Argume
         description="Track geometry from in-service train accelerations and angular rates.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in commands:
+    for name in COMMAND_MODULES if commands is None else commands:
         importlib.import_module(f"trackscope.commands.{name}").add_parser(sub)
     return parser
 
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     """
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
-    parser = build_parser((first,) if first in COMMAND_MODULES else COMMAND_MODULES)
+    parser = build_parser((first,) if first in COMMAND_MODULES else None)
     # A subcommand that forwards its options to another module's parser sets
     # ``forward_args=True``; for every other one unknown options are an error, as usual.
     args, extra = parser.parse_known_args(argv)

@@ -1,4 +1,11 @@
-"""Service configuration: one pydantic-settings :class:`Settings`, read from ``TRACKSCOPE_*`` variables.
+"""Service configuration: one pydantic-settings :class:`Settings`.
+
+Every setting comes, in this order of precedence, from a command-line option (``--data-dir``,
+``--database-url``), a ``TRACKSCOPE_*`` environment variable, the configuration file, or its default. The
+configuration file is TOML with the setting names as keys (``data_dir = "/srv/trackscope"``; relative paths
+are relative to the file): ``$TRACKSCOPE_CONFIG`` if set (empty: no file), else the first that exists of
+``$XDG_CONFIG_HOME/trackscope/config.toml`` (``~/.config/...``) and ``/etc/trackscope/config.toml``.
+The server and every command resolve it with the same function, :func:`service_settings`.
 
 Only the service (db, api, worker and their commands) reads these settings; the numerical layers take
 their parameters as arguments.
@@ -20,26 +27,83 @@ variable                           meaning                                      
 ``TRACKSCOPE_MAX_ATTEMPTS``        crashes of one analysis before the run is marked failed      3
 ``TRACKSCOPE_ANALYSIS_PROCESSES``  embedded worker: analyses run in this many child processes   1
 ``TRACKSCOPE_SESSION_HOURS``       lifetime of a login session, h                               12
-``TRACKSCOPE_SAMPLE_RUNS_DIR``     demo data loaded on first ``serve``                          ``<repo>/sample_runs``
+``TRACKSCOPE_COOKIE_SECURE``       session cookies only over HTTPS                              false
+``TRACKSCOPE_SAMPLE_RUNS_DIR``     demo data loaded on first ``serve``                          installed demo data
+``TRACKSCOPE_FRONTEND_DIR``        the dashboard pages                                          installed pages
+``TRACKSCOPE_CONFIG``              the configuration file (empty: none)                         see above
 =================================  ==========================================================  ======================
 """
 
 from __future__ import annotations
 
 import os
+import tomllib
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic.fields import FieldInfo
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
-#: Repository root (editable install: backend/trackscope/config.py -> repo).
-REPO_ROOT = Path(__file__).resolve().parents[2]
+from trackscope.resources import frontend_dir, sample_runs_dir
+
+CONFIG_ENV = "TRACKSCOPE_CONFIG"
+_PATH_FIELDS = ("data_dir", "sample_runs_dir", "frontend_dir")
+
+
+class ConfigError(ValueError):
+    """The configuration cannot be used (unreadable file, or no database where one is expected)."""
+
+
+def config_file() -> Path | None:
+    """The configuration file in effect, or None (see the module docstring)."""
+    named = os.environ.get(CONFIG_ENV)
+    if named is not None:
+        if not named.strip():
+            return None
+        path = Path(named).expanduser()
+        if not path.is_file():
+            raise ConfigError(f"{CONFIG_ENV}={named}: no such file")
+        return path
+    xdg = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
+    for path in (xdg / "trackscope" / "config.toml", Path("/etc/trackscope/config.toml")):
+        if path.is_file():
+            return path
+    return None
+
+
+class _ConfigFileSource(PydanticBaseSettingsSource):
+    """Settings from the TOML configuration file; relative paths are relative to the file's folder."""
+
+    def __init__(self, settings_cls: type[BaseSettings]):
+        super().__init__(settings_cls)
+        self.path = config_file()
+        self.values: dict[str, Any] = {}
+        if self.path is not None:
+            try:
+                self.values = tomllib.loads(self.path.read_text(encoding="utf-8"))
+            except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+                raise ConfigError(f"configuration file {self.path}: {exc}") from None
+            for key in _PATH_FIELDS:
+                if isinstance(self.values.get(key), str):
+                    self.values[key] = str((self.path.parent / Path(self.values[key]).expanduser()).resolve())
+
+    def get_field_value(self, field: FieldInfo, field_name: str) -> tuple[Any, str, bool]:
+        return self.values.get(field_name), field_name, False
+
+    def __call__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.values.items() if k in self.settings_cls.model_fields}
 
 
 class Settings(BaseSettings):
     """All service settings (see the module docstring for the environment variables)."""
 
     model_config = SettingsConfigDict(env_prefix="TRACKSCOPE_", extra="ignore")
+
+    @classmethod
+    def settings_customise_sources(cls, settings_cls, init_settings, env_settings, dotenv_settings,
+                                   file_secret_settings):
+        return init_settings, env_settings, _ConfigFileSource(settings_cls)
 
     data_dir: Path = Path("./data")
     database_url: str | None = None
@@ -54,17 +118,24 @@ class Settings(BaseSettings):
     max_attempts: int = 3
     analysis_processes: int = 1
     session_hours: float = 12.0
-    sample_runs_dir: Path = REPO_ROOT / "sample_runs"
-    frontend_dir: Path = REPO_ROOT / "frontend"
+    sample_runs_dir: Path = sample_runs_dir()
+    frontend_dir: Path = frontend_dir()
     cookie_secure: bool = False
 
     # -- derived -------------------------------------------------------------------------------------
     @property
     def data_path(self) -> Path:
-        """Absolute data directory (created on first use)."""
-        path = self.data_dir.expanduser().resolve()
-        path.mkdir(parents=True, exist_ok=True)
-        return path
+        """Absolute data directory (not created here: see :attr:`raw_dir`, :attr:`tmp_dir`, :attr:`queue`)."""
+        return self.data_dir.expanduser().resolve()
+
+    @property
+    def sqlite_path(self) -> Path | None:
+        """The SQLite database file in effect, or None for another database."""
+        url = self.db_url
+        if not url.startswith("sqlite"):
+            return None
+        path = url.split("///", 1)[-1].split("?", 1)[0]
+        return Path(path) if path and path != ":memory:" else None
 
     @property
     def db_url(self) -> str:
@@ -78,6 +149,7 @@ class Settings(BaseSettings):
         """The queue URL in effect (a SqliteHuey file in the data dir unless configured)."""
         if self.queue_url:
             return self.queue_url
+        self.data_path.mkdir(parents=True, exist_ok=True)
         return f"sqlite:///{self.data_path / 'queue.db'}"
 
     @property
@@ -96,6 +168,7 @@ class Settings(BaseSettings):
 
     @property
     def max_upload_bytes(self) -> int:
+        """The upload limit, bytes."""
         return int(self.max_upload_mb * 1024 * 1024)
 
 
@@ -110,12 +183,46 @@ def reset_settings() -> None:
     get_settings.cache_clear()
 
 
-def apply_cli_overrides(data_dir: str | os.PathLike | None = None, database_url: str | None = None) -> Settings:
-    """Apply ``--data-dir`` / ``--database-url`` of a command (via the environment, so that child
-    processes and the Huey queue module see them too) and return the fresh settings."""
+def service_settings(data_dir: str | os.PathLike | None = None, database_url: str | None = None, *,
+                     create: bool = False) -> Settings:
+    """The settings of a service process or command: ``--data-dir`` / ``--database-url`` (given) over the
+    environment over the configuration file (the one resolution the server and the commands share).
+
+    The options are applied through the environment, so that child processes and the Huey queue module
+    see them too.
+
+    Parameters
+    ----------
+    data_dir, database_url : optional
+        The command's options.
+    create : bool
+        The command may create a new database (``serve``). Otherwise a SQLite database file that does not
+        exist yet is refused: the command would otherwise work on a new, empty database instead of the
+        service's (e.g. when run from another folder than the service's ``./data``).
+
+    Raises
+    ------
+    ConfigError
+        Unreadable configuration file, or no database (see ``create``), with a message that says where
+        the data directory was looked for and how to point at the right one.
+    """
     if data_dir:
         os.environ["TRACKSCOPE_DATA_DIR"] = str(Path(data_dir).expanduser().resolve())
     if database_url:
         os.environ["TRACKSCOPE_DATABASE_URL"] = database_url
     reset_settings()
-    return get_settings()
+    settings = get_settings()
+    path = settings.sqlite_path
+    if not create and path is not None and not path.is_file():
+        if data_dir:
+            source = "--data-dir"
+        elif os.environ.get("TRACKSCOPE_DATA_DIR"):
+            source = "TRACKSCOPE_DATA_DIR"
+        elif "data_dir" in _ConfigFileSource(Settings).values:
+            source = f"the configuration file {config_file()}"
+        else:
+            source = f"the default ./data of the current folder {Path.cwd()}"
+        raise ConfigError(f"no TrackScope database at {path} (data directory from {source}); point at the "
+                          "service's data with --data-dir, TRACKSCOPE_DATA_DIR or the configuration file, "
+                          "or start `trackscope serve` there first")
+    return settings

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -19,6 +18,8 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+
+from trackscope.net import free_port
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -47,12 +48,6 @@ def pytest_collection_modifyitems(config, items):
 def _trackscope() -> list[str]:
     exe = Path(sys.executable).with_name("trackscope")
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "trackscope.cli"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _env() -> dict[str, str]:
@@ -103,7 +98,7 @@ class Server:
 def server(tmp_path_factory):
     """``trackscope serve`` on a free port with a fresh SQLite database, an engineer, a viewer and an API key."""
     data_dir = tmp_path_factory.mktemp("trackscope-data")
-    port = _free_port()
+    port = free_port()
     log_path = data_dir / "server.log"
     log = open(log_path, "w")
     proc = subprocess.Popen(

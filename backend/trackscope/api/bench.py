@@ -11,8 +11,9 @@ and times upload -> results (status done) for it.
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -21,29 +22,23 @@ import threading
 import time
 from pathlib import Path
 
+import httpx
+import numpy as np
+import pandas as pd
+import uvicorn
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from trackscope.api.app import create_app
+from trackscope.auth.accounts import create_api_key
+from trackscope.db import models as m
+from trackscope.db import repo
+from trackscope.db.session import migrate, session_scope
+from trackscope.net import free_port
+from trackscope.pipeline import AnalysisOptions, AnalysisResult
+from trackscope.worker import jobs
 
 
 def bench_profile(db_url: str | None, n_requests: int = 50, length_km: float = 80.0) -> dict:
-    import hashlib
-
-    import httpx
-    import numpy as np
-    import pandas as pd
-    import uvicorn
-
-    from trackscope.api.app import create_app
-    from trackscope.auth.accounts import create_api_key
-    from trackscope.db import models as m
-    from trackscope.db import repo
-    from trackscope.db.session import migrate, session_scope
-    from trackscope.pipeline import AnalysisOptions, AnalysisResult
-    from trackscope.worker import jobs
-
+    """Time profile requests over real HTTP (see the module docstring); returns the figures."""
     migrate(db_url)
     n = int(length_km * 1000 / 0.25) + 1
     d = 0.25 * np.arange(n)
@@ -65,7 +60,7 @@ def bench_profile(db_url: str | None, n_requests: int = 50, length_km: float = 8
     jobs.write_results(run_id, token, result, inputs_hash="bench", options=AnalysisOptions(), reference_id=None,
                        started_at=m.utcnow(), trigger="bench", url=db_url)
     write_s = time.perf_counter() - t0
-    port = _free_port()
+    port = free_port()
     server = uvicorn.Server(uvicorn.Config(create_app(db_url), host="127.0.0.1", port=port, log_level="warning"))
     th = threading.Thread(target=server.run, daemon=True)
     th.start()
@@ -90,8 +85,7 @@ def bench_profile(db_url: str | None, n_requests: int = 50, length_km: float = 8
 
 
 def bench_upload(duration_min: float, speed_kmh: float = 72.0) -> dict:
-    import httpx
-
+    """Time upload -> results of a simulated log through ``trackscope serve``; returns the figures."""
     exe = str(Path(sys.executable).with_name("trackscope"))
     work = Path(tempfile.mkdtemp(prefix="ts-bench-"))
     length_m = speed_kmh / 3.6 * duration_min * 60
@@ -103,7 +97,7 @@ def bench_upload(duration_min: float, speed_kmh: float = 72.0) -> dict:
     env = dict(os.environ, TRACKSCOPE_DATA_DIR=str(work / "data"))
     env.pop("TRACKSCOPE_DATABASE_URL", None)
     env.pop("TRACKSCOPE_QUEUE_URL", None)
-    port = _free_port()
+    port = free_port()
     srv = subprocess.Popen([exe, "serve", "--port", str(port), "--no-demo"], env=env, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL, start_new_session=True)
     try:
@@ -140,8 +134,7 @@ def bench_upload(duration_min: float, speed_kmh: float = 72.0) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import json
-
+    """``python -m trackscope.api.bench profile|upload``."""
     p = argparse.ArgumentParser(prog="python -m trackscope.api.bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="what", required=True)

@@ -5,10 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sqlalchemy import select
 
-def _common(p) -> None:
-    p.add_argument("--data-dir")
-    p.add_argument("--database-url")
+from trackscope.auth.accounts import create_api_key
+from trackscope.auth.roles import ROLES
+from trackscope.commands.service_options import add_location_options, open_service
+from trackscope.db import models as m
+from trackscope.db.session import session_scope
 
 
 def add_parser(subparsers) -> None:
@@ -16,33 +19,23 @@ def add_parser(subparsers) -> None:
     sub = p.add_subparsers(dest="apikey_command", metavar="ACTION")
     c = sub.add_parser("create", help="create a key; prints the key alone on standard output")
     c.add_argument("--name", required=True)
-    c.add_argument("--role", choices=("viewer", "engineer", "admin"), default="engineer")
+    c.add_argument("--role", choices=ROLES, default="engineer")
     c.add_argument("--device", help="device code the key belongs to (runs uploaded with it get this device)")
-    _common(c)
+    add_location_options(c)
     c.set_defaults(func=create)
     ls = sub.add_parser("list", help="list keys (never the keys themselves)")
-    _common(ls)
+    add_location_options(ls)
     ls.set_defaults(func=list_keys)
     r = sub.add_parser("revoke", help="revoke a key by id")
     r.add_argument("id", type=int)
-    _common(r)
+    add_location_options(r)
     r.set_defaults(func=revoke)
     p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
 
 
-def _setup(args):
-    from trackscope.config import apply_cli_overrides
-    from trackscope.db.session import migrate
-
-    apply_cli_overrides(args.data_dir, args.database_url)
-    migrate()
-
-
 def create(args: argparse.Namespace) -> int:
-    from trackscope.auth.accounts import create_api_key
-    from trackscope.db.session import session_scope
-
-    _setup(args)
+    if open_service(args) is None:
+        return 1
     try:
         with session_scope() as db:
             _, key = create_api_key(db, args.name, args.role, args.device)
@@ -54,12 +47,8 @@ def create(args: argparse.Namespace) -> int:
 
 
 def list_keys(args: argparse.Namespace) -> int:
-    from sqlalchemy import select
-
-    from trackscope.db import models as m
-    from trackscope.db.session import session_scope
-
-    _setup(args)
+    if open_service(args) is None:
+        return 1
     with session_scope() as db:
         for k in db.scalars(select(m.ApiKey).order_by(m.ApiKey.id)):
             state = "revoked" if k.revoked_at else "active"
@@ -68,10 +57,8 @@ def list_keys(args: argparse.Namespace) -> int:
 
 
 def revoke(args: argparse.Namespace) -> int:
-    from trackscope.db import models as m
-    from trackscope.db.session import session_scope
-
-    _setup(args)
+    if open_service(args) is None:
+        return 1
     with session_scope() as db:
         k = db.get(m.ApiKey, args.id)
         if k is None:

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+
+from trackscope.commands.service_options import add_location_options, open_service
+from trackscope.worker.nightly import reanalyze, stale_runs
 
 
 def add_parser(subparsers) -> None:
@@ -13,25 +17,18 @@ def add_parser(subparsers) -> None:
     p.add_argument("--run", type=int, action="append", dest="runs", metavar="ID", help="only this run (repeatable)")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes (default TRACKSCOPE_NIGHTLY_PARALLELISM)")
-    p.add_argument("--data-dir")
-    p.add_argument("--database-url")
+    add_location_options(p)
     p.add_argument("--json", action="store_true", help="print the job record as JSON")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import logging
-
-    from trackscope.config import apply_cli_overrides
-    from trackscope.db.session import migrate
-    from trackscope.worker.nightly import reanalyze, stale_runs
-
-    settings = apply_cli_overrides(args.data_dir, args.database_url)
     logging.basicConfig(level=logging.WARNING)
-    migrate()
+    settings = open_service(args)
+    if settings is None:
+        return 1
     ids = args.runs or stale_runs(include_all=args.all)
-    workers = args.workers or settings.nightly_parallelism
-    out = reanalyze(ids, parallelism=workers, kind="manual")
+    out = reanalyze(ids, parallelism=args.workers or settings.nightly_parallelism, kind="manual")
     if args.json:
         print(json.dumps(out))
     else:

@@ -4,8 +4,16 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 import threading
+
+import uvicorn
+
+from trackscope.api.app import create_app
+from trackscope.auth.accounts import bootstrap_admin
+from trackscope.commands.service_options import add_location_options, open_service
+from trackscope.db.demo import load_demo
+from trackscope.worker import queue
+from trackscope.worker.embedded import EmbeddedWorker
 
 
 def add_parser(subparsers) -> None:
@@ -13,9 +21,8 @@ def add_parser(subparsers) -> None:
                               description=__doc__)
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
-    p.add_argument("--data-dir", help="data directory (TRACKSCOPE_DATA_DIR, default ./data)")
-    p.add_argument("--database-url", help="SQLAlchemy URL (TRACKSCOPE_DATABASE_URL; default SQLite in the data dir)")
-    p.add_argument("--no-demo", action="store_true", help="do not load sample_runs/")
+    add_location_options(p)
+    p.add_argument("--no-demo", action="store_true", help="do not load the demo data (sample_runs)")
     p.add_argument("--no-worker", action="store_true",
                    help="do not run the embedded worker (stand-alone `trackscope worker` processes do the work)")
     p.add_argument("--workers", type=int, default=None,
@@ -25,31 +32,19 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trackscope.config import apply_cli_overrides
-
-    settings = apply_cli_overrides(args.data_dir, args.database_url)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    import uvicorn
-
-    from trackscope.auth.accounts import bootstrap_admin
-    from trackscope.db.demo import load_demo
-    from trackscope.db.session import migrate
-
     logging.getLogger("alembic").setLevel(logging.WARNING)
-    migrate()
+    settings = open_service(args, create=True)
+    if settings is None:
+        return 1
     first = bootstrap_admin()
     if first:
         print("First start: created the administrator account and an API key (shown only now):", flush=True)
         print(f"  username: {first['username']}", flush=True)
         print(f"  password: {first['password']}", flush=True)
         print(f"  API key:  {first['api_key']}", flush=True)
-
-    from trackscope.worker import queue
-
     worker = None
     if not args.no_worker:
-        from trackscope.worker.embedded import EmbeddedWorker
-
         worker = EmbeddedWorker(workers=args.workers)
         worker.start()
     if not args.no_demo:
@@ -64,10 +59,8 @@ def run(args: argparse.Namespace) -> int:
 
         threading.Thread(target=_demo, name="demo-loader", daemon=True).start()
 
-    from trackscope.api.app import create_app
-
     app = create_app()
-    where = settings.database_url and "configured database" or f"SQLite in {settings.data_path}"
+    where = "configured database" if settings.database_url else f"SQLite in {settings.data_path}"
     print(f"TrackScope at http://{args.host}:{args.port}/ ({where}); API docs at /api/docs", flush=True)
     try:
         uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level.lower())
@@ -75,7 +68,3 @@ def run(args: argparse.Namespace) -> int:
         if worker is not None:
             worker.stop()
     return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(run(argparse.Namespace()))

@@ -7,6 +7,7 @@ decoded with :func:`numpy.frombuffer` without copying, sliced by index arithmeti
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -83,8 +84,6 @@ def downsample(
         out_d = np.append(out_d, distance_m[usable])
     out: dict[str, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
     with np.errstate(all="ignore"):
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             for name, v in columns.items():
@@ -120,8 +119,6 @@ def envelope_level(values: np.ndarray, level: int = LEVEL) -> tuple[np.ndarray, 
     padded = np.full(m * level, np.nan, np.float32)
     padded[: v.size] = v
     blocks = padded.reshape(m, level)
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmean(blocks, axis=1), np.nanmin(blocks, axis=1), np.nanmax(blocks, axis=1)
@@ -135,8 +132,6 @@ def downsample_envelope(
     bucket = max(1, int(math.ceil(n / max_points)))
     starts = np.arange(0, n, bucket)
     out: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         for name, (mean, lo, hi) in columns.items():

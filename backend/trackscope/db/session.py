@@ -7,18 +7,20 @@ keys; PostgreSQL gets ``pool_pre_ping`` so that a database restart costs one rec
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+from alembic import command
+from alembic.config import Config
 from sqlalchemy import create_engine, event
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from trackscope.config import REPO_ROOT, get_settings
-
-MIGRATIONS_DIR = REPO_ROOT / "migrations"
+from trackscope.config import get_settings
+from trackscope.resources import migrations_dir
 APPLICATION_NAME = "trackscope"
 
 _lock = threading.Lock()
@@ -95,18 +97,15 @@ def _reset_after_fork() -> None:
     _makers.clear()
 
 
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_reset_after_fork)
+os.register_at_fork(after_in_child=_reset_after_fork)
 
 
-def alembic_config(url: str | None = None):
-    """Alembic configuration for ``migrations/`` and ``url``."""
-    from alembic.config import Config
-
-    cfg = Config(str(MIGRATIONS_DIR / "alembic.ini"))
-    cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
+def alembic_config(url: str | None = None) -> Config:
+    """Alembic configuration for the installed migrations (``trackscope.migrations``) and ``url``."""
+    where = migrations_dir()
+    cfg = Config(str(where / "alembic.ini"))
+    cfg.set_main_option("script_location", str(where))
     cfg.set_main_option("sqlalchemy.url", (url or get_settings().db_url).replace("%", "%%"))
-    cfg.attributes["configure_logger"] = False
     return cfg
 
 
@@ -119,8 +118,6 @@ def migrate(url: str | None = None) -> None:
         if path and path != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
             # serve and worker may start together on a fresh file: one migrates, the other waits.
-            import fcntl
-
             lock_fh = open(f"{path}.migrate.lock", "w")
             fcntl.flock(lock_fh, fcntl.LOCK_EX)
     try:
@@ -131,8 +128,6 @@ def migrate(url: str | None = None) -> None:
 
 
 def _upgrade(url: str) -> None:
-    from alembic import command
-
     cfg = alembic_config(url)
     with get_engine(url).begin() as conn:
         if conn.dialect.name == "postgresql":

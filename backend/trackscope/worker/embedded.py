@@ -8,6 +8,7 @@ import threading
 from huey.consumer import Consumer
 
 from trackscope.config import get_settings
+from trackscope.worker import jobs, queue
 
 log = logging.getLogger("trackscope.worker")
 
@@ -27,8 +28,6 @@ class Sweeper(threading.Thread):
         self.stop_event = threading.Event()
 
     def run(self) -> None:
-        from trackscope.worker import jobs, queue
-
         interval = get_settings().sweep_interval_s
         while True:
             try:
@@ -43,12 +42,10 @@ class EmbeddedWorker:
     """The worker of ``trackscope serve``: Huey thread workers + analyses in child processes + sweeper."""
 
     def __init__(self, workers: int | None = None, periodic: bool = True, subprocess: bool = True):
-        from trackscope.worker import queue
-
         n = workers or get_settings().analysis_processes
         if subprocess:
             queue.use_process_pool(n)
-        self.consumer = _QuietConsumer(queue.huey, workers=n, periodic=periodic, worker_type="thread",
+        self.consumer = _QuietConsumer(queue.get_queue().huey, workers=n, periodic=periodic, worker_type="thread",
                                        check_worker_health=True)
         self.sweeper = Sweeper()
 
@@ -58,8 +55,6 @@ class EmbeddedWorker:
         log.info("embedded worker started")
 
     def stop(self) -> None:
-        from trackscope.worker import queue
-
         self.sweeper.stop_event.set()
         self.consumer.stop(graceful=False)
         queue.shutdown_pool()

@@ -19,6 +19,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
 from trackscope import ALGORITHM_VERSION
+from trackscope.config import get_settings
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
 from trackscope.worker import jobs
@@ -99,8 +100,6 @@ def reanalyze(run_ids: list[int], *, parallelism: int = 2, kind: str = "manual",
 
 def nightly(url: str | None = None, now: dt.datetime | None = None) -> dict[str, Any] | None:
     """The scheduled job: re-analyse stale runs once per local calendar day."""
-    from trackscope.config import get_settings
-
     now = now or dt.datetime.now()
     slot = f"nightly-{now:%Y-%m-%d}"
     return reanalyze(stale_runs(url), parallelism=get_settings().nightly_parallelism, kind="nightly", slot=slot,

@@ -3,21 +3,27 @@
 Tasks carry only a run id; the run's state lives in the database (see :mod:`trackscope.worker.jobs`).
 The periodic nightly task is scheduled from ``TRACKSCOPE_NIGHTLY_CRON`` in local time.
 
-The Huey instance is created from the settings at import time, so set ``TRACKSCOPE_*`` first
-(``trackscope serve`` / ``trackscope worker`` do).
+The Huey instance and its tasks are built from the settings on first use (:func:`get_queue`), so importing
+this module reads no settings: commands apply ``--data-dir`` / ``--database-url`` first.
 """
 
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
 
 from huey import RedisHuey, SqliteHuey, crontab
 
 from trackscope.config import get_settings
 from trackscope.worker import jobs
+from trackscope.worker.nightly import nightly
 
 log = logging.getLogger("trackscope.queue")
 
@@ -42,8 +48,6 @@ def parse_cron(expr: str):
     return crontab(minute=minute, hour=hour, day=day, month=month, day_of_week=dow)
 
 
-huey = make_huey(get_settings().queue, get_settings().queue_name)
-
 # Embedded mode: analyses run in child processes so that the web app in the same process stays responsive.
 _pool: ProcessPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -52,8 +56,6 @@ _pool_lock = threading.Lock()
 def use_process_pool(n: int) -> None:
     """Make tasks run analyses in a pool of ``n`` spawned processes (embedded worker)."""
     global _pool
-    import multiprocessing
-
     with _pool_lock:
         if _pool is None and n > 0:
             _pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
@@ -83,8 +85,6 @@ def _replace_broken_pool(broken: ProcessPoolExecutor) -> None:
     """A child died (killed, out of memory): start a fresh pool; the run's heartbeat has stopped, so the
     sweep hands it to the queue again (and gives up after TRACKSCOPE_MAX_ATTEMPTS)."""
     global _pool
-    import multiprocessing
-
     with _pool_lock:
         if _pool is broken:
             n = broken._max_workers
@@ -93,11 +93,8 @@ def _replace_broken_pool(broken: ProcessPoolExecutor) -> None:
                                         initializer=jobs.watch_parent, initargs=(os.getpid(),))
 
 
-@huey.task()
-def analyze_task(run_id: int, trigger: str = "upload") -> str:
+def _analyze(run_id: int, trigger: str = "upload") -> str:
     """Analyse one queued run (no-op if another worker has it or it is not queued)."""
-    from concurrent.futures.process import BrokenProcessPool
-
     pool = _pool
     if pool is not None:
         try:
@@ -109,16 +106,33 @@ def analyze_task(run_id: int, trigger: str = "upload") -> str:
     return jobs.execute(run_id, trigger=trigger)
 
 
-@huey.periodic_task(parse_cron(get_settings().nightly_cron))
-def nightly_task():
-    from trackscope.worker.nightly import nightly
-
+def _nightly() -> Any:
+    """The nightly re-analysis (:func:`trackscope.worker.nightly.nightly`)."""
     return nightly()
+
+
+@dataclass(frozen=True)
+class Queue:
+    """The process' Huey and its two tasks (``analyze_task(run_id, trigger)`` enqueues; ``nightly_task`` is
+    periodic)."""
+
+    huey: Any
+    analyze_task: Any
+    nightly_task: Any
+
+
+@lru_cache(maxsize=1)
+def get_queue() -> Queue:
+    """The queue of this process, built from the settings in effect at the first call."""
+    s = get_settings()
+    huey = make_huey(s.queue, s.queue_name)
+    return Queue(huey=huey, analyze_task=huey.task(name="analyze_task")(_analyze),
+                 nightly_task=huey.periodic_task(parse_cron(s.nightly_cron), name="nightly_task")(_nightly))
 
 
 def enqueue(run_id: int, trigger: str = "upload") -> None:
     """Put a run on the queue (failures are logged: the sweep enqueues queued runs again)."""
     try:
-        analyze_task(run_id, trigger)
+        get_queue().analyze_task(run_id, trigger)
     except Exception as exc:
         log.warning("could not enqueue run %s: %s (the sweep will retry)", run_id, exc)

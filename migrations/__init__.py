@@ -1,0 +1,1 @@
+"""The Alembic migrations, installed as package data of trackscope (see setup.py)."""
