@@ -23,6 +23,8 @@ COMMAND_MODULES = (
     "user",
     "apikey",
     "reanalyze",
+    "report",
+    "alert",
 )
 
 
