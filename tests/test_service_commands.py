@@ -122,7 +122,7 @@ def test_reanalyze_command_spreads_over_processes(service_env, service_db, monke
         job = db.scalar(select(m.JobRecord).order_by(m.JobRecord.id.desc()))
         assert job.kind == "manual" and job.status == "done" and job.n_done == 3 and job.parallelism == 2
         # the printed rate is the job's: 3 analysed runs over the job's measured wall time
-        assert job.runs_per_min == pytest.approx(3 / (job.details["elapsed_s"] / 60.0), rel=1e-6)
+        assert job.runs_per_min == pytest.approx(3 / (job.details["elapsed_s"] / 60.0), rel=1e-4)  # elapsed_s kept to 1 ms
         assert rate == pytest.approx(job.runs_per_min, abs=0.05)
         assert elapsed_s == pytest.approx(job.details["elapsed_s"], abs=0.051)
         for i in ids:
