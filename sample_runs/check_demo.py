@@ -25,7 +25,8 @@ import pandas as pd
 from trackscope.estimation.estimator import estimate_channel
 from trackscope.estimation.params import load_vehicle
 from trackscope.ingest.curves import remove_curving
-from trackscope.ingest.line import lateral_sign, load_line, place_run
+from trackscope.ingest.placement import place_run
+from trackscope.track.line import lateral_sign, load_line
 from trackscope.ingest.prepare import prepare_run
 from trackscope.ingest.reference import load_reference, score_against_reference
 from trackscope.track.filters import bandpass_distance

@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from trackscope.ingest.line import Curve, Line, Station, _integrate_shape, local_to_latlon
+from trackscope.track.earth import local_to_latlon
+from trackscope.track.line import Curve, Line, Station, integrate_shape
 from trackscope.simulate.line_run import Defect, recording_car_reference, simulate_line_run, true_track
 from trackscope.track.tolerances import ILLUSTRATIVE
 
@@ -73,7 +74,7 @@ def demo_line() -> Line:
     proto = Line("DEMO", "Demo line", [Station(c, n, ch) for c, n, ch in STATIONS], curves=curves)
     step = 1.0
     cg = np.arange(0.0, STATIONS[-1][2] + step / 2, step)
-    e, n, _ = _integrate_shape(proto.curvature_at(cg), step, heading0_rad=HEADING0_RAD)
+    e, n, _ = integrate_shape(proto.curvature_at(cg), step, heading0_rad=HEADING0_RAD)
     lat, lon = local_to_latlon(e, n, *ORIGIN)
     stations = [Station(c, nm, ch, round(float(lat[int(ch)]), 7), round(float(lon[int(ch)]), 7)) for c, nm, ch in STATIONS]
     # alignment polyline every 25 m so that the geometry does not depend on how it is derived

@@ -311,7 +311,7 @@ LINE_KINK = (1900.0, 1916.0, 10.0)  # + = right looking towards increasing chain
 
 @pytest.fixture(scope="module")
 def line_runs(tmp_path_factory):
-    from trackscope.ingest.line import load_line
+    from trackscope.track.line import load_line
     from trackscope.simulate.line_run import Defect, simulate_line_run
 
     from pathlib import Path
@@ -372,7 +372,7 @@ def test_sensor_x_m_means_the_same_point_on_the_bogie(tmp_path):
     import copy
     from pathlib import Path
 
-    from trackscope.ingest.line import load_line
+    from trackscope.track.line import load_line
     from trackscope.simulate.line_run import simulate_line_run
 
     line = load_line(Path(__file__).resolve().parents[1] / "sample_runs" / "DEMO_line.json")

@@ -10,10 +10,13 @@ import pytest
 from trackscope.estimation.estimator import estimate_channel
 from trackscope.estimation.params import load_vehicle
 from trackscope.ingest.curves import detect_curves, remove_curving
-from trackscope.ingest.line import Curve, Line, Station, _integrate_shape, local_to_latlon, place_run
+from trackscope.ingest.placement import place_run
 from trackscope.ingest.prepare import prepare_run
-from trackscope.simulate.line_run import G_MPS2, CurvingVehicle, quasi_static_curving, simulate_line_run
+from trackscope.simulate.line_run import simulate_line_run
+from trackscope.track.curving import CurvingVehicle, quasi_static_curving
+from trackscope.track.earth import G0_MPS2, local_to_latlon
 from trackscope.track.filters import bandpass_distance, resample_to_grid
+from trackscope.track.line import Curve, Line, Station, integrate_shape
 from trackscope.track.stats import rmse
 
 
@@ -21,7 +24,7 @@ def _line():
     curves = [Curve(700, 1500, 500, 80, 80, 85), Curve(2200, 2900, -700, 70, 70, 60)]
     proto = Line("C", "Curves", [Station("A", "A", 0.0), Station("B", "B", 3600.0)], curves=curves, max_speed_kmh=85)
     cg = np.arange(0, 3601, 1.0)
-    e, n, _ = _integrate_shape(proto.curvature_at(cg), 1.0, heading0_rad=2.0)
+    e, n, _ = integrate_shape(proto.curvature_at(cg), 1.0, heading0_rad=2.0)
     lat, lon = local_to_latlon(e, n, 34.5, 135.5)
     return Line("C", "Curves", [Station("A", "A", 0.0, float(lat[0]), float(lon[0])),
                                 Station("B", "B", 3600.0, float(lat[-1]), float(lon[-1]))],
@@ -39,10 +42,10 @@ def test_quasi_static_model_in_the_circular_part():
                              roll_coefficient=s)
     i = np.searchsorted(c, 1000)
     phi_c = math.asin(0.1 / line.rail_centre_distance_m)
-    a_nc = 400 / 400 * math.cos(phi_c) - G_MPS2 * math.sin(phi_c)
-    phi = phi_c - s * a_nc / G_MPS2
+    a_nc = 400 / 400 * math.cos(phi_c) - G0_MPS2 * math.sin(phi_c)
+    phi = phi_c - s * a_nc / G0_MPS2
     assert q["yaw_rate_rps"][i] == pytest.approx(20 / 400 * math.cos(phi))
-    assert q["acc_lateral_mps2"][i] == pytest.approx(1.0 * math.cos(phi) - G_MPS2 * math.sin(phi))
+    assert q["acc_lateral_mps2"][i] == pytest.approx(1.0 * math.cos(phi) - G0_MPS2 * math.sin(phi))
     assert q["acc_lateral_mps2"][i] == pytest.approx((1 + s) * a_nc, rel=0.02)  # small-angle form
     assert q["pitch_rate_rps"][i] == pytest.approx(20 / 400 * math.sin(phi))
     assert q["roll_rate_rps"][i] == pytest.approx(0.0, abs=1e-9)

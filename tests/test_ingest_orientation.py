@@ -13,7 +13,8 @@ from trackscope.ingest.orientation import (
     estimate_yaw_offset,
     to_vehicle_axes,
 )
-from trackscope.ingest.reader import G0_MPS2, LogError
+from trackscope.ingest.reader import LogError
+from trackscope.track.earth import G0_MPS2
 
 FLAT = {"lateral": "+x", "longitudinal": "+y", "vertical": "+z"}
 STANDING = {"lateral": "+x", "longitudinal": "-z", "vertical": "+y"}

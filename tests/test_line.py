@@ -7,19 +7,20 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from trackscope.ingest.line import (
+from trackscope.ingest.placement import place_run
+from trackscope.simulate.line_run import speed_profile
+from trackscope.track.curving import quasi_static_curving
+from trackscope.track.earth import local_to_latlon
+from trackscope.track.line import (
     Curve,
     Line,
     LineError,
     Station,
-    _integrate_shape,
+    integrate_shape,
     lateral_sign,
     load_line,
-    local_to_latlon,
-    place_run,
     split_sections,
 )
-from trackscope.simulate.line_run import quasi_static_curving, speed_profile
 
 
 def make_line(length_m=10_000.0, heading0_rad=0.7):
@@ -32,7 +33,7 @@ def make_line(length_m=10_000.0, heading0_rad=0.7):
     line = Line("T", "Test", [Station("A", "A", 0.0), Station("B", "B", length_m / 2), Station("C", "C", length_m)],
                 curves=curves, speed_limits=[(3200, 4600, 70.0)], max_speed_kmh=90)
     cg = np.arange(0, length_m + 1, 1.0)
-    e, n, _ = _integrate_shape(line.curvature_at(cg), 1.0, heading0_rad=heading0_rad)
+    e, n, _ = integrate_shape(line.curvature_at(cg), 1.0, heading0_rad=heading0_rad)
     lat, lon = local_to_latlon(e, n, 35.0, 139.0)
     stations = [Station(s.code, s.name, s.chainage_m, float(lat[int(s.chainage_m)]), float(lon[int(s.chainage_m)]))
                 for s in line.stations]

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trackscope.ingest.line import load_line
+from trackscope.track.line import load_line
 from trackscope.ingest.reference import load_reference
 
 DEMO = Path(__file__).resolve().parents[1] / "sample_runs"

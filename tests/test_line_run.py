@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from trackscope.ingest.line import Curve, Line, Station
+from trackscope.track.line import Curve, Line, Station
 from trackscope.simulate.line_run import Defect, simulate_line_run, speed_profile, true_track
 
 

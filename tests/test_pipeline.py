@@ -100,7 +100,7 @@ def test_trim_edges_blanks_both_ends_of_every_stretch():
 def test_run_that_cannot_be_placed_falls_back_to_travelled_distance(simulated):
     """A line without station positions or alignment cannot be map-matched: the run is analysed on
     travelled distance, without sections, and the warnings say so (no crash, no invented chainage)."""
-    from trackscope.ingest.line import load_line
+    from trackscope.track.line import load_line
 
     line = load_line({"code": "X", "name": "no positions",
                       "stations": [{"code": "A", "name": "A", "chainage_m": 0.0},

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from trackscope.ingest.line import Curve, Line, Station
+from trackscope.track.line import Curve, Line, Station
 from trackscope.ingest.reference import ReferenceError, load_reference, score_against_reference
 from trackscope.simulate.line_run import Defect, recording_car_reference, true_track
 from trackscope.track.filters import bandpass_distance

@@ -6,7 +6,7 @@ nightly re-analysis alike, so that a run gives the same result whichever way it 
 Data flow (one direction only)::
 
     log v1 --ingest.prepare_run--> pieces (uniform 100 Hz, vehicle axes, speed, distance)
-          --ingest.line.place_run--> chainage per sample (when a line is given)
+          --ingest.placement.place_run--> chainage per sample (when a line is given)
           --ingest.curves.remove_curving--> lateral channel without the quasi-static curving response
           --estimation.estimator.estimate_channel--> band-limited profiles on the 0.25 m distance grid
           --track.*--> versines, PSD and FRA class, 200 m SD, exceedances, reference scores
@@ -28,10 +28,11 @@ from trackscope import ALGORITHM_VERSION
 from trackscope.estimation.estimator import ChannelEstimate, EstimatorOptions, estimate_channel
 from trackscope.estimation.params import VehicleParams, load_vehicle
 from trackscope.ingest.curves import remove_curving
-from trackscope.ingest.line import Line, Placement, place_run
+from trackscope.ingest.placement import Placement, place_run
 from trackscope.ingest.prepare import Piece, prepare_run
 from trackscope.ingest.reference import Reference, align_to_reference, score_against_reference
 from trackscope.results import Exceedance, SectionResult
+from trackscope.track.line import Line
 from trackscope.track.psd import profile_psd
 from trackscope.track.stats import segment_sd
 from trackscope.track.tolerances import KIND_CHORD_M, find_exceedances

@@ -59,7 +59,7 @@ def _defects():
 @pytest.fixture(scope="module")
 def line(server, tmp_path_factory):
     """The test line, its recording-car reference, and an older run (day 0) uploaded with the API key."""
-    from trackscope.ingest.line import Line
+    from trackscope.track.line import Line
     from trackscope.simulate.line_run import recording_car_reference, simulate_line_run, true_track
 
     definition = _line_definition()

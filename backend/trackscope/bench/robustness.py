@@ -251,7 +251,7 @@ def _run_straight(case: Case, workdir: Path, seed: int, length_m: float):
 
 
 def _run_line(case: Case, workdir: Path, seed: int):
-    from trackscope.ingest.line import load_line
+    from trackscope.track.line import load_line
     from trackscope.pipeline import analyze_run, read_sidecar
     from trackscope.simulate.line_run import simulate_line_run
     from trackscope.track.filters import bandpass_distance

@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     line = reference = None
     try:
         if args.line:
-            from trackscope.ingest.line import load_line
+            from trackscope.track.line import load_line
 
             line = load_line(args.line)
         if args.reference:

@@ -73,8 +73,8 @@ def parse_time(value: Any) -> dt.datetime | None:
 
 # ---------------------------------------------------------------------------------------------- lines
 def line_from_definition(definition: dict[str, Any]):
-    """Validate a line definition with trackscope.ingest.line.load_line (ValueError if invalid)."""
-    from trackscope.ingest.line import load_line
+    """Validate a line definition with trackscope.track.line.load_line (ValueError if invalid)."""
+    from trackscope.track.line import load_line
 
     return load_line(definition)
 

@@ -7,7 +7,7 @@ lateral acceleration and 0.04 rad/s yaw rate in an R = 600 m curve at 90 km/h, a
 hundredths of m/s² and 10⁻³ rad/s from the irregularity). Its steps at the transitions fall partly
 inside the 6–60 m band, so it must be subtracted before the inverse analysis.
 
-The forward model is :func:`trackscope.simulate.line_run.quasi_static_curving` (the same one the
+The forward model is :func:`trackscope.track.curving.quasi_static_curving` (the same one the
 simulator uses; see its docstring for the formulas). Two ways to obtain its inputs:
 
 * **line known** (run placed on the line): design curvature and cant at the placed chainage;
@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 from scipy import optimize, signal
 
-from trackscope.ingest.line import _measured_curvature
-from trackscope.simulate.line_run import G_MPS2, CurvingVehicle, quasi_static_curving
+from trackscope.ingest.placement import measured_curvature
+from trackscope.track.curving import CurvingVehicle, quasi_static_curving
+from trackscope.track.earth import G0_MPS2
 
 __all__ = ["remove_curving", "detect_curves"]
 
@@ -294,7 +295,7 @@ def remove_curving(
         grid = np.arange(0.0, d[-1] + step / 2, step)
         if len(grid) < 200:
             return a_lat.copy(), yaw.copy(), info
-        kap = _measured_curvature(t, d, yaw, v, grid, V_MIN_MPS)
+        kap = measured_curvature(t, d, yaw, v, grid, V_MIN_MPS)
         curves = detect_curves(grid, kap, step_m=step)
         rcd = float(getattr(line, "rail_centre_distance_m", None) or 1.132)
         geo_line = _MeasuredLine([(a, b, cc, e, k, 0.0) for a, b, cc, e, k in curves], rcd)
@@ -317,7 +318,7 @@ def remove_curving(
         cols = [_lowpass_time(base["lateral_specific_force_mps2"], fs_hz, lp_hz)]
         for i, cv in enumerate(geo_line.curves):
             one = _MeasuredLine([cv[:5] + (1.0,)], geo_line.rail_centre_distance_m)
-            cols.append(_lowpass_time(-G_MPS2 * one.cant_at(geo_pos) / geo_line.rail_centre_distance_m, fs_hz, lp_hz))
+            cols.append(_lowpass_time(-G0_MPS2 * one.cant_at(geo_pos) / geo_line.rail_centre_distance_m, fs_hz, lp_hz))
         # Last column: a constant lateral offset. Without a stop or a quiet stretch the device tilt
         # comes from the whole-run mean acceleration, which includes the curving: the level body
         # then reads a constant -mean(v²κ - g φ) on straight track. Left out of the fit, that

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from trackscope.ingest.reader import GAP_SPLIT_S, GNSS_OUTAGE_MAX_S, GNSS_OUTAGE_WARN_S, STOP_SPEED_MPS
+from trackscope.track.earth import haversine_m
 
 #: PSD of the white acceleration error driving the speed, m^2/s^3.
 Q_ACC = 0.003
@@ -106,8 +107,6 @@ def speed_from_positions(
         Chord mid-times, mean speeds over the chord and their standard deviation
         (``sqrt(2) * position_sigma_m / chord duration``).
     """
-    from trackscope.ingest.reader import haversine_m
-
     m = len(t_s)
     if m < 2:
         return np.zeros(0), np.zeros(0), np.zeros(0)

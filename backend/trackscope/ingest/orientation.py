@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from trackscope.ingest.reader import G0_MPS2, LogError
+from trackscope.ingest.reader import LogError
+from trackscope.track.earth import G0_MPS2
 
 #: Vehicle directions, in the order of the rows of the axes matrix.
 VEHICLE_DIRECTIONS = ("lateral", "longitudinal", "vertical")

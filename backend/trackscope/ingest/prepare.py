@@ -47,7 +47,6 @@ from trackscope.ingest.orientation import (
 )
 from trackscope.ingest.reader import (
     ACC_COLUMNS,
-    G0_MPS2,
     GYRO_COLUMNS,
     LogError,
     RawLog,
@@ -56,6 +55,7 @@ from trackscope.ingest.reader import (
     load_and_validate,
     split_at_gaps,
 )
+from trackscope.track.earth import G0_MPS2, haversine_m
 
 #: Pieces shorter than this are dropped (too short to analyse), s.
 MIN_PIECE_S = 2.0
@@ -251,8 +251,6 @@ def _fuse_with_position_bridges(t, acc_lon, g_t, g_v, g_sigma, stationary, bound
     bridges : list of dict
         ``{"t0_s", "t1_s", "gap_s", "chord_m", "sigma_m"}`` per position bridge.
     """
-    from trackscope.ingest.reader import haversine_m
-
     cuts = []
     for (a0, a1), (b0, _) in zip(bounds[:-1], bounds[1:]):
         ta, tb = t[a1 - 1], t[b0]

@@ -28,8 +28,9 @@ from typing import Any, BinaryIO
 import numpy as np
 import pandas as pd
 
+from trackscope.track.earth import haversine_m
+
 #: Standard gravity, m/s^2 per g.
-G0_MPS2 = 9.80665
 
 #: Longest accepted line (header, comment or data), bytes.
 MAX_LINE_BYTES = 64 * 1024
@@ -531,15 +532,6 @@ def split_at_gaps(t_s: np.ndarray, gap_s: float = GAP_SPLIT_S) -> list[tuple[int
     cuts = np.flatnonzero(np.diff(t_s) >= gap_s) + 1
     bounds = np.concatenate([[0], cuts, [len(t_s)]])
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-
-
-def haversine_m(lat1, lon1, lat2, lon2) -> np.ndarray:
-    """Great-circle distance on a 6 371 km sphere, m (arrays broadcast; degrees in)."""
-    p1, p2 = np.radians(lat1), np.radians(lat2)
-    dp = p2 - p1
-    dl = np.radians(np.asarray(lon2) - np.asarray(lon1))
-    a = np.sin(dp / 2) ** 2 + np.cos(p1) * np.cos(p2) * np.sin(dl / 2) ** 2
-    return 2 * 6_371_000.0 * np.arcsin(np.sqrt(np.clip(a, 0.0, 1.0)))
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:

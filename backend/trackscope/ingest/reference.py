@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from trackscope.simulate.line_run import curve_versine_mm  # the same formula the simulator uses
+from trackscope.track.curving import curve_versine_mm  # the same formula the simulator uses
 
 __all__ = ["ReferenceError", "Reference", "load_reference", "score_against_reference", "align_to_reference",
            "curve_versine_mm"]

@@ -25,8 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from trackscope.track.earth import EARTH_RADIUS_M, G0_MPS2
+
 __all__ = [
-    "G0_MPS2",
     "device_signals",
     "metadata_path_for",
     "rotation_body_device",
@@ -35,8 +36,6 @@ __all__ = [
 ]
 
 #: Standard gravity, m/s^2 per g.
-G0_MPS2 = 9.80665
-EARTH_RADIUS_M = 6_371_000.0
 LOG_COLUMNS = ("time_s", "acc_x_g", "acc_y_g", "acc_z_g", "gyro_x_rps", "gyro_y_rps", "gyro_z_rps",
                "lat_deg", "lon_deg", "speed_mps")
 

@@ -5,78 +5,46 @@ log writer) and adds what a real line has and a straight test track has not:
 
 * a speed profile with speed limits, acceleration / braking and station stops
   (:func:`speed_profile`);
-* the quasi-static curving response (:func:`quasi_static_curving`): centripetal acceleration
-  against the cant's share of gravity, the curving yaw rate, the car body's roll with the cant
-  and the suspension, the roll rate in transitions, and the gravity and yaw-rate components the
-  rolled body's sensor sees;
+* the quasi-static curving response (:func:`trackscope.track.curving.quasi_static_curving`, the
+  forward model ingest subtracts): centripetal acceleration against the cant's share of gravity,
+  the curving yaw rate, the car body's roll with the cant and the suspension, the roll rate in
+  transitions, and the gravity and yaw-rate components the rolled body's sensor sees;
 * GNSS fixes along the line's polyline with noise and outages;
 * one fixed true track per line (:func:`true_track`) so that runs on different days see the same
   irregularity, with a per-day degradation of chosen stretches and built-in defects.
 
-The line is used through its methods only (``curvature_at``, ``cant_at``, ``speed_limit_at``,
-``position_at``, ``stations`` ...), so this module does not import the ingest layer (the layer
-order is estimation -> track -> simulate -> ingest).
+The line is a :class:`trackscope.track.line.Line` (the physics layer's line model).
 """
 
 from __future__ import annotations
 
+import gzip
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import pandas as pd
 from scipy import signal
 
+from trackscope.estimation.models import build_model
+from trackscope.estimation.params import load_vehicle
+from trackscope.simulate.device import write_run_log
+from trackscope.simulate.responses import simulate_responses
+from trackscope.track.curving import CurvingVehicle, curve_versine_mm, quasi_static_curving
+from trackscope.track.earth import EARTH_RADIUS_M
+from trackscope.track.generator import generate_profile
+from trackscope.track.line import load_line
+from trackscope.track.versine import versine
+
 __all__ = [
-    "G_MPS2",
-    "CurvingVehicle",
     "speed_profile",
-    "quasi_static_curving",
     "Defect",
     "true_track",
     "simulate_line_run",
     "recording_car_reference",
-    "curve_versine_mm",
 ]
-
-G_MPS2 = 9.80665
-
-
-@dataclass(frozen=True)
-class CurvingVehicle:
-    """The few vehicle figures the quasi-static curving response needs.
-
-    Attributes
-    ----------
-    half_base_m : float
-        Half the distance between the bogie centres, m (the body's yaw follows the track heading
-        averaged over ``2 * half_base_m``).
-    roll_coefficient : float
-        Body roll relative to the track plane per unit cant deficiency (EN 14363 "s"), –:
-        the body rolls outward by ``s * a_nc / g`` rad for a track-plane lateral acceleration ``a_nc``.
-    roll_frequency_hz, roll_damping_ratio : float
-        Natural frequency and damping of the body's suspension roll (the suspension part of the
-        roll follows the quasi-static value through this second-order lag).
-    """
-
-    half_base_m: float = 6.95
-    roll_coefficient: float = 0.25
-    roll_frequency_hz: float = 0.9
-    roll_damping_ratio: float = 0.3
-
-    @classmethod
-    def from_vehicle(cls, vehicle: Any = None, **overrides) -> "CurvingVehicle":
-        """From a :class:`trackscope.estimation.params.VehicleParams` (or None for defaults)."""
-        kw: dict[str, Any] = {}
-        if vehicle is not None:
-            hb = getattr(vehicle, "half_car_body_base_m", None)
-            if hb:
-                kw["half_base_m"] = float(hb)
-            for k in ("roll_coefficient", "roll_frequency_hz", "roll_damping_ratio"):
-                if getattr(vehicle, k, None) is not None:
-                    kw[k] = float(getattr(vehicle, k))
-        kw.update(overrides)
-        return cls(**kw)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -206,120 +174,6 @@ def speed_profile(
 
 
 # ----------------------------------------------------------------------------------------------
-# quasi-static curving
-# ----------------------------------------------------------------------------------------------
-def _box_mean(values: np.ndarray, step_m: float, half_m: float) -> np.ndarray:
-    n = int(round(half_m / step_m))
-    if n <= 0:
-        return values
-    k = np.ones(2 * n + 1) / (2 * n + 1)
-    padded = np.pad(values, n, mode="edge")
-    return np.convolve(padded, k, mode="valid")
-
-
-def quasi_static_curving(
-    t_s,
-    chainage_m,
-    speed_mps,
-    line,
-    direction: str = "up",
-    *,
-    sensor_x_m: float = 0.0,
-    vehicle: CurvingVehicle | None = None,
-    roll_coefficient: float | None = None,
-    dynamic_roll: bool = False,
-    cant_scale: float = 1.0,
-    geometry_at_sensor: bool = False,
-) -> dict[str, np.ndarray]:
-    """Quasi-static curving response of the car body at the sensor, in the running frame.
-
-    Vehicle frame: lateral + to the right of the running direction, vertical + up, yaw rate
-    nose-right +, pitch rate nose-up +, roll + = right side down. The body's centre is
-    ``sensor_x_m`` behind the sensor; its yaw follows the design heading averaged over the bogie
-    base; it rolls with the cant (cant angle ``φc = asin(cant / rail-centre distance)``) and
-    outward in its suspension (``φs = -s a_nc / g``, ``a_nc = v²κ cos φc - g sin φc``), so
-    ``φ = φc + φs``. With ``r = v κ̄`` (curving yaw rate) the sensor fixed to the rolled body reads
-
-    * lateral acc (gravity removed as for a level body):  ``v²κ̄ cos φ - g sin φ + x ṙ``
-    * vertical acc:  ``v²κ̄ sin φ + g (cos φ - 1)``
-    * yaw rate ``r cos φ``, pitch rate ``r sin φ``, roll rate ``φ̇``.
-
-    Parameters
-    ----------
-    t_s, chainage_m, speed_mps : array_like, shape (n,)
-        Time (s), sensor chainage (m) and speed (m/s) per sample.
-    line : Line
-    direction : {"up", "down"}
-    sensor_x_m : float
-        Sensor position forward of the body centre, m.
-    vehicle : CurvingVehicle, optional
-    roll_coefficient : float, optional
-        Overrides ``vehicle.roll_coefficient``.
-    dynamic_roll : bool
-        Pass the suspension roll through the body's roll mode (second-order lag) instead of
-        taking it quasi-statically; the simulator uses True.
-    cant_scale : float
-        Factor on the design cant (1 = as designed).
-    geometry_at_sensor : bool
-        The line's curvature and cant are already the body-seen values at the sensor's position
-        (e.g. curves recovered from the measured yaw rate): no shift to the body centre and no
-        averaging over the bogie base (the ``x ṙ`` term is kept).
-
-    Returns
-    -------
-    dict of ndarray, shape (n,)
-        ``acc_lateral_mps2, acc_vertical_mps2, yaw_rate_rps, pitch_rate_rps, roll_rate_rps,
-        roll_rad, cant_angle_rad, curvature_1pm`` (body-seen curvature, running frame),
-        ``lateral_specific_force_mps2`` (the kinematic part ``v²κ̄ cos φ + x ṙ`` without gravity),
-        ``gravity_lateral_mps2`` (``-g sin φ``) and ``gravity_vertical_mps2`` (``g (cos φ - 1)``).
-    """
-    veh = vehicle or CurvingVehicle()
-    s_coef = veh.roll_coefficient if roll_coefficient is None else float(roll_coefficient)
-    t = np.asarray(t_s, dtype=float)
-    c = np.asarray(chainage_m, dtype=float)
-    v = np.asarray(speed_mps, dtype=float)
-    sign = 1.0 if direction == "up" else -1.0
-    cb = c if geometry_at_sensor else c - sign * sensor_x_m  # body centre
-    half = 0.0 if geometry_at_sensor else veh.half_base_m
-    lo, hi = float(np.nanmin(cb)) - half - 5, float(np.nanmax(cb)) + half + 5
-    step = 0.25
-    g_c = np.arange(lo, hi + step, step)
-    k_grid = _box_mean(line.curvature_at(g_c), step, half)
-    kappa = sign * np.interp(cb, g_c, k_grid)
-    rcd = float(getattr(line, "rail_centre_distance_m", None) or 1.132)
-    cant = sign * cant_scale * np.interp(cb, g_c, line.cant_at(g_c))
-    phi_c = np.arcsin(np.clip(cant / rcd, -1, 1))
-    a_nc = v**2 * kappa * np.cos(phi_c) - G_MPS2 * np.sin(phi_c)
-    phi_s = -s_coef * a_nc / G_MPS2
-    if dynamic_roll and len(t) > 10:
-        fs = 1.0 / float(np.median(np.diff(t)))
-        wn = 2 * np.pi * veh.roll_frequency_hz
-        b, a = signal.bilinear([wn**2], [1.0, 2 * veh.roll_damping_ratio * wn, wn**2], fs=fs)
-        zi = signal.lfilter_zi(b, a) * phi_s[0]
-        phi_s, _ = signal.lfilter(b, a, phi_s, zi=zi)
-    phi = phi_c + phi_s
-    r = v * kappa
-    r_dot = np.gradient(r, t) if len(t) > 1 else np.zeros_like(r)
-    phi_dot = np.gradient(phi, t) if len(t) > 1 else np.zeros_like(phi)
-    kin_lat = v**2 * kappa * np.cos(phi) + sensor_x_m * r_dot
-    g_lat = -G_MPS2 * np.sin(phi)
-    g_vert = G_MPS2 * (np.cos(phi) - 1.0)
-    return {
-        "acc_lateral_mps2": kin_lat + g_lat,
-        "acc_vertical_mps2": v**2 * kappa * np.sin(phi) + g_vert,
-        "yaw_rate_rps": r * np.cos(phi),
-        "pitch_rate_rps": r * np.sin(phi),
-        "roll_rate_rps": phi_dot,
-        "roll_rad": phi,
-        "cant_angle_rad": phi_c,
-        "curvature_1pm": kappa,
-        "lateral_specific_force_mps2": kin_lat,
-        "gravity_lateral_mps2": g_lat,
-        "gravity_vertical_mps2": g_vert,
-    }
-
-
-# ----------------------------------------------------------------------------------------------
 # the true track of a line
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
@@ -373,8 +227,6 @@ def true_track(
         (+ = right looking towards increasing chainage), covering the line plus ``margin_m``
         on both sides (the vehicle's wheels are ahead of and behind the sensor).
     """
-    from trackscope.track.generator import generate_profile
-
     c0 = line.stations[0].chainage_m - margin_m
     length = line.stations[-1].chainage_m - line.stations[0].chainage_m + 2 * margin_m
     _, vert = generate_profile(length, grid_m=grid_m, fra_class=fra_class, kind="vertical", seed=seed)
@@ -407,14 +259,6 @@ def _gnss_errors_m(n_fix: int, sigma_m: float, correlation_s: float, fix_rate_hz
     a = math.exp(-1.0 / max(correlation_s * fix_rate_hz, 1e-9))
     x = signal.lfilter([math.sqrt(1 - a * a)], [1.0, -a], rng.normal(0.0, 1.0, n_fix))
     return sigma_m * x
-
-
-def _load_line(line):
-    if hasattr(line, "curvature_at") and hasattr(line, "stations"):
-        return line
-    from trackscope.ingest.line import load_line  # lazy: the ingest layer sits above simulate
-
-    return load_line(line)
 
 
 def simulate_line_run(
@@ -496,16 +340,7 @@ def simulate_line_run(
         ``log``, ``metadata``, ``truth``, ``profile`` (paths) and ``summary`` (dict: duration_s,
         length_m, direction, stations, n_samples).
     """
-    from pathlib import Path
-
-    import pandas as pd
-
-    from trackscope.estimation.models import build_model
-    from trackscope.estimation.params import load_vehicle
-    from trackscope.simulate.device import write_run_log
-    from trackscope.simulate.responses import simulate_responses
-
-    ln = _load_line(line)
+    ln = load_line(line)
     if direction not in ("up", "down"):
         raise ValueError("direction must be 'up' or 'down'")
     params = load_vehicle(vehicle)
@@ -535,7 +370,7 @@ def simulate_line_run(
     extras: dict[str, Any] = {}
     qs = None
     if curving:
-        cveh = CurvingVehicle.from_vehicle(params, roll_coefficient=roll_coefficient)
+        cveh = CurvingVehicle(half_base_m=float(params.half_car_body_base_m), roll_coefficient=roll_coefficient)
         qs = quasi_static_curving(t, c_true, v, ln, direction, sensor_x_m=x_m, vehicle=cveh, dynamic_roll=True)
         extras = {
             "extra_lateral_acc_mps2": qs["lateral_specific_force_mps2"],
@@ -558,8 +393,8 @@ def simulate_line_run(
     err_e = _gnss_errors_m(len(fix_idx), gnss_sigma_m, gnss_correlation_s, fix_rate, rng)
     lat = lat.copy()
     lon = lon.copy()
-    lat[fix_idx] += np.degrees(err_n / 6_371_000.0)
-    lon[fix_idx] += np.degrees(err_e / (6_371_000.0 * np.cos(np.radians(lat[fix_idx]))))
+    lat[fix_idx] += np.degrees(err_n / EARTH_RADIUS_M)
+    lon[fix_idx] += np.degrees(err_e / (EARTH_RADIUS_M * np.cos(np.radians(lat[fix_idx]))))
     gap = np.zeros(n, dtype=bool)
     for t0, t1 in gnss_outages:
         gap |= (t >= t0) & (t <= t1)
@@ -612,36 +447,6 @@ def simulate_line_run(
     return {"log": log_path, "metadata": meta_path, "truth": truth_path, "profile": prof_path, "summary": summary}
 
 
-def curve_versine_mm(curvature_1pm, grid_m: float, chord_m: float = 10.0) -> np.ndarray:
-    """Chord offset (mm, + = right) that a design curve adds to a centreline alignment versine.
-
-    The lateral position of the curve relative to a straight reference is the double integral of
-    the curvature; its mid-chord offset is ``-c² κ / 8`` in a circular curve (``-12 500 / R`` mm
-    for c = 10 m: the middle of the chord lies on the outside, i.e. to the left in a right-hand
-    curve) and ramps through the transitions.
-
-    Parameters
-    ----------
-    curvature_1pm : array_like, shape (k,)
-        Curvature on a uniform grid, 1/m (+ = bends right).
-    grid_m, chord_m : float
-        Grid step and chord, m.
-
-    Returns
-    -------
-    ndarray, shape (k,)
-    """
-    from trackscope.track.versine import mid_chord_offset
-
-    k = np.nan_to_num(np.asarray(curvature_1pm, dtype=float))
-    slope = np.concatenate([[0.0], np.cumsum(0.5 * (k[1:] + k[:-1]) * grid_m)])
-    y = np.concatenate([[0.0], np.cumsum(0.5 * (slope[1:] + slope[:-1]) * grid_m)])
-    p = mid_chord_offset(y, grid_m, chord_m) * 1e3
-    bad = ~np.isfinite(p)  # near the record's ends the chord leaves the record: local circular value
-    p[bad] = -(chord_m**2) * k[bad] / 8.0 * 1e3
-    return p
-
-
 def recording_car_reference(
     path,
     line,
@@ -680,13 +485,6 @@ def recording_car_reference(
     -------
     Path
     """
-    from pathlib import Path
-
-    import pandas as pd
-
-    from trackscope.track.generator import generate_profile
-    from trackscope.track.versine import versine
-
     rng = np.random.default_rng(seed)
     c0, c1 = line.stations[0].chainage_m, line.stations[-1].chainage_m
     g = np.arange(c0, c1 + grid_m / 2, grid_m)
@@ -731,8 +529,6 @@ def recording_car_reference(
     out_lines.extend(",".join(r) for r in zip(*arrs))
     text = "\n".join(out_lines) + "\n"
     if path.suffix == ".gz":
-        import gzip
-
         with open(path, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
             gz.write(text.encode("utf-8"))
     else:

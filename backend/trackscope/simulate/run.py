@@ -26,7 +26,7 @@ from ..estimation.params import load_vehicle
 from ..track.filters import bandpass_distance
 from ..track.generator import generate_profile
 from ..track.versine import versine
-from .device import metadata_path_for, write_run_log, write_truth
+from .device import write_run_log, write_truth
 from .responses import simulate_responses
 
 __all__ = ["Defect", "apply_defects", "simulate_run", "speed_from_distance_profile"]
