@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from trackscope import ALGORITHM_VERSION
+from trackscope.channels import run_channels
 from trackscope.estimation.estimator import ChannelEstimate, EstimatorOptions, estimate_channel
 from trackscope.estimation.params import VehicleParams, load_vehicle
 from trackscope.ingest.curves import remove_curving
@@ -35,8 +36,7 @@ from trackscope.results import Exceedance, SectionResult
 from trackscope.track.line import Line
 from trackscope.track.psd import profile_psd
 from trackscope.track.stats import segment_sd
-from trackscope.track.tolerances import KIND_CHORD_M, find_exceedances
-from trackscope.track.versine import mid_chord_offset, versine
+from trackscope.track.versine import versine
 
 #: Spec section 3: profile result columns, in order.
 PROFILE_COLUMNS = (
@@ -110,6 +110,10 @@ class AnalysisResult:
     warnings: list[str] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
+    #: issue 12: measure-set and ride-quality channels on the profile's grid (trackscope.channels)
+    channels: pd.DataFrame | None = None
+    measures: dict[str, Any] = field(default_factory=dict)
+    ride_exceedances: list[Any] = field(default_factory=list)
 
     def profile_csv(self) -> str:
         """The profile in the spec's section-3 CSV format (empty cells where not analysed)."""
@@ -446,7 +450,7 @@ def analyze_run(
             f"(at least {setup.estimator.min_speed_mps * 3.6:.0f} km/h over a few hundred metres is needed)"
         )
     result = AnalysisResult(profile=profile, referenced=referenced, warnings=warnings)
-    evaluate_profile(result, line, reference, options.band_m)
+    evaluate_profile(result, pieces, line, reference, options.band_m, direction=direction)
     result.summary = {
         "algorithm_version": ALGORITHM_VERSION,
         "options": options.to_dict(),
@@ -494,26 +498,34 @@ def profile_from_pieces(pieces: list[PieceAnalysis], *, placed: bool, direction:
     return _grid_profile(pos, speed_kmh, vert, lat), alignment_info, scores_as_placed
 
 
-def evaluate_profile(result: AnalysisResult, line: Line | None, reference: Reference | None,
-                     band_m) -> None:
+def evaluate_profile(result: AnalysisResult, pieces: list[PieceAnalysis], line: Line | None,
+                     reference: Reference | None, band_m, *, direction: str | None = None) -> None:
     """Versines, PSD, exceedances and (when referenced) section results of ``result.profile``, in place.
 
     Parameters
     ----------
     result : AnalysisResult
         Its ``profile`` gets the versine columns; ``psd``, ``exceedances`` and ``sections`` are
-        set.  ``result.referenced`` says whether the profile is on the line's chainage.
+        set, with the measure set's channels and ride quality (``channels``, ``measures``,
+        ``ride_exceedances``).  ``result.referenced`` says whether the profile is on the line's chainage.
+    pieces : list of PieceAnalysis
+        The run's pieces (their accelerations give the ride-quality channel).
     line : Line or None
         The run's line: its tolerance table applies even to a run that could not be placed; its
         curves and sections only to a referenced profile.
     reference : Reference or None
     band_m : (float, float)
+    direction : {"up", "down"} or None
+        A down run's lateral ride acceleration is flipped into the line's up frame.
     """
     profile = result.profile
     _add_versines(profile)
     result.psd = _run_psd(profile, band_m)
-    result.exceedances = _find_all_exceedances(profile, _tolerance_tables(line),
-                                               line if result.referenced else None)
+    tables = _tolerance_tables(line)
+    extra = run_channels(pieces, profile, line=line, table=tables[0] if tables else None,
+                         referenced=result.referenced, direction=direction, band_m=band_m, grid_m=GRID_M)
+    result.exceedances, result.channels, result.measures = extra.exceedances, extra.frame, extra.summary()
+    result.ride_exceedances = extra.ride_exceedances
     if result.referenced:
         result.sections = _section_results(profile, line, reference, result.exceedances, band_m)
 
@@ -686,32 +698,6 @@ def _tolerance_tables(line: Any) -> list[Any]:
     """The line's tolerance table as a one-element list (empty without a line or a table)."""
     table = line.tolerance_table() if line is not None else None
     return [table] if table is not None else []
-
-
-def _find_all_exceedances(profile: pd.DataFrame, tables: list[Any], line: Any = None) -> list[Exceedance]:
-    """Exceedances of every chord-based tolerance row (10 m versine, 31 ft / 62 ft mid-chord offsets).
-
-    Rows of other kinds (e.g. ``sd_200m``) are evaluated per section, not per point.
-    """
-    found: list[Exceedance] = []
-    pos = profile["distance_m"].to_numpy()
-    speed_kmh = profile["speed_kmh"].to_numpy()
-    in_curve = None
-    if line is not None and len(pos):
-        in_curve = np.abs(np.asarray(line.curvature_at(pos), dtype=float)) > 0.0
-    for table in tables:
-        kinds = {lvl.kind for lvl in table.levels if lvl.kind in KIND_CHORD_M}
-        for kind in sorted(kinds):
-            for ch in CHANNELS:
-                if kind == "versine_10m":
-                    values = profile[f"{ch}_versine_mm"].to_numpy()
-                else:
-                    values = mid_chord_offset(profile[f"{ch}_mm"].to_numpy(), GRID_M, KIND_CHORD_M[kind])
-                found.extend(
-                    find_exceedances(pos, values, table, ch, kind, speed_kmh=speed_kmh, in_curve=in_curve)
-                )
-    found.sort(key=lambda e: (e.start_m, e.channel))
-    return found
 
 
 def _section_results(profile, line, reference, exceedances, band_m) -> list[SectionResult]:
