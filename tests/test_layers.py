@@ -28,8 +28,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("simulate", ("trackscope.simulate",)),
     # log reading and validation, orientation, speed and distance, placement, references, curves
     ("ingest", ("trackscope.ingest",)),
-    # the one analysis function
-    ("pipeline", ("trackscope.pipeline",)),
+    # the one analysis function, and the measure-set / ride-quality channels it adds to a profile
+    ("pipeline", ("trackscope.pipeline", "trackscope.channels")),
     # analyses over many runs (science, no database): multi-run fusion, reports, alerts
     ("fleet", ("trackscope.fusion", "trackscope.reports", "trackscope.alerts")),
     # benchmarks (they run the pipeline and the simulator)
@@ -37,6 +37,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     # the service, bottom up
     ("config", ("trackscope.config",)),
     ("db", ("trackscope.db",)),
+    ("auth", ("trackscope.auth",)),  # roles, accounts and keys: below worker and api
     ("worker", ("trackscope.worker",)),
     ("api", ("trackscope.api",)),
     ("commands", ("trackscope.commands", "trackscope.cli")),
@@ -44,10 +45,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
 
 #: Violations known and owned by an open issue: (importing module, imported module) -> owner.
 #: The test fails when one of them is gone too, so that this list cannot go stale.
-KNOWN_VIOLATIONS: dict[tuple[str, str], str] = {
-    ("trackscope.db.demo", "trackscope.api.security"): "issue 10 §5: accounts and keys move below db and api (branch service)",
-    ("trackscope.db.repo", "trackscope.api.security"): "issue 10 §5 (branch service)",
-}
+KNOWN_VIOLATIONS: dict[tuple[str, str], str] = {}
 
 
 def _layer_index(module: str) -> int | None:
