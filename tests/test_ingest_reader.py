@@ -9,15 +9,8 @@ import numpy as np
 import pytest
 
 from bad_logs.make_corpus import COLUMNS, log_bytes, long_header_file, synthetic_frame
-from trackscope.ingest.reader import (
-    MAX_LINE_BYTES,
-    LogError,
-    load_and_validate,
-    read_log,
-    read_metadata,
-    sidecar_path,
-    validate_log,
-)
+from trackscope.ingest.reader import MAX_LINE_BYTES, LogError, read_log
+from trackscope.ingest.validation import load_and_validate, validate_log
 
 
 @pytest.fixture(scope="module")
@@ -143,20 +136,6 @@ def test_gzip_bomb_like_long_line_is_refused():
 def test_missing_file_is_a_log_error(tmp_path):
     with pytest.raises(LogError, match="cannot open"):
         read_log(tmp_path / "nope.csv")
-
-
-def test_sidecar_and_metadata(tmp_path):
-    assert sidecar_path("/a/run1.csv.gz") == "/a/run1.json"
-    assert sidecar_path("run1.csv") == "run1.json"
-    p = tmp_path / "m.json"
-    p.write_text('{"sensor": {"on": "car_body"}}')
-    assert read_metadata(p) == {"sensor": {"on": "car_body"}}
-    p.write_text('{"sensor": ')
-    with pytest.raises(LogError, match="invalid JSON at line 1"):
-        read_metadata(p)
-    p.write_text("[1, 2]")
-    with pytest.raises(LogError, match="must be a JSON object"):
-        read_metadata(p)
 
 
 def _only_log_errors(data: bytes) -> None:

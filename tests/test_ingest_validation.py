@@ -9,7 +9,8 @@ import pytest
 
 from bad_logs.make_corpus import CASES, G0, build_corpus, log_bytes, synthetic_frame, true_distance_m
 from trackscope.ingest.prepare import prepare_run
-from trackscope.ingest.reader import LogError, load_and_validate, read_log, validate_log
+from trackscope.ingest.reader import LogError, read_log
+from trackscope.ingest.validation import load_and_validate, validate_log
 
 COMMITTED = Path(__file__).parent / "bad_logs" / "files"
 

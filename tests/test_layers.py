@@ -150,3 +150,37 @@ def test_the_checker_sees_every_import_form(tmp_path, source, expected):
     probe.write_text(source)
     assert [name for name, _line in _imports(probe, tmp_path)] == [expected]
     assert _layer_index(_module_name(probe, tmp_path)) < _layer_index(expected)
+
+
+def test_no_import_cycles():
+    """No two modules import each other, directly or through others (function-local imports
+    count too: a cycle hidden in a function is still a cycle)."""
+    graph = {}
+    for path in _modules():
+        module = _module_name(path)
+        graph[module] = {t for t, _line in _imports(path) if t != module and not module.startswith(t + ".")}
+    # iterative depth-first search for a back edge
+    state: dict[str, int] = {}
+    for root in graph:
+        if root in state:
+            continue
+        stack = [(root, iter(sorted(graph[root])))]
+        state[root] = 1
+        path = [root]
+        while stack:
+            node, it = stack[-1]
+            nxt = next(it, None)
+            if nxt is None:
+                state[node] = 2
+                stack.pop()
+                path.pop()
+                continue
+            if nxt not in graph:
+                continue
+            if state.get(nxt) == 1:
+                cycle = path[path.index(nxt):] + [nxt]
+                raise AssertionError("import cycle: " + " -> ".join(cycle))
+            if nxt not in state:
+                state[nxt] = 1
+                stack.append((nxt, iter(sorted(graph[nxt]))))
+                path.append(nxt)

@@ -10,7 +10,7 @@ import pytest
 from trackscope.cli import main
 from trackscope.estimation.models import build_model
 from trackscope.estimation.params import load_vehicle
-from trackscope.ingest.reader import load_and_validate
+from trackscope.ingest.validation import load_and_validate
 from trackscope.simulate.device import device_signals
 from trackscope.track.earth import G0_MPS2
 from trackscope.simulate.responses import add_noise, simulate_responses

@@ -11,6 +11,10 @@ variable                           meaning                                      
 ``TRACKSCOPE_QUEUE_URL``           ``sqlite:///path`` (Huey SqliteHuey) or ``redis://...``      ``queue.db`` in data dir
 ``TRACKSCOPE_QUEUE_NAME``          Huey queue name (several installations on one Redis)         ``trackscope``
 ``TRACKSCOPE_MAX_UPLOAD_MB``       upload limit, MB (413 above it)                              500
+``TRACKSCOPE_MAX_LOG_TEXT_MB``     a run log's decompressed text, MiB (refused while streaming) 256
+``TRACKSCOPE_MAX_LOG_ROWS``        a run log's data rows (refused while streaming)              1 500 000
+``TRACKSCOPE_MAX_REFERENCE_TEXT_MB`` a reference's decompressed text, MiB                       256
+``TRACKSCOPE_MAX_REFERENCE_ROWS``  a reference's data rows                                      2 000 000
 ``TRACKSCOPE_NIGHTLY_CRON``        crontab (local time) of the nightly re-analysis              ``0 3 * * *``
 ``TRACKSCOPE_NIGHTLY_PARALLELISM`` processes the nightly job analyses with                      2
 ``TRACKSCOPE_HEARTBEAT_S``         interval of the running analysis' heartbeat, s               10
@@ -32,6 +36,8 @@ from pathlib import Path
 
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from trackscope.ingest.limits import LOG_LIMITS, REFERENCE_LIMITS, ReadLimits
+
 #: Repository root (editable install: backend/trackscope/config.py -> repo).
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -46,6 +52,10 @@ class Settings(BaseSettings):
     queue_url: str | None = None
     queue_name: str = "trackscope"
     max_upload_mb: float = 500.0
+    max_log_text_mb: float = LOG_LIMITS.max_inflated_bytes / 2**20
+    max_log_rows: int = LOG_LIMITS.max_rows
+    max_reference_text_mb: float = REFERENCE_LIMITS.max_inflated_bytes / 2**20
+    max_reference_rows: int = REFERENCE_LIMITS.max_rows
     nightly_cron: str = "0 3 * * *"
     nightly_parallelism: int = 2
     heartbeat_s: float = 10.0
@@ -97,6 +107,15 @@ class Settings(BaseSettings):
     @property
     def max_upload_bytes(self) -> int:
         return int(self.max_upload_mb * 1024 * 1024)
+
+    def log_limits(self) -> ReadLimits:
+        """Caps on a run log while it is streamed (docs/ingest.md)."""
+        return ReadLimits(max_inflated_bytes=int(self.max_log_text_mb * 2**20), max_rows=self.max_log_rows)
+
+    def reference_limits(self) -> ReadLimits:
+        """Caps on a reference recording while it is streamed."""
+        return ReadLimits(max_inflated_bytes=int(self.max_reference_text_mb * 2**20),
+                          max_rows=self.max_reference_rows)
 
 
 @lru_cache(maxsize=1)

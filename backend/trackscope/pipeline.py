@@ -29,12 +29,14 @@ from trackscope.channels import run_channels
 from trackscope.estimation.estimator import ChannelEstimate, EstimatorOptions, estimate_channel
 from trackscope.estimation.params import VehicleParams, load_vehicle
 from trackscope.ingest.curves import remove_curving
+from trackscope.ingest.limits import LOG_LIMITS, ReadLimits
 from trackscope.ingest.placement import Placement, place_run
 from trackscope.ingest.prepare import Piece, prepare_run
 from trackscope.ingest.reference import Reference, align_to_reference, score_against_reference
 from trackscope.results import Exceedance, SectionResult
 from trackscope.track.line import Line
 from trackscope.track.psd import profile_psd
+from trackscope.track.runs import finite_runs
 from trackscope.track.stats import segment_sd
 from trackscope.track.versine import versine
 
@@ -368,6 +370,7 @@ def analyze_run(
     reference: Reference | None = None,
     options: AnalysisOptions | None = None,
     progress: ProgressFn | None = None,
+    limits: ReadLimits = LOG_LIMITS,
 ) -> AnalysisResult:
     """Analyse one run log into track geometry.
 
@@ -385,6 +388,9 @@ def analyze_run(
     options : AnalysisOptions, optional
     progress : callable(stage, fraction), optional
         Called with stages ``parse``, ``orient``, ``distance``, ``filter``, ``sections``.
+    limits : ReadLimits, optional
+        Caps on the log's decompressed text and rows while it is read (docs/ingest.md); they
+        bound memory and never change a result.
 
     Returns
     -------
@@ -413,7 +419,7 @@ def analyze_run(
         watch.report(fraction)
 
     watch.stage("parse")
-    prepared = prepare_run(log, metadata, fs_hz=options.fs_hz, progress=ingest_progress)
+    prepared = prepare_run(log, metadata, fs_hz=options.fs_hz, progress=ingest_progress, limits=limits)
     warnings.extend(prepared.warnings)
     setup = run_setup(metadata, options)
 
@@ -549,9 +555,7 @@ def trim_edges(values: np.ndarray, grid_m: float, edge_m: float) -> np.ndarray:
     n_edge = int(round(edge_m / grid_m))
     if n_edge <= 0 or out.size == 0:
         return out
-    finite = np.isfinite(out)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], finite.astype(np.int8), [0]])))
-    for a, b in zip(edges[::2], edges[1::2]):
+    for a, b in finite_runs(out):
         out[a: min(a + n_edge, b)] = np.nan
         out[max(b - n_edge, a): b] = np.nan
     return out

@@ -16,7 +16,8 @@ import sys
 from trackscope.track.line import load_line
 from trackscope.ingest.metadata import MetadataError, check_metadata, check_on_line, read_metadata, sidecar_path
 from trackscope.ingest.prepare import prepare_run
-from trackscope.ingest.reader import LogError, load_and_validate
+from trackscope.ingest.reader import LogError
+from trackscope.ingest.validation import load_and_validate
 
 
 def add_parser(subparsers) -> None:

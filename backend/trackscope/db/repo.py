@@ -12,6 +12,7 @@ import numpy as np
 from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session as DbSession
 
+from trackscope.config import get_settings
 from trackscope.db import arrays, blobstore
 from trackscope.db import models as m
 from trackscope.track.line import Line, load_line
@@ -103,7 +104,7 @@ def store_reference(db: DbSession, line: m.Line, data: bytes, filename: str = ""
         m.ReferenceRecording.line_id == line.id, m.ReferenceRecording.sha256 == sha))
     if existing is not None:
         return existing, False
-    ref_obj = load_reference(data, line.code)
+    ref_obj = load_reference(data, line.code, limits=get_settings().reference_limits())
     for old in db.scalars(select(m.ReferenceRecording).where(m.ReferenceRecording.line_id == line.id)):
         old.is_current = False
     recorded_at = ref_obj.source.get("recorded_at")
@@ -133,7 +134,7 @@ def current_reference(db: DbSession, line_id: int) -> m.ReferenceRecording | Non
 
 def reference_object(row: m.ReferenceRecording, line_code: str) -> Reference:
     """The pipeline's Reference for a stored recording (parsed again from the kept raw file)."""
-    return load_reference(blobstore.read_bytes(row.sha256), line_code)
+    return load_reference(blobstore.read_bytes(row.sha256), line_code, limits=get_settings().reference_limits())
 
 
 # ---------------------------------------------------------------------------------------------- runs

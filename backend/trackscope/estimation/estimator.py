@@ -42,7 +42,8 @@ from trackscope.estimation.statespace import (
     discrete_process_noise,
     discretize,
 )
-from trackscope.track.filters import bandpass_distance, finite_runs, resample_to_grid
+from trackscope.track.filters import bandpass_distance, resample_to_grid
+from trackscope.track.runs import finite_runs, mask_runs
 from trackscope.track.psd import fra_psd
 
 __all__ = [
@@ -275,13 +276,6 @@ def noise_floor(signal_values, fs_hz: float, band_fraction=(0.7, 0.95)) -> float
 # --------------------------------------------------------------------------------------------
 # main entry point
 # --------------------------------------------------------------------------------------------
-def _moving_pieces(speed_mps, min_speed, min_len):
-    moving = np.isfinite(speed_mps) & (speed_mps >= min_speed)
-    padded = np.concatenate(([False], moving, [False]))
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    return [(int(a), int(b)) for a, b in zip(edges[0::2], edges[1::2]) if b - a >= min_len]
-
-
 def _speed_classes(speed, ratio, min_len):
     """Split a moving stretch into runs of roughly constant speed (log-speed bins of ``ratio``)."""
     n = speed.size
@@ -847,7 +841,7 @@ def estimate_channel(channel, t_s, acc_mps2, rate_rps, speed_mps, distance_m, ve
     min_len = max(int(opts.min_piece_s * fs), 64)
     var_sum, var_n, obs_frac = np.zeros(p), 0, np.ones(p)
     Y_all = model.measurements()
-    for a, b in _moving_pieces(v_all, opts.min_speed_mps, min_len):
+    for a, b in mask_runs(np.isfinite(v_all) & (v_all >= opts.min_speed_mps), min_length=min_len):
         z = Y_all[a:b]
         if not np.all(np.isfinite(z)):
             raise ValueError("measurements contain NaN inside a moving stretch")

@@ -34,6 +34,7 @@ from scipy import optimize, signal
 from trackscope.ingest.placement import measured_curvature
 from trackscope.track.curving import CurvingVehicle, quasi_static_curving
 from trackscope.track.earth import G0_MPS2
+from trackscope.track.runs import mask_runs
 
 __all__ = ["remove_curving", "detect_curves"]
 
@@ -114,14 +115,13 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
     b_, a_ = signal.butter(4, (1.0 / lowpass_m) / (0.5 / step_m))
     k_lp = signal.filtfilt(b_, a_, k)
     on = np.abs(k_lp) > threshold_1pm
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
     out = []
     # A curve cut by a run end (the run starts or stops inside it): its ramps may lie before the
     # first / after the last sample, so their bounds extend that far beyond the record; the model is
     # only compared with the data inside it. Without this the fit forces a ramp into the first /
     # last metre (a curvature step there: spurious x·ṙ and roll-rate spikes at the run end).
     beyond = int(round(max_outside_m / step_m))
-    for i0, i1 in zip(edges[::2], edges[1::2]):
+    for i0, i1 in mask_runs(on):
         if (i1 - i0) * step_m < 30.0:
             continue
         cut_start, cut_end = i0 == 0, i1 == len(d)

@@ -27,8 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trackscope.ingest.reader import GAP_SPLIT_S, GNSS_OUTAGE_MAX_S, GNSS_OUTAGE_WARN_S, STOP_SPEED_MPS
+from trackscope.ingest.validation import GAP_SPLIT_S, GNSS_OUTAGE_MAX_S, GNSS_OUTAGE_WARN_S, STOP_SPEED_MPS
 from trackscope.track.earth import haversine_m
+from trackscope.track.runs import mask_runs
 
 #: PSD of the white acceleration error driving the speed, m^2/s^3.
 Q_ACC = 0.003
@@ -223,11 +224,6 @@ def _q_matrix(T: float, q_a: float, q_b: float) -> np.ndarray:
     ])
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
-
-
 def fuse_speed_distance(
     t_s: np.ndarray,
     acc_long_mps2: np.ndarray,
@@ -403,7 +399,7 @@ def fuse_speed_distance(
                             f"GNSS outages (> {outage_max_s:.0f} s): not analysed")
     moving = (speed >= stop_speed_mps) & valid
     stops = []
-    for i0, i1 in _runs(speed < stop_speed_mps):
+    for i0, i1 in mask_runs(speed < stop_speed_mps):
         if t[i1 - 1] - t[i0] >= MIN_STOP_S:
             stops.append((float(t[i0]), float(t[i1 - 1])))
     return Kinematics(

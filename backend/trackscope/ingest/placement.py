@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 
 from trackscope.track.earth import latlon_to_local
 from trackscope.track.line import Line
+from trackscope.track.runs import mask_runs
 
 __all__ = ["Placement", "place_run", "measured_curvature"]
 
@@ -421,8 +422,7 @@ def place_run(
             g = np.abs(np.gradient(_lowpass_distance(np.interp(cg, rc, rk, left=0, right=0), step, curvature_lowpass_m), step))
             thr = 0.3 * g.max() if g.max() > 0 else np.inf
             on = g > thr
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
-            for a, b in zip(edges[::2], edges[1::2]):
+            for a, b in mask_runs(on):
                 feats.append((cg[a], cg[min(b, len(cg) - 1)]))
         c_run_lo, c_run_hi = min(c_init[0], c_init[-1]), max(c_init[0], c_init[-1])
         margin = 80.0

@@ -2,7 +2,7 @@
 
 ``prepare_run`` reads and validates the log (raising :class:`LogError` on the first
 error), drops repeated timestamps, splits the run at time gaps of at least
-:data:`~trackscope.ingest.reader.GAP_SPLIT_S`, resamples every piece onto a uniform
+:data:`~trackscope.ingest.validation.GAP_SPLIT_S`, resamples every piece onto a uniform
 grid (linear interpolation after an anti-alias low-pass when the log is faster
 than the grid), estimates the device orientation, rotates to vehicle axes and
 fuses the GNSS speed with the longitudinal acceleration into speed and distance.
@@ -45,16 +45,9 @@ from trackscope.ingest.orientation import (
     to_vehicle_axes,
     with_yaw_offset,
 )
-from trackscope.ingest.reader import (
-    ACC_COLUMNS,
-    GYRO_COLUMNS,
-    LogError,
-    RawLog,
-    ValidationReport,
-    gnss_rows,
-    load_and_validate,
-    split_at_gaps,
-)
+from trackscope.ingest.limits import LOG_LIMITS, ReadLimits
+from trackscope.ingest.reader import ACC_COLUMNS, GYRO_COLUMNS, LogError, RawLog
+from trackscope.ingest.validation import ValidationReport, gnss_rows, load_and_validate, split_at_gaps
 from trackscope.track.earth import G0_MPS2, haversine_m
 
 #: Pieces shorter than this are dropped (too short to analyse), s.
@@ -308,6 +301,7 @@ def prepare_run(
     fs_hz: float = 100.0,
     name: str | None = None,
     progress: ProgressFn | None = None,
+    limits: ReadLimits = LOG_LIMITS,
 ) -> PreparedRun:
     """Read, validate, orient and fuse a log into analysis-ready pieces.
 
@@ -324,6 +318,8 @@ def prepare_run(
         Name used in messages.
     progress : callable(stage, fraction), optional
         Called with stages ``"parse"``, ``"orient"``, ``"distance"`` and fractions 0..1.
+    limits : ReadLimits, optional
+        Caps on the decompressed text and rows (:func:`trackscope.ingest.reader.read_log`).
 
     Returns
     -------
@@ -344,7 +340,7 @@ def prepare_run(
     if not 50.0 <= float(fs_hz) <= 1000.0:
         raise ValueError(f"fs_hz {fs_hz} outside 50-1000 Hz")
     tell("parse", 0.0)
-    raw, report = load_and_validate(source, metadata, name=name)
+    raw, report = load_and_validate(source, metadata, name=name, limits=limits)
     timings["parse"] = time.perf_counter() - t_start
     tell("parse", 1.0)
     warnings = list(report.warnings)

@@ -18,6 +18,7 @@ waveform is restored band-limited (section 5.2.1.6, :func:`trackscope.track.vers
 
 from __future__ import annotations
 
+import csv
 import io
 import math
 from dataclasses import dataclass, field
@@ -27,10 +28,16 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from trackscope.ingest.limits import REFERENCE_LIMITS, ReadLimits
+from trackscope.ingest.reader import MAX_LINE_BYTES, LogError, line_blocks, open_text
+from trackscope.track import stats
 from trackscope.track.curving import curve_versine_mm  # the same formula the simulator uses
+from trackscope.track.filters import bandpass_distance, resample_to_grid
+from trackscope.track.line import Line
+from trackscope.track.versine import restore_from_versine
 
-__all__ = ["ReferenceError", "Reference", "load_reference", "score_against_reference", "align_to_reference",
-           "curve_versine_mm"]
+__all__ = ["ReferenceError", "Reference", "REFERENCE_LIMITS", "load_reference", "score_against_reference",
+           "align_to_reference"]
 
 DEFAULT_GRID_M = 0.25
 DEFAULT_BAND_M = (6.0, 60.0)
@@ -108,37 +115,41 @@ def _channel_name(channel: str) -> str:
     return channel
 
 
-def _read_csv(source) -> tuple[dict[str, str], pd.DataFrame]:
+def _open_source(source):
+    """A path, bytes or binary stream for :func:`trackscope.ingest.reader.open_text`."""
     if isinstance(source, (str, Path)) and not (isinstance(source, str) and "\n" in source):
         p = Path(source)
         if not p.is_file():
             raise ReferenceError(f"reference: file not found: {p}")
-        raw = p.read_bytes()
-    elif isinstance(source, bytes):
-        raw = source
-    elif isinstance(source, str):
-        raw = source.encode("utf-8")
-    elif hasattr(source, "read"):
-        raw = source.read()
-        raw = raw.encode("utf-8") if isinstance(raw, str) else raw
-    else:
-        raise ReferenceError(f"reference: cannot read from {type(source).__name__}")
-    if raw[:2] == b"\x1f\x8b":
-        import gzip
+        return p
+    if isinstance(source, str):
+        return source.encode("utf-8")
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        return bytes(source)
+    if isinstance(source, io.TextIOBase):
+        return source.read().encode("utf-8")  # already held as text by the caller
+    if hasattr(source, "read"):
+        return source
+    raise ReferenceError(f"reference: cannot read from {type(source).__name__}")
 
-        try:
-            raw = gzip.decompress(raw)
-        except OSError as exc:
-            raise ReferenceError(f"reference: broken gzip ({exc})") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise ReferenceError("reference: not UTF-8 text") from None
+
+def _read_prelude(stream) -> tuple[dict[str, str], list[str]]:
+    """``# key: value`` comments (keys lower-cased) and the header's column names."""
     meta: dict[str, str] = {}
-    body_start = 0
-    lines = text.splitlines()
-    for i, line in enumerate(lines):
-        s = line.strip()
+    first = True
+    while True:
+        raw = stream.readline(MAX_LINE_BYTES + 1)
+        if not raw:
+            raise ReferenceError("reference: no header line")
+        if len(raw) > MAX_LINE_BYTES:
+            raise ReferenceError(f"reference: a line is longer than {MAX_LINE_BYTES // 1024} KiB")
+        if first and raw.startswith(b"\xef\xbb\xbf"):
+            raw = raw[3:]
+        first = False
+        try:
+            s = raw.decode("utf-8").strip()
+        except UnicodeDecodeError:
+            raise ReferenceError("reference: not UTF-8 text") from None
         if not s:
             continue
         if s.startswith("#"):
@@ -146,20 +157,77 @@ def _read_csv(source) -> tuple[dict[str, str], pd.DataFrame]:
             if len(kv) == 2:
                 meta[kv[0].strip().lower()] = kv[1].strip()
             continue
-        body_start = i
-        break
-    else:
-        raise ReferenceError("reference: no header line")
+        return meta, [c.strip().lower() for c in next(csv.reader([s], skipinitialspace=True))]
+
+
+def _read_csv(source, limits: ReadLimits = REFERENCE_LIMITS
+              ) -> tuple[dict[str, str], list[str], dict[str, np.ndarray]]:
+    """Stream a reference CSV: header comments, column names, and the known columns as floats.
+
+    Only the columns of :data:`_ALIASES` are kept (as float64; NaN for empty cells); the text is
+    parsed a block at a time, so memory is bounded by ``limits`` whatever the compression ratio.
+    """
+    parts: dict[str, list[np.ndarray]] = {}
+    n_rows = 0
     try:
-        df = pd.read_csv(io.StringIO("\n".join(lines[body_start:])), comment="#", skipinitialspace=True)
-    except (pd.errors.ParserError, ValueError) as exc:
+        with open_text(_open_source(source), limits, what="the reference") as (stream, _name):
+            meta, names = _read_prelude(stream)
+            known = [c for c in dict.fromkeys(names) if c in _ALIASES]
+            parts = {c: [] for c in known}
+            for block in line_blocks(stream, 1):
+                n_rows = _parse_block(block, names, known, parts, n_rows)
+                if n_rows > limits.max_rows:
+                    raise ReferenceError(f"reference: more than {limits.max_rows:,} data rows: refused "
+                                         f"({limits.max_rows * DEFAULT_GRID_M / 1000:g} km at {DEFAULT_GRID_M} m)")
+    except LogError as exc:
+        raise ReferenceError(f"reference: {exc}") from None
+    return meta, names, {c: np.concatenate(v) if v else np.zeros(0) for c, v in parts.items()}
+
+
+def _parse_block(block: bytes, names: list[str], known: list[str], parts: dict[str, list[np.ndarray]],
+                 n_rows: int) -> int:
+    """Parse one block of data lines into ``parts``; returns the data rows read so far."""
+    kw = dict(header=None, names=_unique(names), usecols=known, comment="#", skipinitialspace=True,
+              encoding="utf-8")
+    try:
+        df = pd.read_csv(io.BytesIO(block), dtype={c: np.float64 for c in known}, **kw)
+    except UnicodeDecodeError:
+        raise ReferenceError("reference: not UTF-8 text") from None
+    except pd.errors.EmptyDataError:
+        return n_rows
+    except pd.errors.ParserError as exc:
         raise ReferenceError(f"reference: unreadable CSV ({exc})") from None
-    df.columns = [str(c).strip().lower() for c in df.columns]
-    return meta, df
+    except (ValueError, TypeError, OverflowError):
+        # slow path, only for a failed file: which row of which column is not a number
+        text = pd.read_csv(io.BytesIO(block), dtype=str, **kw)
+        for c in known:
+            v = pd.to_numeric(text[c], errors="coerce").to_numpy(dtype=float)
+            bad = text[c].notna().to_numpy() & ~np.isfinite(v)
+            if bad.any():
+                raise ReferenceError(f"reference: column {c!r} has a non-numeric value on data row "
+                                     f"{n_rows + int(np.flatnonzero(bad)[0]) + 1}") from None
+        raise ReferenceError("reference: unreadable CSV (a value could not be read as a number)") from None
+    for c in known:
+        v = df[c].to_numpy(dtype=float)
+        if np.isinf(v).any():
+            raise ReferenceError(f"reference: column {c!r} has a non-numeric value on data row "
+                                 f"{n_rows + int(np.flatnonzero(np.isinf(v))[0]) + 1}")
+        parts[c].append(v)
+    return n_rows + len(df)
 
 
-def load_reference(source, line_code: str | None = None, *, line=None, band_m=DEFAULT_BAND_M,
-                   chord_m: float | None = None) -> Reference:
+def _unique(names: list[str]) -> list[str]:
+    """Column names for pandas: a repeated name keeps its first column, later ones are renamed."""
+    seen: set[str] = set()
+    out = []
+    for i, n in enumerate(names):
+        out.append(n if n not in seen else f"_dup{i}")
+        seen.add(n)
+    return out
+
+
+def load_reference(source, line_code: str | None = None, *, line: Line | None = None, band_m=DEFAULT_BAND_M,
+                   chord_m: float | None = None, limits: ReadLimits = REFERENCE_LIMITS) -> Reference:
     """Import a recording-car reference (documented CSV, plain or gzip).
 
     Parameters
@@ -174,6 +242,9 @@ def load_reference(source, line_code: str | None = None, *, line=None, band_m=DE
         Restoration band, m (default 6–60 m).
     chord_m : float, optional
         Versine chord, m (default ``# chord_m:`` in the header, else 10 m).
+    limits : ReadLimits, optional
+        Caps on the decompressed text and the rows, applied while streaming
+        (default :data:`REFERENCE_LIMITS`).
 
     Returns
     -------
@@ -183,34 +254,20 @@ def load_reference(source, line_code: str | None = None, *, line=None, band_m=DE
     ------
     ReferenceError
         Missing chainage or channels, non-numeric values, chainage not increasing, a grid too
-        coarse for the band.
+        coarse for the band, a file beyond ``limits``.
     """
-    from trackscope.track.filters import resample_to_grid
-    from trackscope.track.versine import restore_from_versine
-
-    meta, df = _read_csv(source)
+    meta, names, columns = _read_csv(source, limits)
     code = line_code or meta.get("line")
     if not code:
         raise ReferenceError("reference: the line code is missing (give line_code or a '# line:' header)")
-    cols = {}
-    unknown = []
-    for c in df.columns:
-        if c in _ALIASES:
-            cols[_ALIASES[c]] = c
-        else:
-            unknown.append(c)
+    cols = {_ALIASES[c]: c for c in columns}
+    unknown = [c for c in names if c not in _ALIASES]
     if "chainage_m" not in cols:
         raise ReferenceError("reference: a 'chainage_m' column is required")
     chans = [k for k in cols if k != "chainage_m"]
     if not chans:
         raise ReferenceError("reference: no known channel column (see the documented format)")
-    data = {}
-    for k, c in cols.items():
-        v = pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=float)
-        bad = df[c].notna() & ~np.isfinite(v)
-        if bad.any():
-            raise ReferenceError(f"reference: column {c!r} has a non-numeric value on data row {int(np.flatnonzero(bad)[0]) + 1}")
-        data[k] = v
+    data = {k: columns[c] for k, c in cols.items()}
     ch = data.pop("chainage_m")
     if len(ch) < 10 or not np.all(np.isfinite(ch)):
         raise ReferenceError("reference: chainage_m must be finite and have at least 10 rows")
@@ -333,9 +390,6 @@ def score_against_reference(chainage_m, estimate_mm, reference: Reference, chann
         ``{"rmsd_pct", "cc", "rmse_mm", "n"}`` (``None`` where undefined), RMSD in % of the
         reference's RMS (eq. 3.17), CC Pearson (eq. 3.18–3.19), RMSE in mm (eq. 3.16).
     """
-    from trackscope.track import stats
-    from trackscope.track.filters import bandpass_distance
-
     name = _channel_name(channel)
     if name not in reference.channels:
         return {"rmsd_pct": None, "cc": None, "rmse_mm": None, "n": 0}
@@ -399,8 +453,6 @@ def align_to_reference(chainage_m, estimate_mm, reference: Reference, channel: s
         ``windows`` (list of ``{"chainage_m", "shift_m", "cc"}``), ``n_used``, ``shift_rms_m``,
         ``shift_max_m``.
     """
-    from trackscope.track.filters import bandpass_distance
-
     c = np.asarray(chainage_m, dtype=float)
     e = np.asarray(estimate_mm, dtype=float)
     name = _channel_name(channel)

@@ -12,7 +12,7 @@ samples (27 samples = 6.75 m for the default filter); a run must be longer than 
 runs of ``padlen`` samples or fewer come back as NaN.  The filter's start-up transient decays over
 roughly one to two of the longest wavelengths in the band (60-120 m for the default band): values
 that close to a run end are less reliable than the interior.  Callers that need a guard zone can use
-:func:`finite_runs` and blank the ends themselves.
+:func:`trackscope.track.runs.finite_runs` and blank the ends themselves.
 """
 
 from __future__ import annotations
@@ -20,12 +20,13 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
+from .runs import finite_runs
+
 __all__ = [
     "DEFAULT_BAND_M",
     "DEFAULT_GRID_M",
     "bandpass_coefficients",
     "bandpass_distance",
-    "finite_runs",
     "resample_to_grid",
 ]
 
@@ -33,26 +34,6 @@ __all__ = [
 DEFAULT_GRID_M = 0.25
 #: Default wavelength band (shortest, longest), m.
 DEFAULT_BAND_M = (6.0, 60.0)
-
-
-def finite_runs(values):
-    """Index ranges of the contiguous finite stretches of a 1-D array.
-
-    Parameters
-    ----------
-    values : array_like, shape (n,)
-
-    Returns
-    -------
-    list of (int, int)
-        ``(start, stop)`` pairs (Python slice convention) of each run of finite values, in order.
-    """
-    finite = np.isfinite(np.asarray(values, dtype=float))
-    if finite.size == 0:
-        return []
-    padded = np.concatenate(([False], finite, [False]))
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    return [(int(a), int(b)) for a, b in zip(edges[0::2], edges[1::2])]
 
 
 def bandpass_coefficients(grid_m=DEFAULT_GRID_M, band_m=DEFAULT_BAND_M, order=4):

@@ -41,7 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from .filters import DEFAULT_BAND_M, finite_runs
+from .filters import DEFAULT_BAND_M
+from .runs import finite_runs
 
 __all__ = [
     "DISSERTATION_TABLE_3_2",

@@ -20,7 +20,7 @@ import numpy as np
 from scipy import signal
 
 from ..results import Exceedance
-from .filters import finite_runs
+from .runs import finite_runs
 from .tolerances import ToleranceError, ToleranceLevel, ToleranceTable, find_exceedances
 
 __all__ = [

@@ -11,7 +11,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from .filters import finite_runs
+from .runs import finite_runs
 
 __all__ = [
     "cc",

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..results import Exceedance
+from .runs import mask_runs
 
 __all__ = [
     "ILLUSTRATIVE",
@@ -333,19 +334,10 @@ def _limit_arrays(table, channel, kind, n, speed_kmh, in_curve):
 def _stretches(mask, distance_m, max_step_m):
     """Contiguous True runs ``(start, stop)``, also split where the distance jumps by more than max_step_m."""
     m = np.asarray(mask, dtype=bool)
-    if m.size == 0:
-        return []
-    starts = m & ~np.concatenate(([False], m[:-1]))
+    jump = None
     if max_step_m is not None and m.size > 1:
         jump = np.concatenate(([False], np.diff(distance_m) > max_step_m))
-        starts |= m & jump
-    start_idx = np.flatnonzero(starts)
-    # a run ends before the next start or where the mask turns False
-    ends = m & ~np.concatenate((m[1:], [False]))
-    if max_step_m is not None and m.size > 1:
-        ends |= m & np.concatenate((jump[1:], [False]))
-    stop_idx = np.flatnonzero(ends) + 1
-    return list(zip(start_idx.tolist(), stop_idx.tolist()))
+    return mask_runs(m, split_before=jump)
 
 
 def find_exceedances(distance_m, values_mm, table: ToleranceTable, channel: str, kind: str,

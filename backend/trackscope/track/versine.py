@@ -24,7 +24,8 @@ import math
 import numpy as np
 from scipy import fft as sp_fft
 
-from .filters import DEFAULT_BAND_M, finite_runs
+from .filters import DEFAULT_BAND_M
+from .runs import finite_runs
 
 __all__ = [
     "FT_M",

@@ -310,7 +310,7 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
         log.info("analysing run %s (attempt %s)", run_id, attempts)
         with _Reporter(run_id, token, url) as rep:
             result = analyze_run(raw_path, metadata, line=line_obj, reference=ref_obj, options=options,
-                                 progress=rep.progress)
+                                 progress=rep.progress, limits=get_settings().log_limits())
         write_results(run_id, token, result, inputs_hash=inputs_hash, options=options, reference_id=ref_id,
                       started_at=started, trigger=trigger, url=url)
         return m.DONE

@@ -28,7 +28,8 @@ from trackscope.config import get_settings
 from trackscope.db import models as m
 from trackscope.db import blobstore, repo
 from trackscope.ingest.metadata import MAX_BYTES, parse_metadata_text
-from trackscope.ingest.reader import LogError, load_and_validate
+from trackscope.ingest.reader import LogError
+from trackscope.ingest.validation import load_and_validate
 from trackscope.worker import jobs, queue
 
 router = APIRouter(prefix="/runs", tags=["runs"])
@@ -69,7 +70,7 @@ async def upload_run(request: Request, p: EngineerKey, db: DbSession):
         if existing is not None:
             return JSONResponse(RunCreated(**_duplicate_body(existing, None if sent is None else metadata))
                                 .model_dump(), status_code=200)
-        await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename)
+        await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename, limits=s.log_limits())
         run, duplicate = await run_in_threadpool(
             repo.add_run, db, tmp_path=rec.path, sha256=rec.sha256, size_bytes=rec.size_bytes,
             filename=rec.filename, metadata=metadata, uploaded_by=p.name)
