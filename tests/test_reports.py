@@ -12,7 +12,7 @@ from pypdf import PdfReader
 
 from trackscope.bench.report import synthetic_condition
 from trackscope.cli import main as cli_main
-from trackscope.ingest.line import Line, Station
+from trackscope.track.line import Line, Station
 from trackscope.pipeline import analyze_run, read_sidecar
 from trackscope.reports import (
     ReportData,

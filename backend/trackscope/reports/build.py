@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from trackscope.channels import RIDE_COLUMNS
-from trackscope.ingest.line import LineError
+from trackscope.track.line import LineError
 from trackscope.track.en13848 import measure_resolution
 from trackscope.track.measures import MEASURE_SETS, compute_measures
 from trackscope.track.ride import RIDE_KIND, RideExceedance, ride_thresholds
