@@ -35,7 +35,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     # benchmarks (they run the pipeline and the simulator)
     ("bench", ("trackscope.bench",)),
     # the service, bottom up
-    ("config", ("trackscope.config",)),
+    # settings, packaged resources (frontend, migrations, demo data) and the free-port helper
+    ("config", ("trackscope.config", "trackscope.resources", "trackscope.net")),
     ("db", ("trackscope.db",)),
     ("auth", ("trackscope.auth",)),  # roles, accounts and keys: below worker and api
     ("worker", ("trackscope.worker",)),
