@@ -39,6 +39,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_TESTS = [
@@ -51,6 +52,8 @@ ENV_MUTATION = "TRACKSCOPE_MUTATION"
 
 
 # ---------------------------------------------------------------------------------------------- mutations
+# The mutations import trackscope inside the functions: they run from pytest_configure, after
+# tests/conftest.py has set the environment the service modules read at import time.
 def _rebind(original, replacement) -> int:
     """Replace every module-level reference to ``original`` (``from x import f`` copies included)
     in the project's and the tests' modules; returns how many were replaced."""
@@ -139,8 +142,6 @@ def pytest_configure(config):
     name = os.environ.get(ENV_MUTATION)
     if not name:
         return
-    import pytest
-
     try:
         pair = MUTATIONS[name]()
     except (KeyError, LookupError, AttributeError, ImportError) as exc:
