@@ -31,7 +31,8 @@ import numpy as np
 
 from trackscope.track.earth import local_to_latlon
 from trackscope.track.line import Curve, Line, Station, integrate_shape
-from trackscope.simulate.line_run import Defect, recording_car_reference, simulate_line_run, true_track
+from trackscope.simulate.defects import Defect
+from trackscope.simulate.line_run import recording_car_reference, simulate_line_run, true_track
 from trackscope.track.tolerances import ILLUSTRATIVE
 
 HERE = Path(__file__).resolve().parent
@@ -54,7 +55,7 @@ CURVES = [
 ]
 SPEED_LIMITS = [(2200.0, 3050.0, 60.0), (12300.0, 13150.0, 70.0), (18800.0, 19600.0, 65.0)]
 DEFECTS = [
-    Defect("dip", 9_348.0, 9_356.0, amplitude_mm=9.0, growth_per_day=0.008),
+    Defect("dip", 9_348.0, 9_356.0, amplitude_mm=-9.0, growth_per_day=0.008),
     Defect("kink", 14_205.0, 14_217.0, amplitude_mm=10.0, growth_per_day=0.004),
     Defect("degradation", 17_800.0, 19_800.0, growth_per_day=0.015),
 ]

@@ -30,7 +30,8 @@ import pandas as pd
 import pytest
 
 from trackscope.estimation.params import load_vehicle
-from trackscope.pipeline import analyze_run, read_sidecar
+from trackscope.ingest.metadata import read_sidecar
+from trackscope.pipeline import analyze_run
 from trackscope.simulate.run import simulate_run
 
 G0 = 9.80665  # m/s^2 per g (spec section 1)
@@ -312,14 +313,15 @@ LINE_KINK = (1900.0, 1916.0, 10.0)  # + = right looking towards increasing chain
 @pytest.fixture(scope="module")
 def line_runs(tmp_path_factory):
     from trackscope.track.line import load_line
-    from trackscope.simulate.line_run import Defect, simulate_line_run
+    from trackscope.simulate.defects import Defect
+    from trackscope.simulate.line_run import simulate_line_run
 
     from pathlib import Path
 
     line_path = Path(__file__).resolve().parents[1] / "sample_runs" / "DEMO_line.json"
     line = load_line(line_path)
     d = tmp_path_factory.mktemp("line_conventions")
-    defects = [Defect("dip", LINE_DIP[0], LINE_DIP[1], LINE_DIP[2]), Defect("kink", LINE_KINK[0], LINE_KINK[1], LINE_KINK[2])]
+    defects = [Defect("dip", LINE_DIP[0], LINE_DIP[1], -LINE_DIP[2]), Defect("kink", LINE_KINK[0], LINE_KINK[1], LINE_KINK[2])]
     out = {}
     for direction, a, b in (("up", "S1", "S2"), ("down", "S2", "S1")):
         run = simulate_line_run(d / f"{direction}.csv.gz", line, direction=direction, from_station=a, to_station=b,

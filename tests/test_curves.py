@@ -196,7 +196,7 @@ def cut_runs(tmp_path_factory):
     curving lateral acceleration that was added."""
     import math
 
-    from trackscope.pipeline import read_sidecar
+    from trackscope.ingest.metadata import read_sidecar
     from trackscope.simulate.run import simulate_run
 
     d = tmp_path_factory.mktemp("cut")

@@ -243,7 +243,7 @@ def test_bench_run_starting_in_a_curve_keeps_its_axes(tmp_path, seed):
     1.1°) on this constant-speed run, and the profiles were wrecked (lateral RMSD 81 % / 83 %)."""
     from trackscope.bench.robustness import _curve_at_start_extras
     from trackscope.ingest.prepare import prepare_run
-    from trackscope.pipeline import read_sidecar
+    from trackscope.ingest.metadata import read_sidecar
     from trackscope.simulate.run import simulate_run
 
     run = simulate_run(tmp_path / "run.csv", length_m=1000.0, speed_kmh=90.0, fs_hz=100.0, noise_pct=5.0,

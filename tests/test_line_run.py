@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 
 from trackscope.track.line import Curve, Line, Station
-from trackscope.simulate.line_run import Defect, simulate_line_run, speed_profile, true_track
+from trackscope.simulate.defects import Defect
+from trackscope.simulate.line_run import simulate_line_run, speed_profile, true_track
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +32,7 @@ def test_speed_profile_respects_limits_and_stops(line):
 
 
 def test_true_track_is_fixed_and_defects_grow(line):
-    d = [Defect("dip", 2000, 2006, 8.0, growth_per_day=0.01), Defect("degradation", 200, 500, growth_per_day=0.02)]
+    d = [Defect("dip", 2000, 2006, -8.0, growth_per_day=0.01), Defect("degradation", 200, 500, growth_per_day=0.02)]
     a = true_track(line, day=0, defects=d, seed=5)
     b = true_track(line, day=50, defects=d, seed=5)
     c = a["chainage_m"]

@@ -13,7 +13,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from trackscope.pipeline import PROFILE_COLUMNS, analyze_run, profile_to_csv, read_sidecar
+from trackscope.ingest.metadata import read_sidecar
+from trackscope.pipeline import analyze_run
+from trackscope.results import PROFILE_COLUMNS, profile_to_csv
 from trackscope.simulate.run import simulate_run
 from trackscope.track.stats import cc, rmsd_pct
 

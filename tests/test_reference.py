@@ -6,7 +6,8 @@ import pytest
 
 from trackscope.track.line import Curve, Line, Station
 from trackscope.ingest.reference import ReferenceError, load_reference, score_against_reference
-from trackscope.simulate.line_run import Defect, recording_car_reference, true_track
+from trackscope.simulate.defects import Defect
+from trackscope.simulate.line_run import recording_car_reference, true_track
 from trackscope.track.filters import bandpass_distance
 from trackscope.track.stats import cc, rmse
 
@@ -19,7 +20,7 @@ def line():
 
 @pytest.fixture(scope="module")
 def written(line, tmp_path_factory):
-    defects = [Defect("kink", 1190, 1200, 8.0), Defect("dip", 400, 404, 6.0)]  # kink in the curve, 8 mm right
+    defects = [Defect("kink", 1190, 1200, 8.0), Defect("dip", 400, 404, -6.0)]  # kink in the curve, 8 mm right
     track = true_track(line, seed=11, defects=defects, margin_m=100)
     path = recording_car_reference(tmp_path_factory.mktemp("ref") / "ref.csv.gz", line, track, seed=3)
     return track, path

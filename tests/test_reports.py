@@ -13,7 +13,8 @@ from pypdf import PdfReader
 from trackscope.bench.report import synthetic_condition
 from trackscope.cli import main as cli_main
 from trackscope.track.line import Line, Station
-from trackscope.pipeline import analyze_run, read_sidecar
+from trackscope.ingest.metadata import read_sidecar
+from trackscope.pipeline import analyze_run
 from trackscope.reports import (
     ReportData,
     ReportError,
@@ -23,7 +24,8 @@ from trackscope.reports import (
     report_from_analysis,
     report_from_profile,
 )
-from trackscope.simulate.line_run import Defect, simulate_line_run
+from trackscope.simulate.defects import Defect
+from trackscope.simulate.line_run import simulate_line_run
 from trackscope.track.tolerances import ILLUSTRATIVE
 
 
@@ -113,7 +115,7 @@ def analysed(tmp_path_factory):
                 tolerances=ILLUSTRATIVE["demo-illustrative-10m-versine"].to_dict(), max_speed_kmh=80.0)
     log = tmp / "run.csv.gz"
     simulate_line_run(log, line, stops=False, seed=5, fra_class=6,
-                      defects=[Defect("dip", DIP_AT_M - 4.0, DIP_AT_M + 4.0, amplitude_mm=14.0)],
+                      defects=[Defect("dip", DIP_AT_M - 4.0, DIP_AT_M + 4.0, amplitude_mm=-14.0)],
                       metadata={"started_at": "2026-12-01T09:00:00+09:00"})
     meta = read_sidecar(log)
     result = analyze_run(log, meta, line=line)

@@ -153,7 +153,7 @@ def test_a_stop_does_not_lose_distance(tmp_path, dwell_s):
     """Exact GNSS speeds: the only distance error left is integration, far below the 0.25 m grid;
     the +-1 m position budget must also cover GNSS noise and several stops."""
     from trackscope.ingest.prepare import prepare_run
-    from trackscope.pipeline import read_sidecar
+    from trackscope.ingest.metadata import read_sidecar
     from trackscope.simulate.run import simulate_run
 
     run = simulate_run(tmp_path / "stop.csv", speed_kmh=_one_stop_kmh(dwell_s), seed=1, gnss_speed_noise_mps=0.0)

@@ -14,8 +14,6 @@ Data flow (one direction only)::
 
 from __future__ import annotations
 
-import io
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,22 +31,13 @@ from trackscope.ingest.limits import LOG_LIMITS, ReadLimits
 from trackscope.ingest.placement import Placement, place_run
 from trackscope.ingest.prepare import Piece, prepare_run
 from trackscope.ingest.reference import Reference, align_to_reference, score_against_reference
-from trackscope.results import Exceedance, SectionResult
+from trackscope.results import PROFILE_COLUMNS, Exceedance, SectionResult, profile_to_csv
 from trackscope.track.line import Line
 from trackscope.track.psd import profile_psd
 from trackscope.track.runs import finite_runs
 from trackscope.track.stats import segment_sd
 from trackscope.track.versine import versine
 
-#: Spec section 3: profile result columns, in order.
-PROFILE_COLUMNS = (
-    "distance_m",
-    "speed_kmh",
-    "vertical_mm",
-    "lateral_mm",
-    "vertical_versine_mm",
-    "lateral_versine_mm",
-)
 GRID_M = 0.25
 CHANNELS = ("vertical", "lateral")
 
@@ -120,26 +109,6 @@ class AnalysisResult:
     def profile_csv(self) -> str:
         """The profile in the spec's section-3 CSV format (empty cells where not analysed)."""
         return profile_to_csv(self.profile)
-
-
-def profile_to_csv(profile: pd.DataFrame) -> str:
-    """Format a profile frame as the spec's section-3 CSV.
-
-    Parameters
-    ----------
-    profile : pandas.DataFrame
-        Columns :data:`PROFILE_COLUMNS`; NaN where the speed was too low to analyse.
-
-    Returns
-    -------
-    str
-        CSV text; NaN cells are written empty, never as zero.
-    """
-    buf = io.StringIO()
-    profile.loc[:, list(PROFILE_COLUMNS)].to_csv(
-        buf, index=False, na_rep="", float_format="%.3f", lineterminator="\n"
-    )
-    return buf.getvalue()
 
 
 class _Stopwatch:
@@ -380,7 +349,8 @@ def analyze_run(
         Run log v1 (plain or gzip CSV).
     metadata : dict, optional
         Run metadata (spec section 2). When ``log`` is a path and ``metadata`` is None, the sidecar
-        ``.json`` with the same base name is read by the caller (see :func:`read_sidecar`).
+        ``.json`` with the same base name is read by the caller
+        (:func:`trackscope.ingest.metadata.read_sidecar`).
     line : Line, optional
         Line definition; when given the run is placed on its chainage and split into sections.
     reference : Reference, optional
@@ -559,23 +529,6 @@ def trim_edges(values: np.ndarray, grid_m: float, edge_m: float) -> np.ndarray:
         out[a: min(a + n_edge, b)] = np.nan
         out[max(b - n_edge, a): b] = np.nan
     return out
-
-
-def read_sidecar(log_path: str | Path) -> dict[str, Any] | None:
-    """Read the metadata sidecar of a log file (same base name, ``.json``), if present.
-
-    ``run.csv.gz`` and ``run.csv`` both look for ``run.json``.
-    """
-    p = Path(log_path)
-    base = p.name
-    for suffix in (".csv.gz", ".gz", ".csv"):
-        if base.endswith(suffix):
-            base = base[: -len(suffix)]
-            break
-    side = p.with_name(base + ".json")
-    if side.is_file():
-        return json.loads(side.read_text(encoding="utf-8"))
-    return None
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,13 +1,78 @@
-"""Result records shared by the track maths, the pipeline and the service.
+"""Result records shared by the track maths, the pipeline and the service, and their file formats.
 
 Plain dataclasses with ``to_dict()`` so that they can be stored as JSON and served by the API.
 Distances are chainage (m) when the run is referenced to a line, otherwise distance travelled.
+The column lists and CSV writers of the profile (spec section 3) and of the exceedances are the
+one definition that the CLI, the API and the stored arrays use.
 """
 
 from __future__ import annotations
 
+import csv
+import io
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
+
+#: Spec section 3: profile result columns, in order.
+PROFILE_COLUMNS = (
+    "distance_m",
+    "speed_kmh",
+    "vertical_mm",
+    "lateral_mm",
+    "vertical_versine_mm",
+    "lateral_versine_mm",
+)
+#: The profile's value columns (stored per analysis; the position is the grid).
+PROFILE_VALUE_COLUMNS = PROFILE_COLUMNS[1:]
+#: Fields of an exceedance in order (the keys of :meth:`Exceedance.to_dict`, the exceedance CSV's
+#: columns; the service adds ``section``).
+EXCEEDANCE_FIELDS = ("channel", "kind", "level", "threshold_mm", "start_m", "end_m", "peak_m", "peak_mm",
+                     "length_m")
+
+
+def profile_to_csv(profile) -> str:
+    """Format a profile frame as the spec's section-3 CSV.
+
+    Parameters
+    ----------
+    profile : pandas.DataFrame
+        Columns :data:`PROFILE_COLUMNS`; NaN where the speed was too low to analyse.
+
+    Returns
+    -------
+    str
+        CSV text; NaN cells are written empty, never as zero; 3 decimals.
+    """
+    buf = io.StringIO()
+    profile.loc[:, list(PROFILE_COLUMNS)].to_csv(
+        buf, index=False, na_rep="", float_format="%.3f", lineterminator="\n"
+    )
+    return buf.getvalue()
+
+
+def exceedances_to_csv(rows: Iterable[Mapping[str, Any]], extra_fields: tuple[str, ...] = ()) -> str:
+    """Exceedances as CSV: the columns :data:`EXCEEDANCE_FIELDS` plus ``extra_fields``.
+
+    Parameters
+    ----------
+    rows : iterable of mapping
+        :meth:`Exceedance.to_dict` results (with the extra fields, e.g. ``section``, where used).
+    extra_fields : tuple of str
+        Further columns after the standard ones.
+
+    Returns
+    -------
+    str
+        CSV text with a header line; None is written as an empty cell.
+    """
+    fields = EXCEEDANCE_FIELDS + tuple(extra_fields)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n", extrasaction="ignore")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: ("" if row.get(k) is None else row[k]) for k in fields})
+    return buf.getvalue()
 
 
 @dataclass(frozen=True)

@@ -50,9 +50,9 @@ def _line_definition() -> dict:
 
 
 def _defects():
-    from trackscope.simulate.line_run import Defect
+    from trackscope.simulate.defects import Defect
 
-    return [Defect(kind="dip", start_m=DEFECT_AT_M - 5.0, end_m=DEFECT_AT_M + 5.0, amplitude_mm=DEFECT_DEPTH_MM,
+    return [Defect(kind="dip", start_m=DEFECT_AT_M - 5.0, end_m=DEFECT_AT_M + 5.0, amplitude_mm=-DEFECT_DEPTH_MM,
                    growth_per_day=0.01)]
 
 

@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from trackscope.db import arrays
 from trackscope.db import models as m
-from trackscope.pipeline import PROFILE_COLUMNS
+from trackscope.results import PROFILE_COLUMNS
 
 #: (kind, channel) -> stored column.
 CHANNEL_COLUMNS = {("profile", "vertical"): "vertical_mm", ("profile", "lateral"): "lateral_mm",

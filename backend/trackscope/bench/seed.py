@@ -32,6 +32,9 @@ import scipy.signal
 from trackscope.estimation.estimator import EstimatorOptions, estimate_channel
 from trackscope.estimation.models import build_model
 from trackscope.estimation.params import load_vehicle
+from trackscope.track.filters import bandpass_distance
+from trackscope.track.generator import generate_profile
+from trackscope.track.stats import compare
 
 #: Dissertation numbers (uncorrected), formulation -> (RMSD %, CC, RMSE mm or None).
 DISSERTATION = {
@@ -124,8 +127,6 @@ def simulate_6dof(direction: str, setup: StudySetup = StudySetup(), *, speed_mps
         Signals: ``cb:acc`` (car body at ``x = l_c``), ``cb:rate``, ``front_bogie:acc``,
         ``front_bogie:rate``, ``rear_bogie:acc``, ``rear_bogie:rate`` (bogie centres).
     """
-    from trackscope.track.generator import generate_profile
-
     vehicle = load_vehicle(setup.vehicle)
     mech = build_model(vehicle, f"{truth_model}-{direction}")
     lc = vehicle.half_car_body_base_m
@@ -193,8 +194,6 @@ def simulate_6dof(direction: str, setup: StudySetup = StudySetup(), *, speed_mps
 
 def truth_on_grid(run: SimulatedRun, grid_d, band_m=(6.0, 60.0), grid_m=0.25, average_half_m=0.0):
     """Band-passed truth at the grid's track points (optionally the two-axle average), mm."""
-    from trackscope.track.filters import bandpass_distance
-
     x = np.arange(run.profile_x_m[0], run.profile_x_m[-1], grid_m)
     spline = scipy.interpolate.CubicSpline(run.profile_x_m, run.profile_m)
     r = spline(x) if average_half_m == 0 else 0.5 * (spline(x + average_half_m) + spline(x - average_half_m))
@@ -233,8 +232,6 @@ def estimate_set(run: SimulatedRun, direction: str, model: str, set_name: str, f
 
 def score(run: SimulatedRun, est, setup: StudySetup = StudySetup(), average_half_m=0.0):
     """RMSD / CC / RMSE of an estimate against the band-passed truth over the scored distances."""
-    from trackscope.track.stats import compare
-
     truth = truth_on_grid(run, est.distance_m, setup.band_m, average_half_m=average_half_m)
     m = (est.distance_m >= setup.score_from_m) & (est.distance_m <= setup.score_to_m)
     return compare(truth[m], est.profile_mm[m])

@@ -5,13 +5,18 @@
    the fast path on the same data and model: their filter+smoother times (ratio) and the largest
    profile difference.
 3. The fast path alone on the whole run, both channels: wall time and peak traced memory.
-4. When ``trackscope.pipeline.analyze_run`` is importable, the whole pipeline on the log in a child
-   process: wall time and peak resident memory (``ru_maxrss`` of the child).
+4. The whole pipeline (:func:`trackscope.pipeline.analyze_run`) on the log in a child process: wall
+   time and peak resident memory.
+5. The command line as a user runs it, ``trackscope analyze LOG --out CSV``, each in a fresh process:
+   *cold* (an empty numba cache: the compiled loops are built) and *warm* (the cache of the cold
+   run), wall and CPU time, and the start-up alone (importing the command's modules).
 """
 
 from __future__ import annotations
 
 import json
+import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -23,6 +28,7 @@ import numpy as np
 
 from trackscope.estimation.estimator import EstimatorOptions, estimate_channel
 from trackscope.estimation.params import load_vehicle
+from trackscope.simulate.run import simulate_run
 
 
 def _channel_inputs(resp, channel):
@@ -81,30 +87,69 @@ print(json.dumps({"wall_s": wall, "baseline_rss_mb": baseline, "maxrss_mb": peak
 
 _PIPELINE_CHILD = _CHILD_PRELUDE + r"""
 t0 = time.perf_counter()
-try:
-    from trackscope.pipeline import analyze_run, read_sidecar
-except Exception as exc:  # the pipeline is optional here
-    print(json.dumps({"available": False, "error": f"{type(exc).__name__}: {exc}"}))
-    sys.exit(0)
+from trackscope.ingest.metadata import read_sidecar
+from trackscope.pipeline import analyze_run
 t_import = time.perf_counter() - t0
 baseline = peak_rss_mb()
 path = sys.argv[1]
 meta = read_sidecar(path)
 t0 = time.perf_counter()
-try:
-    res = analyze_run(path, meta)
-    err = None
-except Exception as exc:
-    res, err = None, f"{type(exc).__name__}: {exc}"
+res = analyze_run(path, meta)
 wall = time.perf_counter() - t0
-print(json.dumps({"available": True, "error": err, "wall_s": wall, "import_s": t_import,
-                  "maxrss_mb": peak_rss_mb(), "baseline_rss_mb": baseline,
-                  "timings_s": getattr(res, "timings_s", None)}))
+print(json.dumps({"wall_s": wall, "import_s": t_import, "maxrss_mb": peak_rss_mb(),
+                  "baseline_rss_mb": baseline, "timings_s": res.timings_s}))
 """
+
+#: The command line entry point, run as ``python -c`` so that the benchmark's interpreter is used.
+_CLI = "import sys; from trackscope.cli import main; sys.exit(main())"
+
+
+def _timed_child(argv: list[str], env: dict[str, str]) -> dict:
+    """Wall and CPU (user + system) time of one child process, s."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=1800)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv[2:4])} failed: {(proc.stderr or proc.stdout).strip()[-500:]}")
+    return {"wall_s": wall, "cpu_s": cpu}
+
+
+def cli_start_times(log: Path, workdir: Path, repeats: int = 2) -> dict:
+    """``trackscope analyze`` of ``log`` in fresh processes: cold (empty numba cache) and warm.
+
+    Parameters
+    ----------
+    log : Path
+        A run log with its sidecar.
+    workdir : Path
+        Holds the numba cache of these runs and their output.
+    repeats : int
+        Warm runs (the best is reported; the machine is shared).
+
+    Returns
+    -------
+    dict
+        ``cold`` and ``warm`` (``wall_s``, ``cpu_s``), ``imports`` (start-up only: importing the
+        analyze command, warm), ``load_average`` (1-min, before and after).
+    """
+    cache = Path(tempfile.mkdtemp(prefix="numba_cache_", dir=workdir))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+    argv = [sys.executable, "-c", _CLI, "analyze", str(log), "--out", str(workdir / "bench_cli_profile.csv")]
+    load0 = os.getloadavg()[0]
+    cold = _timed_child(argv, env)
+    warm = min((_timed_child(argv, env) for _ in range(repeats)), key=lambda r: r["wall_s"])
+    imports = min((_timed_child([sys.executable, "-c", "import trackscope.commands.analyze"], env)
+                   for _ in range(repeats)), key=lambda r: r["wall_s"])
+    return {"cold": cold, "warm": warm, "imports": imports,
+            "numba_cache_files": sorted(p.name for p in cache.rglob("*.nbi")),
+            "load_average": [load0, os.getloadavg()[0]]}
 
 
 def run_speed_bench(duration_min: float = 60.0, slice_min: float = 2.0, speed_kmh: float = 90.0,
-                    seed: int = 1, workdir: str | None = None, pipeline: bool = True,
+                    seed: int = 1, workdir: str | None = None, pipeline: bool = True, cli: bool = True,
                     progress=None) -> dict:
     """Run the benchmark; returns a JSON-able dict of the measured figures.
 
@@ -121,11 +166,11 @@ def run_speed_bench(duration_min: float = 60.0, slice_min: float = 2.0, speed_km
         Where the log is written (default: a temporary directory, removed afterwards).
     pipeline : bool
         Also time ``trackscope.pipeline.analyze_run`` in a child process.
+    cli : bool
+        Also time ``trackscope analyze`` cold and warm (:func:`cli_start_times`).
     progress : callable(str), optional
         Receives one line per finished step.
     """
-    from trackscope.simulate.run import simulate_run
-
     say = progress or (lambda s: None)
     out: dict = {"duration_min": duration_min, "slice_min": slice_min, "speed_kmh": speed_kmh,
                  "fs_hz": 100.0}
@@ -210,15 +255,16 @@ def run_speed_bench(duration_min: float = 60.0, slice_min: float = 2.0, speed_km
         if pipeline:
             proc = subprocess.run([sys.executable, "-c", _PIPELINE_CHILD, str(sim["log"])],
                                   capture_output=True, text=True, timeout=1800)
-            try:
-                res = json.loads(proc.stdout.strip().splitlines()[-1])
-            except (ValueError, IndexError):
-                res = {"available": True, "error": (proc.stderr or "no output").strip().splitlines()[-1:]}
+            if proc.returncode != 0:
+                raise RuntimeError(f"analyze_run failed: {proc.stderr.strip()[-500:]}")
+            res = json.loads(proc.stdout.strip().splitlines()[-1])
             out["pipeline"] = res
-            if res.get("available") and not res.get("error"):
-                say(f"pipeline analyze_run: {res['wall_s']:.2f} s wall, peak RSS {res['maxrss_mb']:.0f} MB")
-            else:
-                say(f"pipeline: {res.get('error') or 'not available'}")
+            say(f"pipeline analyze_run: {res['wall_s']:.2f} s wall, peak RSS {res['maxrss_mb']:.0f} MB")
+        if cli:
+            out["cli"] = cli_start_times(Path(sim["log"]), base)
+            c = out["cli"]
+            say(f"trackscope analyze: cold {c['cold']['wall_s']:.2f} s, warm {c['warm']['wall_s']:.2f} s wall "
+                f"(start-up {c['imports']['wall_s']:.2f} s)")
     finally:
         if tmp is not None:
             tmp.cleanup()

@@ -3,9 +3,13 @@ accuracy-robustness matrix."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import os
 import sys
+
+from trackscope.estimation.estimator import EstimatorOptions
 
 
 def add_parser(subparsers) -> None:
@@ -34,6 +38,7 @@ def add_parser(subparsers) -> None:
     q.add_argument("--slice-minutes", type=float, default=2.0,
                    help="slice on which the filterpy reference is timed against the fast path (default 2)")
     q.add_argument("--no-pipeline", action="store_true", help="skip timing trackscope.pipeline.analyze_run")
+    q.add_argument("--no-cli", action="store_true", help="skip timing 'trackscope analyze' cold and warm")
     q.add_argument("--seed", type=int, default=1)
     q.add_argument("--json", dest="json_path")
     q.set_defaults(func=_speed)
@@ -55,7 +60,7 @@ def add_parser(subparsers) -> None:
 
 
 def _report(args) -> int:
-    from trackscope.bench.report import run_report_bench
+    from trackscope.bench.report import run_report_bench  # only the benchmark that runs is imported
 
     r = run_report_bench(args.km, args.exceptions, repeats=args.repeats, measure_set=args.measure_set)
     print(f"Report benchmark: {r['length_km']:g} km line, {r['n_exceptions']} exceptions found "
@@ -69,7 +74,7 @@ def _report(args) -> int:
 
 
 def _alert(args) -> int:
-    from trackscope.bench.report import run_alert_bench
+    from trackscope.bench.report import run_alert_bench  # only the benchmark that runs is imported
 
     r = run_alert_bench(args.km, args.exceptions)
     print(f"Alert benchmark: {args.km:g} km condition, report data + PDF {r['report_s']:.2f} s, "
@@ -83,7 +88,7 @@ def _alert(args) -> int:
 
 
 def _robustness(args) -> int:
-    from trackscope.bench import robustness
+    from trackscope.bench import robustness  # only the benchmark that runs is imported
 
     return robustness.main(list(args.extra_args))
 
@@ -93,10 +98,6 @@ def _fmt(x, spec):
 
 
 def _parse_options(items):
-    import dataclasses
-
-    from trackscope.estimation.estimator import EstimatorOptions
-
     types = {f.name: f.type for f in dataclasses.fields(EstimatorOptions)}
     out = {}
     for item in items:
@@ -118,7 +119,7 @@ def _parse_options(items):
 
 
 def _seed(args) -> int:
-    from trackscope.bench import seed as sb
+    from trackscope.bench import seed as sb  # only the benchmark that runs is imported
 
     option_changes = _parse_options(args.option)
     rows = sb.ROWS
@@ -188,10 +189,10 @@ def _seed(args) -> int:
 
 
 def _speed(args) -> int:
-    from trackscope.bench.speed import run_speed_bench
+    from trackscope.bench.speed import run_speed_bench  # only the benchmark that runs is imported
 
     res = run_speed_bench(duration_min=args.minutes, slice_min=args.slice_minutes,
-                          pipeline=not args.no_pipeline, seed=args.seed, progress=print)
+                          pipeline=not args.no_pipeline, cli=not args.no_cli, seed=args.seed, progress=print)
     print()
     print(f"Speed benchmark: {args.minutes:g} min at 100 Hz ({res['n_samples']} samples), one process; "
           f"numba warm-up {res['warmup_s']:.2f} s (not counted). Slice timings: best of 2 (filterpy) / 5 (fast).")
@@ -209,12 +210,17 @@ def _speed(args) -> int:
               f"(of which {c['baseline_rss_mb']:.0f} MB interpreter + libraries after imports)")
     p = res.get("pipeline")
     if p:
-        if p.get("available") and not p.get("error"):
-            print(f"  pipeline analyze_run (child process): {p['wall_s']:.2f} s wall, peak RSS {p['maxrss_mb']:.0f} MB "
-                  f"({p.get('baseline_rss_mb', float('nan')):.0f} MB after imports), "
-                  f"stages {json.dumps({k: round(v, 2) for k, v in (p.get('timings_s') or {}).items()})}")
-        else:
-            print(f"  pipeline: {p.get('error') or 'not available'}")
+        print(f"  pipeline analyze_run (child process): {p['wall_s']:.2f} s wall, peak RSS {p['maxrss_mb']:.0f} MB "
+              f"({p['baseline_rss_mb']:.0f} MB after imports), "
+              f"stages {json.dumps({k: round(v, 2) for k, v in p['timings_s'].items()})}")
+    c = res.get("cli")
+    if c:
+        print(f"  trackscope analyze ({args.minutes:g}-min log, fresh process each; load average "
+              f"{c['load_average'][0]:.1f} -> {c['load_average'][1]:.1f} on {os.cpu_count()} cores):")
+        for key, label in (("cold", "cold (empty numba cache)"), ("warm", "warm (best of 2)"),
+                           ("imports", "start-up only (imports, warm)")):
+            print(f"    {label:31}: {c[key]['wall_s']:.2f} s wall, {c[key]['cpu_s']:.2f} s CPU")
+        print("    targets (issue 10): warm < 2 s, cold < 4 s wall on this machine")
     if args.json_path:
         with open(args.json_path, "w", encoding="utf-8") as fh:
             json.dump(res, fh, indent=1, default=str)

@@ -12,6 +12,11 @@ import argparse
 import json
 import sys
 
+from trackscope.estimation.models import MODEL_NAMES, build_model
+from trackscope.estimation.observability import analyze, minimal_sensor_sets
+from trackscope.estimation.params import ParameterError, load_vehicle
+from trackscope.estimation.statespace import FORMULATIONS, Sensor, build_state_space
+
 #: Table order of chapter 2 (4dof-lateral has no table of its own: "same as 4DOF vertical").
 TABLE_MODELS = ("6dof-vertical", "4dof-vertical", "6dof-lateral", "4dof-lateral", "7dof")
 TABLE_NUMBERS = {
@@ -112,11 +117,6 @@ def _format_table(title: str, header: list[str], rows: list[list[str]]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trackscope.estimation.models import MODEL_NAMES, build_model
-    from trackscope.estimation.observability import analyze, minimal_sensor_sets
-    from trackscope.estimation.params import ParameterError, load_vehicle
-    from trackscope.estimation.statespace import FORMULATIONS, Sensor, build_state_space
-
     try:
         vehicle = load_vehicle(args.vehicle)
     except ParameterError as exc:

@@ -77,8 +77,9 @@ def _load_line(path: Path):
 
 
 def _run(args: argparse.Namespace) -> int:
+    from trackscope.ingest.metadata import read_sidecar
     from trackscope.ingest.reader import LogError
-    from trackscope.pipeline import analyze_run, read_sidecar
+    from trackscope.pipeline import analyze_run
     from trackscope.reports import report_from_analysis
 
     try:

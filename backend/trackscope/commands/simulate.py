@@ -7,6 +7,9 @@ import json
 import sys
 from pathlib import Path
 
+from trackscope.estimation.params import ParameterError
+from trackscope.simulate.run import simulate_run
+
 
 def _pair(text: str) -> tuple[float, float]:
     parts = [p for p in text.replace(" ", "").split(",") if p]
@@ -75,9 +78,6 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trackscope.estimation.params import ParameterError
-    from trackscope.simulate.run import simulate_run
-
     if not (args.out.name.endswith(".csv") or args.out.name.endswith(".csv.gz")):
         print("error: --out must end in .csv or .csv.gz", file=sys.stderr)
         return 2

@@ -34,16 +34,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.linalg
-
-try:  # numba is optional: without it the same recursion runs in (slow) Python.
-    import numba
-
-    _HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba
-    numba = None
-    _HAVE_NUMBA = False
+from filterpy.kalman import KalmanFilter, rts_smoother
 
 __all__ = [
     "SteadyStateError",
@@ -398,8 +392,6 @@ def kalman_rts_reference(F, H, Q, R, z, x0, P0) -> tuple[np.ndarray, np.ndarray]
     -----
     Memory is ``O(n nx^2)`` (filterpy's smoother needs every covariance); use it on short records.
     """
-    from filterpy.kalman import KalmanFilter, rts_smoother
-
     F, H, Q, R = _check_model(F, H, Q, R)
     nx, nz = F.shape[0], H.shape[0]
     z = _as_2d_measurements(z, nz)
@@ -430,78 +422,57 @@ def kalman_rts_reference(F, H, Q, R, z, x0, P0) -> tuple[np.ndarray, np.ndarray]
 # --------------------------------------------------------------------------------------------
 # compiled recursions
 # --------------------------------------------------------------------------------------------
-def _forward_lti_py(Af, K, z, x_prev, out, start):
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _forward_lti(Af, K, z, x_prev, out, start):  # pragma: no cover - compiled
+    # out[k] = Af out[k-1] + K z[k]  for k = start ... n-1 (x_prev = out[start-1])
+    nx = Af.shape[0]
+    nz = K.shape[1]
+    x = x_prev.copy()
+    y = np.empty(nx)
     for k in range(start, z.shape[0]):
-        x_prev = Af @ x_prev + K @ z[k]
-        out[k] = x_prev
+        for i in range(nx):
+            acc = 0.0
+            for j in range(nx):
+                acc += Af[i, j] * x[j]
+            for j in range(nz):
+                acc += K[i, j] * z[k, j]
+            y[i] = acc
+        for i in range(nx):
+            x[i] = y[i]
+            out[k, i] = y[i]
 
 
-def _backward_lti_py(B, C, xf, xs_next, out, stop, lo):
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _backward_lti(B, C, xf, xs_next, out, stop, lo):  # pragma: no cover - compiled
     # out[k] = B xf[k] + C out[k+1]  for k = stop-1 ... lo (out[stop] already set)
+    nx = B.shape[0]
+    x = xs_next.copy()
+    y = np.empty(nx)
     for k in range(stop - 1, lo - 1, -1):
-        xs_next = B @ xf[k] + C @ xs_next
-        out[k] = xs_next
+        for i in range(nx):
+            acc = 0.0
+            for j in range(nx):
+                acc += B[i, j] * xf[k, j] + C[i, j] * x[j]
+            y[i] = acc
+        for i in range(nx):
+            x[i] = y[i]
+            out[k, i] = y[i]
 
 
-if _HAVE_NUMBA:
-
-    @numba.njit(cache=True, fastmath=False, nogil=True)
-    def _forward_lti_nb(Af, K, z, x_prev, out, start):  # pragma: no cover - compiled
-        nx = Af.shape[0]
-        nz = K.shape[1]
-        x = x_prev.copy()
-        y = np.empty(nx)
-        for k in range(start, z.shape[0]):
-            for i in range(nx):
-                acc = 0.0
-                for j in range(nx):
-                    acc += Af[i, j] * x[j]
-                for j in range(nz):
-                    acc += K[i, j] * z[k, j]
-                y[i] = acc
-            for i in range(nx):
-                x[i] = y[i]
-                out[k, i] = y[i]
-
-    @numba.njit(cache=True, fastmath=False, nogil=True)
-    def _backward_lti_nb(B, C, xf, xs_next, out, stop, lo):  # pragma: no cover - compiled
-        nx = B.shape[0]
-        x = xs_next.copy()
-        y = np.empty(nx)
-        for k in range(stop - 1, lo - 1, -1):
-            for i in range(nx):
-                acc = 0.0
-                for j in range(nx):
-                    acc += B[i, j] * xf[k, j] + C[i, j] * x[j]
-                y[i] = acc
-            for i in range(nx):
-                x[i] = y[i]
-                out[k, i] = y[i]
-
-    @numba.njit(cache=True, fastmath=False, nogil=True)
-    def _map_rows_nb(X, V):  # pragma: no cover - compiled
-        # X (n, no) @ V.T (no, nx): a tall-skinny product that threaded BLAS does badly on a
-        # loaded machine
-        n, no = X.shape
-        nx = V.shape[0]
-        out = np.empty((n, nx))
-        for k in range(n):
-            for i in range(nx):
-                acc = 0.0
-                for j in range(no):
-                    acc += V[i, j] * X[k, j]
-                out[k, i] = acc
-        return out
-
-    _forward_lti = _forward_lti_nb
-    _backward_lti = _backward_lti_nb
-    _map_rows = _map_rows_nb
-else:  # pragma: no cover
-    _forward_lti = _forward_lti_py
-    _backward_lti = _backward_lti_py
-
-    def _map_rows(X, V):
-        return X @ V.T
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _map_rows(X, V):  # pragma: no cover - compiled
+    # X (n, no) @ V.T (no, nx): a tall-skinny product that threaded BLAS does badly on a
+    # loaded machine
+    n, no = X.shape
+    nx = V.shape[0]
+    out = np.empty((n, nx))
+    for k in range(n):
+        for i in range(nx):
+            acc = 0.0
+            for j in range(no):
+                acc += V[i, j] * X[k, j]
+            out[k, i] = acc
+    return out
 
 
 @dataclass(frozen=True)
@@ -597,7 +568,7 @@ def kalman_rts_fast(
         several records share a model).
     return_info : bool, optional
         Also return a dict with ``n_transient``, ``gain_mismatch`` (relative gain difference at the
-        switch), ``spectral_radius``, ``n_unobservable`` and ``compiled``.
+        switch), ``spectral_radius`` and ``n_unobservable``.
     outputs : array_like (m, nx), optional
         Return ``x @ outputs.T`` (m functionals, e.g. selected states) instead of the full state:
         saves memory on long records.
@@ -723,6 +694,5 @@ def _fast_observable(F, H, Q, R, z, x0, P0, ss, transient_steps, gain_rtol, in_p
         "n_transient": int(n_tv),
         "gain_mismatch": mismatch,
         "spectral_radius": ss.spectral_radius,
-        "compiled": _HAVE_NUMBA,
     }
     return x_filt, x_smooth, info

@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.signal import savgol_filter
 
 from trackscope.ingest.validation import GAP_SPLIT_S, GNSS_OUTAGE_MAX_S, GNSS_OUTAGE_WARN_S, STOP_SPEED_MPS
 from trackscope.track.earth import haversine_m
@@ -166,8 +167,6 @@ def estimate_gnss_lag(
     info : dict
         ``{"lag_s", "candidate_s", "improvement", "n_fix"}``.
     """
-    from scipy.signal import savgol_filter
-
     t = np.asarray(t_s, float)
     a = np.asarray(acc_long_mps2, float)
     gt = np.asarray(gnss_t_s, float)

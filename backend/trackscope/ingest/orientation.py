@@ -18,6 +18,7 @@ right +)]``, rad/s.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -632,8 +633,6 @@ def with_yaw_offset(orientation: Orientation, yaw_offset_deg: float) -> Orientat
         ``rotation = R_yaw @ rotation`` with ``R_yaw`` the rotation about the vertical that takes
         the measured running direction ``(sin psi, cos psi, 0)`` onto ``(0, 1, 0)``.
     """
-    import dataclasses
-
     p = np.radians(yaw_offset_deg)
     r_yaw = np.array([[np.cos(p), -np.sin(p), 0.0], [np.sin(p), np.cos(p), 0.0], [0.0, 0.0, 1.0]])
     return dataclasses.replace(orientation, rotation=r_yaw @ orientation.rotation,

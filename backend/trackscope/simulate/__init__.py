@@ -8,6 +8,7 @@
 
 from .device import device_signals, write_run_log, write_truth
 from .responses import simulate_responses
-from .run import Defect, simulate_run
+from .defects import Defect
+from .run import simulate_run
 
 __all__ = ["Defect", "device_signals", "simulate_responses", "simulate_run", "write_run_log", "write_truth"]

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import gzip
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -30,6 +29,7 @@ from scipy import signal
 
 from trackscope.estimation.models import build_model
 from trackscope.estimation.params import load_vehicle
+from trackscope.simulate.defects import Defect, apply_defects
 from trackscope.simulate.device import write_run_log
 from trackscope.simulate.responses import simulate_responses
 from trackscope.track.curving import CurvingVehicle, curve_versine_mm, quasi_static_curving
@@ -40,7 +40,6 @@ from trackscope.track.versine import versine
 
 __all__ = [
     "speed_profile",
-    "Defect",
     "true_track",
     "simulate_line_run",
     "recording_car_reference",
@@ -176,35 +175,6 @@ def speed_profile(
 # ----------------------------------------------------------------------------------------------
 # the true track of a line
 # ----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Defect:
-    """A local defect built into the true track (up frame).
-
-    Attributes
-    ----------
-    kind : {"dip", "kink", "degradation"}
-        ``dip``: vertical cosine-shaped depression; ``kink``: lateral cosine-shaped offset;
-        ``degradation``: the irregularity between ``start_m`` and ``end_m`` grows by
-        ``growth_per_day`` (relative) per day.
-    start_m, end_m : float
-        Extent, m (a dip / kink is centred between them, its length is ``end_m - start_m``).
-    amplitude_mm : float
-        Depth (dip, positive = down) or offset (kink, + = right looking up) on day 0, mm.
-    growth_per_day : float
-        Relative growth per day (all kinds).
-    """
-
-    kind: str
-    start_m: float
-    end_m: float
-    amplitude_mm: float = 0.0
-    growth_per_day: float = 0.0
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "start_m": self.start_m, "end_m": self.end_m,
-                "amplitude_mm": self.amplitude_mm, "growth_per_day": self.growth_per_day}
-
-
 def true_track(
     line,
     *,
@@ -232,23 +202,8 @@ def true_track(
     _, vert = generate_profile(length, grid_m=grid_m, fra_class=fra_class, kind="vertical", seed=seed)
     _, lat = generate_profile(length, grid_m=grid_m, fra_class=fra_class, kind="lateral", seed=seed + 1)
     ch = c0 + grid_m * np.arange(len(vert))
-    vert = vert.copy()
-    lat = lat.copy()
-    for dfc in defects:
-        grow = 1.0 + dfc.growth_per_day * day
-        if dfc.kind == "degradation":
-            w = np.clip(np.minimum(ch - dfc.start_m, dfc.end_m - ch) / 100.0, 0.0, 1.0)  # 100 m ramps
-            vert *= 1.0 + (grow - 1.0) * w
-            lat *= 1.0 + (grow - 1.0) * w
-        elif dfc.kind in ("dip", "kink"):
-            mid, half = 0.5 * (dfc.start_m + dfc.end_m), 0.5 * (dfc.end_m - dfc.start_m)
-            shape = np.where(np.abs(ch - mid) < half, 0.5 * (1 + np.cos(np.pi * (ch - mid) / half)), 0.0)
-            if dfc.kind == "dip":
-                vert -= grow * dfc.amplitude_mm * 1e-3 * shape
-            else:
-                lat += grow * dfc.amplitude_mm * 1e-3 * shape
-        else:
-            raise ValueError(f"unknown defect kind {dfc.kind!r}")
+    vert = apply_defects(ch, vert, defects, "vertical", day=day)
+    lat = apply_defects(ch, lat, defects, "lateral", day=day)
     return {"chainage_m": ch, "vertical_m": vert, "lateral_m": lat}
 
 

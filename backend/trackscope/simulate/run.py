@@ -15,7 +15,6 @@ section 3), plus the track under the leading wheel at the same moment.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,81 +25,13 @@ from ..estimation.params import load_vehicle
 from ..track.filters import bandpass_distance
 from ..track.generator import generate_profile
 from ..track.versine import versine
+from .defects import Defect, apply_defects
 from .device import write_run_log, write_truth
-from .responses import simulate_responses
+from .responses import add_noise, simulate_responses
 
-__all__ = ["Defect", "apply_defects", "simulate_run", "speed_from_distance_profile"]
+__all__ = ["simulate_run", "speed_from_distance_profile"]
 
 GRID_M = 0.25
-
-
-@dataclass
-class Defect:
-    """A localised defect added to a profile.
-
-    Attributes
-    ----------
-    at_m : float
-        Centre, as the sensor's distance since the log start, m.
-    channel : str
-        ``"vertical"`` or ``"lateral"``.
-    amplitude_mm : float
-        Peak value, mm: vertical negative = dip, positive = hump; lateral positive = to the right.
-    length_m : float
-        Base length of the raised-cosine shape, m.
-    """
-
-    at_m: float
-    channel: str = "vertical"
-    amplitude_mm: float = -10.0
-    length_m: float = 5.0
-
-    @classmethod
-    def from_dict(cls, d):
-        """Accepts ``{"at_m", "channel", "amplitude_mm" | "depth_mm" (dip, positive number), "length_m"}``
-        or ``{"type": "dip" | "hump" | "kink", ...}``."""
-        d = dict(d)
-        kind = d.pop("type", None)
-        if "depth_mm" in d:
-            d["amplitude_mm"] = -abs(float(d.pop("depth_mm")))
-        if kind == "kink":
-            d.setdefault("channel", "lateral")
-        elif kind == "hump" and "amplitude_mm" in d:
-            d["amplitude_mm"] = abs(float(d["amplitude_mm"]))
-        elif kind == "dip" and "amplitude_mm" in d:
-            d["amplitude_mm"] = -abs(float(d["amplitude_mm"]))
-        obj = cls(**d)
-        if obj.channel not in ("vertical", "lateral") or obj.length_m <= 0:
-            raise ValueError(f"invalid defect {d!r}")
-        return obj
-
-
-def apply_defects(x_m, profile_m, defects, channel, offset_m=0.0):
-    """Add raised-cosine defects of one channel to a profile.
-
-    Parameters
-    ----------
-    x_m, profile_m : ndarray, shape (p,)
-        Profile grid and values, m.
-    defects : iterable of Defect
-    channel : {"vertical", "lateral"}
-    offset_m : float
-        Profile-axis position of the defects' zero (the sensor's position at the log start).
-
-    Returns
-    -------
-    ndarray, shape (p,)
-        ``profile + sum a (1 + cos(2 pi (x - c) / L)) / 2`` over ``|x - c| <= L/2``, in m.
-    """
-    out = np.array(profile_m, dtype=float)
-    for d in defects:
-        if d.channel != channel:
-            continue
-        c = offset_m + d.at_m
-        u = (x_m - c) / d.length_m
-        m = np.abs(u) <= 0.5
-        out[m] += d.amplitude_mm * 1e-3 * 0.5 * (1 + np.cos(2 * math.pi * u[m]))
-    return out
 
 
 def speed_from_distance_profile(points, fs_hz, length_m):
@@ -278,7 +209,7 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
         "seed": seed,
         "tilt_deg": list(tilt_deg),
         "acc_convention": acc_convention,
-        "defects": [asdict(d) for d in defects],
+        "defects": [d.to_dict() for d in defects],
         "truth_file": truth_path.name,
         "sensor_profile_start_m": sensor0,
     }
@@ -325,8 +256,6 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
 
 def _crop_and_noise(r, n_lead, noise_pct, rng):
     """Drop the lead-in samples, restart time at 0, then add eq. 3.33 noise on the log part only."""
-    from .responses import add_noise
-
     out = {}
     n = r["t_s"].size
     for k, v in r.items():

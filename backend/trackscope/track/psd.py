@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from .filters import DEFAULT_BAND_M
+from .filters import DEFAULT_BAND_M, bandpass_coefficients
 from .runs import finite_runs
 
 __all__ = [
@@ -331,8 +331,6 @@ def bandpass_power_gain(freq_cpm, grid_m, band_m=DEFAULT_BAND_M, order=4):
     ndarray
         PSD ratio output/input, in [0, 1].
     """
-    from .filters import bandpass_coefficients
-
     b, a = bandpass_coefficients(grid_m, band_m, order)
     _, h = signal.freqz(b, a, worN=np.asarray(freq_cpm, dtype=float), fs=1.0 / grid_m)
     return np.abs(h) ** 4

@@ -71,11 +71,14 @@ def segment_sd(distance_m, values, segment_m=200.0, start_m=None, min_valid_frac
     n_seg = int(math.floor((d1 - start_m) / segment_m)) + 1
     idx = np.full(d.shape, -1, dtype=np.int64)
     idx[ok] = np.floor((d[ok] - start_m) / segment_m).astype(np.int64)
+    # the samples of segment k are order[bounds[k]:bounds[k + 1]] (a stable sort keeps their order)
+    order = np.argsort(idx, kind="stable")
+    bounds = np.searchsorted(idx[order], np.arange(max(n_seg, 0) + 1))
     out = []
     for k in range(max(n_seg, 0)):
         a = start_m + k * segment_m
         b = a + segment_m
-        seg = v[idx == k]
+        seg = v[order[bounds[k]:bounds[k + 1]]]
         seg = seg[np.isfinite(seg)]
         n_valid = int(seg.size)
         sd = None

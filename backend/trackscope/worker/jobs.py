@@ -35,7 +35,8 @@ from trackscope.db import models as m
 from trackscope.db.session import session_scope
 from trackscope.estimation.params import PRESETS, load_vehicle
 from trackscope.ingest.reader import LogError
-from trackscope.pipeline import PROFILE_COLUMNS, AnalysisOptions, analyze_run
+from trackscope.pipeline import AnalysisOptions, analyze_run
+from trackscope.results import PROFILE_COLUMNS
 
 log = logging.getLogger("trackscope.worker")
 STAGES = ("parse", "orient", "distance", "filter", "sections")

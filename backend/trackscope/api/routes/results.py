@@ -15,7 +15,7 @@ from trackscope.api import profiles, views
 from trackscope.api.deps import DbSession, ViewerKey
 from trackscope.api.schemas import ERRORS, ChannelChoice, ExceedanceOut, Profile, ProfileKind, PsdChannel, \
     SectionResultOut, err
-from trackscope.pipeline import profile_to_csv
+from trackscope.results import profile_to_csv
 
 router = APIRouter(prefix="/runs/{run_id}", tags=["results"],
                    responses={404: err("unknown run"), 409: err("the run has no results (yet)"), **ERRORS})
