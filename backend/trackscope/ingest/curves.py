@@ -42,6 +42,8 @@ __all__ = ["remove_curving", "detect_curves"]
 CURVE_THRESHOLD_1PM = 1.0 / 5000.0
 DEFAULT_ROLL_COEFFICIENT = 0.25
 V_MIN_MPS = 2.0
+#: Distance between the rail centres when no line gives it (1 067 mm gauge + a 65 mm rail head), m.
+DEFAULT_RAIL_CENTRE_DISTANCE_M = 1.132
 
 
 class _MeasuredLine:
@@ -271,13 +273,13 @@ def remove_curving(
     v = np.asarray(speed_mps, dtype=float)
     n = len(a_lat)
     t = np.arange(n) / fs_hz if t_s is None else np.asarray(t_s, dtype=float)
-    half_base = float(getattr(vehicle, "half_car_body_base_m", None) or CurvingVehicle().half_base_m)
+    half_base = float(vehicle.half_car_body_base_m if vehicle is not None else CurvingVehicle().half_base_m)
     x_m = half_base if sensor_x_m is None else float(sensor_x_m)
     info: dict[str, Any] = {"mode": "none", "roll_coefficient": None, "n_curves": 0}
     if n < 10:
         return a_lat.copy(), yaw.copy(), info
 
-    placed = chainage_m is not None and line is not None and getattr(line, "curves", None) is not None
+    placed = chainage_m is not None and line is not None
     if placed:
         c = np.asarray(chainage_m, dtype=float)
         ok = np.isfinite(c)
@@ -297,7 +299,7 @@ def remove_curving(
             return a_lat.copy(), yaw.copy(), info
         kap = measured_curvature(t, d, yaw, v, grid, V_MIN_MPS)
         curves = detect_curves(grid, kap, step_m=step)
-        rcd = float(getattr(line, "rail_centre_distance_m", None) or 1.132)
+        rcd = float(line.rail_centre_distance_m if line is not None else DEFAULT_RAIL_CENTRE_DISTANCE_M)
         geo_line = _MeasuredLine([(a, b, cc, e, k, 0.0) for a, b, cc, e, k in curves], rcd)
         geo_pos, geo_dir, mode = d, "up", "measured"
         info["n_curves"] = len(curves)

@@ -281,67 +281,15 @@ def place_run(
     v = np.asarray(speed_mps, dtype=float)
     if not (len(d) == len(yaw) == len(v) == n):
         raise ValueError("place_run: t_s, distance_m, yaw_rate_rps and speed_mps must have the same length")
-    warnings: list[str] = []
-    details: dict[str, Any] = {}
     if direction is not None and direction not in ("up", "down"):
         raise ValueError(f"place_run: direction must be 'up', 'down' or None, not {direction!r}")
+    warnings: list[str] = []
+    details: dict[str, Any] = {}
 
-    # ---- 1. GNSS map-matching ----------------------------------------------------------------
-    d_fix = c_fix = np.empty(0)
-    if lat_deg is not None and lon_deg is not None and (line.alignment is not None or line._stations_have_positions()):
-        la = np.asarray(lat_deg, dtype=float)
-        lo = np.asarray(lon_deg, dtype=float)
-        ok = np.isfinite(la) & np.isfinite(lo)
-        if ok.sum() > 2 * (t[-1] - t[0]) + 10:
-            # positions interpolated to every sample (as prepare_run gives them): use 2 per second
-            keep_every = max(1, int(round(ok.sum() / max(2 * (t[-1] - t[0]), 1.0))))
-            sel = np.flatnonzero(ok)[::keep_every]
-            ok = np.zeros(n, dtype=bool)
-            ok[sel] = True
-        if ok.any():
-            poly = line.polyline()
-            e, nn = latlon_to_local(la[ok], lo[ok], poly["lat0_deg"], poly["lon0_deg"])
-            c_p, x_p = _project_to_polyline(e, nn, poly["east_m"], poly["north_m"], poly["chainage_m"])
-            near = np.abs(x_p) <= max_cross_track_m
-            inner = (c_p > poly["chainage_m"][0] + 1.0) & (c_p < poly["chainage_m"][-1] - 1.0)  # not beyond the extensions
-            keep = near & inner
-            if (~near).sum() > 0.2 * len(near):
-                warnings.append(f"{int((~near).sum())} GNSS fixes lie more than {max_cross_track_m:.0f} m from the line")
-            d_fix, c_fix = d[ok][keep], c_p[keep]
-            details["n_fixes"] = int(keep.sum())
-    have_gnss = len(d_fix) >= 5
-    if have_gnss:
-        # GNSS errors are correlated over tens of seconds: inflate the per-fix sigma accordingly
-        fix_rate_hz = len(d_fix) / max(float(t[-1] - t[0]), 1.0)
-        gnss_sigma_m = gnss_sigma_m * math.sqrt(max(1.0, gnss_correlation_s * fix_rate_hz))
-
-    sign = None
-    offset = None
-    if have_gnss:
-        A = np.column_stack([np.ones_like(d_fix), d_fix])
-        w = np.ones_like(d_fix)
-        for _ in range(8):  # IRLS with Huber weights, then hard rejection
-            gcoef, *_ = np.linalg.lstsq(A * w[:, None], c_fix * w, rcond=None)
-            res = c_fix - A @ gcoef
-            s = 1.4826 * np.median(np.abs(res)) + 1e-3
-            w = np.sqrt(np.minimum(1.0, 1.5 * s / np.maximum(np.abs(res), 1e-9)))
-        inl = np.abs(res) < max(4 * s, 10.0)
-        d_fix, c_fix = d_fix[inl], c_fix[inl]
-        if (~inl).sum():
-            details["n_fix_outliers"] = int((~inl).sum())
-        gnss_dir = "up" if gcoef[1] > 0 else "down"
-        if d.max() - d.min() < 50:
-            have_gnss = False
-            warnings.append("run too short to place from GNSS")
-        elif direction is None:
-            direction = gnss_dir
-        elif direction != gnss_dir:
-            warnings.append(f"metadata direction {direction!r} contradicts GNSS ({gnss_dir!r}); GNSS used")
-            direction = gnss_dir
-        if have_gnss:
-            offset, gnss_slope = float(gcoef[0]), float(gcoef[1])
-            if abs(abs(gnss_slope) - 1) > 0.05:
-                warnings.append(f"distance scale {abs(gnss_slope):.3f} from GNSS is far from 1")
+    # 1. GNSS map-matching and the straight-line fit of chainage against distance
+    d_fix, c_fix = _map_match(t, d, lat_deg, lon_deg, line, max_cross_track_m, warnings, details)
+    gnss = _fit_gnss_line(d, d_fix, c_fix, direction, warnings, details)
+    direction = gnss.direction
     if direction is None:
         if from_station and to_station:
             direction = "up" if line.station(to_station).chainage_m > line.station(from_station).chainage_m else "down"
@@ -349,22 +297,136 @@ def place_run(
             return Placement(np.full(n, np.nan), "up", float("nan"), float("nan"), float("nan"), "none",
                              [], warnings + ["no GNSS and no stations: run not placed on the line"], details)
     sign = 1.0 if direction == "up" else -1.0
-    method = "gnss" if have_gnss else "stations"
-    if offset is None:
-        if not (from_station or to_station):
-            return Placement(np.full(n, np.nan), direction, float("nan"), float("nan"), float("nan"), "none",
-                             [], warnings + ["no usable GNSS fixes and no from_station: run not placed"], details)
+    if gnss.offset is None and not (from_station or to_station):
+        return Placement(np.full(n, np.nan), direction, float("nan"), float("nan"), float("nan"), "none",
+                         [], warnings + ["no usable GNSS fixes and no from_station: run not placed"], details)
+    if gnss.ok:
+        # GNSS errors are correlated over tens of seconds: inflate the per-fix sigma accordingly
+        fix_rate_hz = len(d_fix) / max(float(t[-1] - t[0]), 1.0)
+        gnss_sigma_m = gnss_sigma_m * math.sqrt(max(1.0, gnss_correlation_s * fix_rate_hz))
+    start = _initial_mapping(d, gnss, sign, line, from_station, to_station, gnss_sigma_m, scale_drift,
+                             distance_sigma_m, warnings)
+
+    # 2. curvature anchors
+    step = 0.5
+    grid_d = np.arange(start.d_lo, start.d_hi + step / 2, step)
+    anchors: list[tuple[float, float, float]] = []
+    if len(grid_d) > 400 and (line.curves or reference_curvature is not None):
+        anchors, corr = _curvature_anchors(t, d, yaw, v, grid_d, step, start, sign, line, reference_curvature,
+                                           sensor_x_m, half_base_m, search_m, curvature_lowpass_m)
+        details["n_anchors"] = len(anchors)
+        if anchors:
+            details["curvature_correlation"] = float(np.mean(corr))
+
+    # 3. final mapping
+    coef, cov, residual, method = _final_mapping(anchors, gnss, start, sign, gnss_sigma_m, warnings, details)
+    if gnss.ok:
+        res_g = gnss.c_fix - np.interp(gnss.d_fix, start.knots, coef)
+        details["gnss_residual_rms_m"] = float(np.sqrt(np.mean(res_g**2)))
+    return _placement(d, start.knots, coef, cov, direction, residual, method, line, warnings, details)
+
+
+@dataclass
+class _GnssFit:
+    """The robust straight-line fit of chainage against travelled distance from the GNSS fixes."""
+
+    ok: bool                   # enough fixes over a long enough run
+    direction: str | None
+    offset: float | None       # chainage at distance 0, m
+    slope: float | None        # d(chainage)/d(distance)
+    d_fix: np.ndarray          # inlier fixes: travelled distance, m
+    c_fix: np.ndarray          # ... and their projected chainage, m
+
+
+@dataclass
+class _InitialMapping:
+    """Knots of the chainage(distance) mapping and its start from GNSS or the stations."""
+
+    knots: np.ndarray
+    coef0: np.ndarray
+    smooth_sigma_m: np.ndarray
+    prior_sigma_m: float
+    scale0: float
+    offset: float              # chainage at distance 0 (GNSS fit or stations), m
+    d_lo: float
+    d_hi: float
+
+
+def _map_match(t, d, lat_deg, lon_deg, line: Line, max_cross_track_m, warnings, details):
+    """GNSS fixes projected onto the line's polyline: (distance, chainage) of the usable ones."""
+    n = len(t)
+    d_fix = c_fix = np.empty(0)
+    if lat_deg is None or lon_deg is None or not (line.alignment is not None or line._stations_have_positions()):
+        return d_fix, c_fix
+    la = np.asarray(lat_deg, dtype=float)
+    lo = np.asarray(lon_deg, dtype=float)
+    ok = np.isfinite(la) & np.isfinite(lo)
+    if ok.sum() > 2 * (t[-1] - t[0]) + 10:
+        # positions interpolated to every sample (as prepare_run gives them): use 2 per second
+        keep_every = max(1, int(round(ok.sum() / max(2 * (t[-1] - t[0]), 1.0))))
+        sel = np.flatnonzero(ok)[::keep_every]
+        ok = np.zeros(n, dtype=bool)
+        ok[sel] = True
+    if ok.any():
+        poly = line.polyline()
+        e, nn = latlon_to_local(la[ok], lo[ok], poly["lat0_deg"], poly["lon0_deg"])
+        c_p, x_p = _project_to_polyline(e, nn, poly["east_m"], poly["north_m"], poly["chainage_m"])
+        near = np.abs(x_p) <= max_cross_track_m
+        inner = (c_p > poly["chainage_m"][0] + 1.0) & (c_p < poly["chainage_m"][-1] - 1.0)  # not beyond the extensions
+        keep = near & inner
+        if (~near).sum() > 0.2 * len(near):
+            warnings.append(f"{int((~near).sum())} GNSS fixes lie more than {max_cross_track_m:.0f} m from the line")
+        d_fix, c_fix = d[ok][keep], c_p[keep]
+        details["n_fixes"] = int(keep.sum())
+    return d_fix, c_fix
+
+
+def _fit_gnss_line(d, d_fix, c_fix, direction, warnings, details) -> _GnssFit:
+    """IRLS (Huber) fit of chainage = offset + slope * distance, outliers rejected; the direction
+    from its slope (GNSS wins over a contradicting metadata direction)."""
+    if len(d_fix) < 5:
+        return _GnssFit(False, direction, None, None, d_fix, c_fix)
+    A = np.column_stack([np.ones_like(d_fix), d_fix])
+    w = np.ones_like(d_fix)
+    for _ in range(8):  # IRLS with Huber weights, then hard rejection
+        gcoef, *_ = np.linalg.lstsq(A * w[:, None], c_fix * w, rcond=None)
+        res = c_fix - A @ gcoef
+        s = 1.4826 * np.median(np.abs(res)) + 1e-3
+        w = np.sqrt(np.minimum(1.0, 1.5 * s / np.maximum(np.abs(res), 1e-9)))
+    inl = np.abs(res) < max(4 * s, 10.0)
+    d_fix, c_fix = d_fix[inl], c_fix[inl]
+    if (~inl).sum():
+        details["n_fix_outliers"] = int((~inl).sum())
+    gnss_dir = "up" if gcoef[1] > 0 else "down"
+    if d.max() - d.min() < 50:
+        warnings.append("run too short to place from GNSS")
+        return _GnssFit(False, direction, None, None, d_fix, c_fix)
+    if direction is None:
+        direction = gnss_dir
+    elif direction != gnss_dir:
+        warnings.append(f"metadata direction {direction!r} contradicts GNSS ({gnss_dir!r}); GNSS used")
+        direction = gnss_dir
+    offset, slope = float(gcoef[0]), float(gcoef[1])
+    if abs(abs(slope) - 1) > 0.05:
+        warnings.append(f"distance scale {abs(slope):.3f} from GNSS is far from 1")
+    return _GnssFit(True, direction, offset, slope, d_fix, c_fix)
+
+
+def _initial_mapping(d, gnss: _GnssFit, sign, line: Line, from_station, to_station, gnss_sigma_m,
+                     scale_drift, distance_sigma_m, warnings) -> _InitialMapping:
+    """Knots every 100 m of distance, the scale-change penalty, and the mapping before the anchors
+    (fitted to GNSS, or from the station the run starts or ends at)."""
     scale0 = 1.0
-    if not have_gnss and from_station and to_station:
+    if not gnss.ok and from_station and to_station:
         span = abs(line.station(to_station).chainage_m - line.station(from_station).chainage_m)
         if d[-1] - d[0] > 0:
             scale0 = span / (d[-1] - d[0])
             if abs(scale0 - 1) > 0.05:
                 warnings.append(f"run distance {d[-1] - d[0]:.0f} m differs from {from_station}-{to_station} ({span:.0f} m)")
                 scale0 = 1.0
-
     d_lo, d_hi = float(d.min()), float(d.max())
-    if not have_gnss:
+    offset = gnss.offset
+    if not gnss.ok:
         # offset = chainage at distance 0, from the station the run starts (or ends) at
         offset = (line.station(from_station).chainage_m - sign * scale0 * d[0]) if from_station else (
             line.station(to_station).chainage_m - sign * scale0 * d[-1])
@@ -383,130 +445,152 @@ def place_run(
         # the ordinary growth is what scale_drift models; only the excess marks poor stretches
         q = np.maximum(dvar - 4.0 * np.median(dvar), 0.0)
         smooth_sigma_m = np.sqrt(smooth_sigma_m**2 + q[:-1] + q[1:])
-    prior_sigma_m = 50.0 if have_gnss else 20.0
-    if have_gnss:
-        coef0 = _fit_mapping(knots, d_fix, c_fix, np.full(len(d_fix), 1.0 / gnss_sigma_m**2),
-                             smooth_sigma_m, prior=(offset, gnss_slope, prior_sigma_m))
+    prior_sigma_m = 50.0 if gnss.ok else 20.0
+    if gnss.ok:
+        coef0 = _fit_mapping(knots, gnss.d_fix, gnss.c_fix, np.full(len(gnss.d_fix), 1.0 / gnss_sigma_m**2),
+                             smooth_sigma_m, prior=(offset, gnss.slope, prior_sigma_m))
     else:
         coef0 = offset + sign * scale0 * knots
+    return _InitialMapping(knots=knots, coef0=coef0, smooth_sigma_m=smooth_sigma_m, prior_sigma_m=prior_sigma_m,
+                           scale0=scale0, offset=offset, d_lo=d_lo, d_hi=d_hi)
 
-    # ---- 2. curvature anchors ------------------------------------------------------------------
-    step = 0.5
-    grid_d = np.arange(d_lo, d_hi + step / 2, step)
+
+def _curvature_anchors(t, d, yaw, v, grid_d, step, start: _InitialMapping, sign, line: Line, reference_curvature,
+                       sensor_x_m, half_base_m, search_m, curvature_lowpass_m):
+    """Chainage corrections at the transition curves: the lag maximising the correlation of the
+    measured curvature with the design (or reference) curvature around each one.
+
+    Returns
+    -------
+    anchors : list of (distance_m, correction_m, sigma_m)
+    correlations : list of float
+    """
+    knots, coef0 = start.knots, start.coef0
+    k_meas = measured_curvature(t, d, yaw, v, grid_d, v_min_mps=2.0)
+    k_meas_f = _lowpass_distance(k_meas, step, curvature_lowpass_m)
+    c_init = np.interp(grid_d, knots, coef0)
+    # design curvature as the body's yaw sees it, in the running frame, on a chainage grid
+    c_lo, c_hi = float(min(c_init.min(), c_init.max())) - 2 * search_m - 100, float(max(c_init.min(), c_init.max())) + 2 * search_m + 100
+    cg = np.arange(c_lo, c_hi + step / 2, step)
+    if reference_curvature is not None:
+        rc, rk = (np.asarray(a, dtype=float) for a in reference_curvature)
+        k_des = np.interp(cg, rc, rk, left=0.0, right=0.0)
+    else:
+        k_des = line.curvature_at(cg)
+    ker = _body_average_kernel(step, half_base_m)
+    if ker is not None:
+        k_des = np.convolve(k_des, ker, mode="same")
+    # sensor at chainage c: body centre at c - sign * x_m  => body-seen curvature at sensor c
+    k_des = np.interp(cg - sign * sensor_x_m, cg, k_des) * sign
+    k_des_f = _lowpass_distance(k_des, step, curvature_lowpass_m)
+    # transitions (and abrupt curve ends) are the features
+    feats = []
+    if reference_curvature is None:
+        for cv in line.curves:
+            feats.append((cv.start_m, cv.start_m + cv.transition_in_m))
+            feats.append((cv.end_m - cv.transition_out_m, cv.end_m))
+    else:
+        g = np.abs(np.gradient(_lowpass_distance(np.interp(cg, rc, rk, left=0, right=0), step, curvature_lowpass_m), step))
+        thr = 0.3 * g.max() if g.max() > 0 else np.inf
+        on = g > thr
+        for a, b in mask_runs(on):
+            feats.append((cg[a], cg[min(b, len(cg) - 1)]))
+    c_run_lo, c_run_hi = min(c_init[0], c_init[-1]), max(c_init[0], c_init[-1])
+    margin = 80.0
+    nlag = int(round(search_m / step))
     anchors: list[tuple[float, float, float]] = []
-    if len(grid_d) > 400 and (line.curves or reference_curvature is not None):
-        k_meas = measured_curvature(t, d, yaw, v, grid_d, v_min_mps=2.0)
-        k_meas_f = _lowpass_distance(k_meas, step, curvature_lowpass_m)
-        c_init = np.interp(grid_d, knots, coef0)
-        # design curvature as the body's yaw sees it, in the running frame, on a chainage grid
-        c_lo, c_hi = float(min(c_init.min(), c_init.max())) - 2 * search_m - 100, float(max(c_init.min(), c_init.max())) + 2 * search_m + 100
-        cg = np.arange(c_lo, c_hi + step / 2, step)
-        if reference_curvature is not None:
-            rc, rk = (np.asarray(a, dtype=float) for a in reference_curvature)
-            k_des = np.interp(cg, rc, rk, left=0.0, right=0.0)
-        else:
-            k_des = line.curvature_at(cg)
-        ker = _body_average_kernel(step, half_base_m)
-        if ker is not None:
-            k_des = np.convolve(k_des, ker, mode="same")
-        # sensor at chainage c: body centre at c - sign * x_m  => body-seen curvature at sensor c
-        k_des = np.interp(cg - sign * sensor_x_m, cg, k_des) * sign
-        k_des_f = _lowpass_distance(k_des, step, curvature_lowpass_m)
-        # transitions (and abrupt curve ends) are the features
-        feats = []
-        if reference_curvature is None:
-            for cv in line.curves:
-                feats.append((cv.start_m, cv.start_m + cv.transition_in_m))
-                feats.append((cv.end_m - cv.transition_out_m, cv.end_m))
-        else:
-            g = np.abs(np.gradient(_lowpass_distance(np.interp(cg, rc, rk, left=0, right=0), step, curvature_lowpass_m), step))
-            thr = 0.3 * g.max() if g.max() > 0 else np.inf
-            on = g > thr
-            for a, b in mask_runs(on):
-                feats.append((cg[a], cg[min(b, len(cg) - 1)]))
-        c_run_lo, c_run_hi = min(c_init[0], c_init[-1]), max(c_init[0], c_init[-1])
-        margin = 80.0
-        nlag = int(round(search_m / step))
-        corr_all = []
-        for fa, fb in feats:
-            wa, wb = fa - margin, fb + margin
-            if wa < c_run_lo + search_m or wb > c_run_hi - search_m:
-                continue
-            # measured curvature resampled onto chainage via the initial mapping
-            order = np.argsort(c_init)
-            cw = np.arange(wa, wb, step)
-            km = np.interp(cw, c_init[order], k_meas_f[order])
-            if not np.isfinite(km).all() or np.std(km) == 0:
-                continue
-            km0 = km - km.mean()
-            best = []
-            for lag in range(-nlag, nlag + 1):
-                kd = np.interp(cw + lag * step, cg, k_des_f)
-                kd0 = kd - kd.mean()
-                den = math.sqrt(float(np.dot(km0, km0) * np.dot(kd0, kd0)))
-                best.append(float(np.dot(km0, kd0) / den) if den > 0 else 0.0)
-            best = np.asarray(best)
-            i = int(np.argmax(best))
-            if i == 0 or i == len(best) - 1 or best[i] < 0.8:
-                continue
-            y0, y1, y2 = best[i - 1], best[i], best[i + 1]
-            denom = y0 - 2 * y1 + y2
-            frac = 0.5 * (y0 - y2) / denom if denom != 0 else 0.0
-            tau = (i - nlag + frac) * step  # true chainage = initial chainage + tau
-            # anchor uncertainty: residual noise / slope energy of the design curvature
-            kd = np.interp(cw + tau, cg, k_des_f)
-            gain = float(np.dot(km0, kd - kd.mean()) / max(np.dot(kd - kd.mean(), kd - kd.mean()), 1e-30))
-            resid = km0 - gain * (kd - kd.mean())
-            slope = np.gradient(kd, step)
-            # LS shift variance sigma_n^2 / sum(slope^2), inflated by the noise's correlation length
-            # (about the low-pass wavelength, in grid steps; calibrated on simulated runs)
-            corr_steps = max(1.0, 1.0 * curvature_lowpass_m / step)
-            sig = math.sqrt(float(np.mean(resid**2)) * corr_steps / max(float(np.sum(slope**2 * gain**2)), 1e-30))
-            sig = max(sig, 0.05)
-            cmid = 0.5 * (fa + fb)
-            dmid = float(np.interp(cmid, c_init[order], grid_d[order]))
-            anchors.append((dmid, tau, sig))
-            corr_all.append(best[i])
-        details["n_anchors"] = len(anchors)
-        if anchors:
-            details["curvature_correlation"] = float(np.mean(corr_all))
+    corr_all = []
+    for fa, fb in feats:
+        wa, wb = fa - margin, fb + margin
+        if wa < c_run_lo + search_m or wb > c_run_hi - search_m:
+            continue
+        # measured curvature resampled onto chainage via the initial mapping
+        order = np.argsort(c_init)
+        cw = np.arange(wa, wb, step)
+        km = np.interp(cw, c_init[order], k_meas_f[order])
+        if not np.isfinite(km).all() or np.std(km) == 0:
+            continue
+        km0 = km - km.mean()
+        best = []
+        for lag in range(-nlag, nlag + 1):
+            kd = np.interp(cw + lag * step, cg, k_des_f)
+            kd0 = kd - kd.mean()
+            den = math.sqrt(float(np.dot(km0, km0) * np.dot(kd0, kd0)))
+            best.append(float(np.dot(km0, kd0) / den) if den > 0 else 0.0)
+        best = np.asarray(best)
+        i = int(np.argmax(best))
+        if i == 0 or i == len(best) - 1 or best[i] < 0.8:
+            continue
+        y0, y1, y2 = best[i - 1], best[i], best[i + 1]
+        denom = y0 - 2 * y1 + y2
+        frac = 0.5 * (y0 - y2) / denom if denom != 0 else 0.0
+        tau = (i - nlag + frac) * step  # true chainage = initial chainage + tau
+        # anchor uncertainty: residual noise / slope energy of the design curvature
+        kd = np.interp(cw + tau, cg, k_des_f)
+        gain = float(np.dot(km0, kd - kd.mean()) / max(np.dot(kd - kd.mean(), kd - kd.mean()), 1e-30))
+        resid = km0 - gain * (kd - kd.mean())
+        slope = np.gradient(kd, step)
+        # LS shift variance sigma_n^2 / sum(slope^2), inflated by the noise's correlation length
+        # (about the low-pass wavelength, in grid steps; calibrated on simulated runs)
+        corr_steps = max(1.0, 1.0 * curvature_lowpass_m / step)
+        sig = math.sqrt(float(np.mean(resid**2)) * corr_steps / max(float(np.sum(slope**2 * gain**2)), 1e-30))
+        sig = max(sig, 0.05)
+        cmid = 0.5 * (fa + fb)
+        dmid = float(np.interp(cmid, c_init[order], grid_d[order]))
+        anchors.append((dmid, tau, sig))
+        corr_all.append(best[i])
+    return anchors, corr_all
 
-    # ---- 3. final mapping ------------------------------------------------------------------------
+
+def _final_mapping(anchors, gnss: _GnssFit, start: _InitialMapping, sign, gnss_sigma_m, warnings, details):
+    """The mapping fitted to the GNSS chainages and the anchors together.
+
+    Returns
+    -------
+    coef : ndarray
+        Chainage at the knots, m.
+    cov : ndarray or None
+        Its covariance.
+    residual : float
+        Alignment residual, m (:class:`Placement`).
+    method : str
+    """
+    knots, coef0 = start.knots, start.coef0
+    prior_slope = gnss.slope if gnss.ok else sign * start.scale0
     if anchors:
         ad = np.array([a[0] for a in anchors])
         ac = np.interp(ad, knots, coef0) + np.array([a[1] for a in anchors])
         aw = 1.0 / np.array([a[2] for a in anchors]) ** 2
-        if have_gnss:
-            dd, cc = np.concatenate([d_fix, ad]), np.concatenate([c_fix, ac])
-            ww = np.concatenate([np.full(len(d_fix), 1.0 / gnss_sigma_m**2), aw])
+        if gnss.ok:
+            dd, cc = np.concatenate([gnss.d_fix, ad]), np.concatenate([gnss.c_fix, ac])
+            ww = np.concatenate([np.full(len(gnss.d_fix), 1.0 / gnss_sigma_m**2), aw])
         else:
             dd, cc, ww = ad, ac, aw
-        coef, cov = _fit_mapping(knots, dd, cc, ww, smooth_sigma_m,
-                                 prior=(offset, gnss_slope if have_gnss else sign * scale0, prior_sigma_m),
-                                 return_cov=True)
+        coef, cov = _fit_mapping(knots, dd, cc, ww, start.smooth_sigma_m,
+                                 prior=(start.offset, prior_slope, start.prior_sigma_m), return_cov=True)
         res = ac - np.interp(ad, knots, coef)
         residual = float(np.sqrt(np.mean(res**2))) if len(res) > 1 else float(anchors[0][2])
         details["anchors"] = [
             {"distance_m": float(a[0]), "correction_m": float(a[1]), "sigma_m": float(a[2]), "residual_m": float(r)}
             for a, r in zip(anchors, res)
         ]
-        method = "gnss+curvature" if have_gnss else "curvature"
-    else:
-        coef = coef0
-        cov = None
-        if have_gnss:
-            _, cov = _fit_mapping(knots, d_fix, c_fix, np.full(len(d_fix), 1.0 / gnss_sigma_m**2),
-                                  smooth_sigma_m, prior=(offset, gnss_slope, prior_sigma_m), return_cov=True)
-            res = c_fix - np.interp(d_fix, knots, coef)
-            residual = float(np.sqrt(np.mean(res**2)) / math.sqrt(max(len(res) / 12.0, 1.0)))
-            details["gnss_residual_rms_m"] = float(np.sqrt(np.mean(res**2)))
-            warnings.append("no curvature features matched: placement from GNSS only (a few metres)")
-        else:
-            residual = float("nan")
-            warnings.append("placement from the station and the travelled distance only")
-    if have_gnss:
-        res_g = c_fix - np.interp(d_fix, knots, coef)
-        details["gnss_residual_rms_m"] = float(np.sqrt(np.mean(res_g**2)))
+        return coef, cov, residual, "gnss+curvature" if gnss.ok else "curvature"
+    if gnss.ok:
+        _, cov = _fit_mapping(knots, gnss.d_fix, gnss.c_fix, np.full(len(gnss.d_fix), 1.0 / gnss_sigma_m**2),
+                              start.smooth_sigma_m, prior=(start.offset, gnss.slope, start.prior_sigma_m),
+                              return_cov=True)
+        res = gnss.c_fix - np.interp(gnss.d_fix, knots, coef0)
+        residual = float(np.sqrt(np.mean(res**2)) / math.sqrt(max(len(res) / 12.0, 1.0)))
+        warnings.append("no curvature features matched: placement from GNSS only (a few metres)")
+        return coef0, cov, residual, "gnss"
+    warnings.append("placement from the station and the travelled distance only")
+    return coef0, None, float("nan"), "stations"
+
+
+def _placement(d, knots, coef, cov, direction, residual, method, line: Line, warnings, details) -> Placement:
+    """The :class:`Placement` of a fitted mapping: chainage and its sigma per sample, stations passed."""
+    n = len(d)
+    d_lo, d_hi = float(d.min()), float(d.max())
     chain = np.interp(d, knots, coef)
     sigma = _mapping_sigma(d, knots, cov) if cov is not None else np.full(n, np.nan)
     if np.isfinite(sigma).any():
@@ -533,3 +617,4 @@ def place_run(
         details=details,
         chainage_sigma_m=sigma,
     )
+
