@@ -347,17 +347,99 @@ def prepare_run(
 
     tell("orient", 0.0)
     t0 = time.perf_counter()
+    rows = _unique_samples(raw)
+    grid = _uniform_pieces(rows, float(report.facts["fs_hz"]), fs_hz, warnings)
+    gnss = _gnss_speed_fixes(rows, report.facts.get("speed_source") or "speed_mps")
+    sensor = (metadata or {}).get("sensor") if isinstance(metadata, dict) else None
+    orientation, acc_v, gyro_v = _orient(grid, gnss, fs_hz, sensor, warnings)
+    timings["orient"] = time.perf_counter() - t0
+    tell("orient", 1.0)
+
+    tell("distance", 0.0)
+    t0 = time.perf_counter()
+    motion = _speed_and_distance(grid, gnss, acc_v, fs_hz, warnings)
+    kin = motion.kinematics
+    lat_i, lon_i = _interp_positions(grid.t, gnss.t_pos, gnss.lat, gnss.lon)
+    timings["distance"] = time.perf_counter() - t0
+    tell("distance", 1.0)
+
+    t = grid.t
+    pieces = []
+    for (a, b), (l0, l1) in zip(grid.bounds, grid.lines):
+        pieces.append(Piece(
+            t_s=t[a:b], fs_hz=float(fs_hz), acc_mps2=acc_v[a:b], gyro_rps=gyro_v[a:b],
+            speed_mps=kin.speed_mps[a:b], distance_m=kin.distance_m[a:b],
+            distance_sigma_m=kin.distance_sigma_m[a:b], moving=kin.moving[a:b],
+            lat_deg=lat_i[a:b], lon_deg=lon_i[a:b], speed_sigma_mps=kin.speed_sigma_mps[a:b],
+            speed_valid=kin.speed_valid[a:b], line_first=l0, line_last=l1,
+        ))
+    timings["total"] = time.perf_counter() - t_start
+    summary = _summary(raw, report, pieces, orientation, gnss, motion, fs_hz, timings)
+    return PreparedRun(pieces=pieces, orientation=orientation, report=report, warnings=warnings,
+                       summary=summary, kinematics=kin)
+
+
+@dataclass
+class _Samples:
+    """The log's rows with strictly increasing time (a repeated time stamp keeps its first row)."""
+
+    t: np.ndarray
+    line_no: np.ndarray
+    acc_g: np.ndarray          # (n, 3), device axes
+    gyro_rps: np.ndarray       # (n, 3), device axes
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    speed_mps: np.ndarray
+
+
+@dataclass
+class _Grid:
+    """The pieces between time gaps, resampled onto one uniform grid each and concatenated."""
+
+    t: np.ndarray
+    acc_g: np.ndarray
+    gyro_rps: np.ndarray
+    bounds: list[tuple[int, int]]   # sample ranges of the pieces in the concatenation
+    lines: list[tuple[int, int]]    # first and last log line of each piece
+
+
+@dataclass
+class _GnssFixes:
+    """The speed measurements (from speed_mps or from the positions) and the position fixes."""
+
+    source: str                # "speed_mps" or "positions"
+    t: np.ndarray
+    speed_mps: np.ndarray
+    sigma_mps: np.ndarray
+    t_pos: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+
+
+@dataclass
+class _Motion:
+    """Fused speed and distance with what the fusion used."""
+
+    kinematics: Kinematics
+    bridges: list[dict[str, Any]]
+    lag_s: float
+    lag_info: dict[str, Any]
+    scatter_mps: float | None
+    sigma_mps: np.ndarray      # the GNSS speed sigma finally used
+
+
+def _unique_samples(raw: RawLog) -> _Samples:
     df = raw.frame
     t_all = df["t_s"].to_numpy()
     keep = np.concatenate([[True], np.diff(t_all) > 0])  # repeated timestamps: keep the first
-    t_raw = t_all[keep]
-    line_no = raw.line_no[keep]
-    acc_raw = df[list(ACC_COLUMNS)].to_numpy()[keep]
-    gyro_raw = df[list(GYRO_COLUMNS)].to_numpy()[keep]
-    lat_raw, lon_raw, spd_raw = (df[c].to_numpy()[keep] for c in ("lat_deg", "lon_deg", "speed_mps"))
-    fs_in = float(report.facts["fs_hz"])
+    lat, lon, spd = (df[c].to_numpy()[keep] for c in ("lat_deg", "lon_deg", "speed_mps"))
+    return _Samples(t=t_all[keep], line_no=raw.line_no[keep], acc_g=df[list(ACC_COLUMNS)].to_numpy()[keep],
+                    gyro_rps=df[list(GYRO_COLUMNS)].to_numpy()[keep], lat_deg=lat, lon_deg=lon, speed_mps=spd)
 
-    # Pieces on a uniform grid.
+
+def _uniform_pieces(rows: _Samples, fs_in: float, fs_hz: float, warnings: list[str]) -> _Grid:
+    """Split at the time gaps, drop pieces shorter than :data:`MIN_PIECE_S`, resample the rest."""
+    t_raw, line_no = rows.t, rows.line_no
     grids, acc_parts, gyro_parts, lines = [], [], [], []
     dropped = []
     for a, b in split_at_gaps(t_raw):
@@ -367,8 +449,8 @@ def prepare_run(
         n_out = int(np.floor((t_raw[b - 1] - t_raw[a]) * fs_hz + 1e-9)) + 1
         tg = t_raw[a] + np.arange(n_out) / fs_hz
         grids.append(tg)
-        acc_parts.append(_resample(t_raw[a:b], acc_raw[a:b], tg, fs_in, fs_hz))
-        gyro_parts.append(_resample(t_raw[a:b], gyro_raw[a:b], tg, fs_in, fs_hz))
+        acc_parts.append(_resample(t_raw[a:b], rows.acc_g[a:b], tg, fs_in, fs_hz))
+        gyro_parts.append(_resample(t_raw[a:b], rows.gyro_rps[a:b], tg, fs_in, fs_hz))
         lines.append((int(line_no[a]), int(line_no[b - 1])))
     if dropped:
         msgs = ", ".join(f"line {ln_} ({d:.1f} s)" for ln_, d in dropped[:3])
@@ -379,19 +461,25 @@ def prepare_run(
         raise LogError(f"no stretch of at least {MIN_PIECE_S:.0f} s without a time gap: nothing to analyse")
     sizes = [g.size for g in grids]
     bounds = list(zip(np.cumsum([0] + sizes[:-1]).tolist(), np.cumsum(sizes).tolist()))
-    t = np.concatenate(grids)
-    acc_g = np.concatenate(acc_parts)
-    gyro = np.concatenate(gyro_parts)
+    return _Grid(t=np.concatenate(grids), acc_g=np.concatenate(acc_parts), gyro_rps=np.concatenate(gyro_parts),
+                 bounds=bounds, lines=lines)
 
-    # GNSS speed measurements.
-    pos_fix, spd_fix, _ = gnss_rows(t_raw, lat_raw, lon_raw, spd_raw)
-    t_pos, lat_f, lon_f = t_raw[pos_fix], lat_raw[pos_fix], lon_raw[pos_fix]
-    source_kind = report.facts.get("speed_source") or "speed_mps"
-    if source_kind == "positions":
+
+def _gnss_speed_fixes(rows: _Samples, source: str) -> _GnssFixes:
+    pos_fix, spd_fix, _ = gnss_rows(rows.t, rows.lat_deg, rows.lon_deg, rows.speed_mps)
+    t_pos, lat_f, lon_f = rows.t[pos_fix], rows.lat_deg[pos_fix], rows.lon_deg[pos_fix]
+    if source == "positions":
         g_t, g_v, g_sigma = speed_from_positions(t_pos, lat_f, lon_f)
     else:
-        g_t, g_v = t_raw[spd_fix], spd_raw[spd_fix]
+        g_t, g_v = rows.t[spd_fix], rows.speed_mps[spd_fix]
         g_sigma = np.full(g_t.size, GNSS_SIGMA_MPS)
+    return _GnssFixes(source=source, t=g_t, speed_mps=g_v, sigma_mps=g_sigma, t_pos=t_pos, lat=lat_f, lon=lon_f)
+
+
+def _orient(grid: _Grid, gnss: _GnssFixes, fs_hz: float, sensor, warnings: list[str]):
+    """Device -> vehicle axes: tilt from gravity, then the heading offset from acceleration vs
+    GNSS speed changes (applied when significant). Returns (orientation, acc_mps2, gyro_rps)."""
+    t, g_t, g_v = grid.t, gnss.t, gnss.speed_mps
     # Preliminary per-sample speed (nearest fix within 2 s) for the stopped periods.
     speed_hint = np.full(t.size, np.nan)
     if g_t.size:
@@ -400,64 +488,60 @@ def prepare_run(
         jn = np.where(np.abs(g_t[jm] - t) < np.abs(g_t[j] - t), jm, j)
         near = np.abs(g_t[jn] - t) <= 2.0
         speed_hint[near] = g_v[jn[near]]
-    sensor = (metadata or {}).get("sensor") if isinstance(metadata, dict) else None
-    orientation = estimate_orientation(acc_g, gyro, fs_hz, sensor, speed_hint)
+    orientation = estimate_orientation(grid.acc_g, grid.gyro_rps, fs_hz, sensor, speed_hint)
     warnings.extend(orientation.warnings)
-    acc_v, gyro_v = to_vehicle_axes(acc_g, gyro, orientation)
-    if source_kind != "positions":
+    acc_v, gyro_v = to_vehicle_axes(grid.acc_g, grid.gyro_rps, orientation)
+    if gnss.source != "positions":
         yaw = estimate_yaw_offset(acc_v, t, g_t, g_v, yaw_rate_rps=gyro_v[:, 2])
         psi = yaw["yaw_offset_deg"]
         yaw["applied"] = bool(yaw["trusted"] and abs(psi) >= max(MIN_YAW_OFFSET_DEG, 3 * yaw["sigma_deg"]))
         if yaw["applied"]:
             orientation = with_yaw_offset(orientation, psi)
-            acc_v, gyro_v = to_vehicle_axes(acc_g, gyro, orientation)
+            acc_v, gyro_v = to_vehicle_axes(grid.acc_g, grid.gyro_rps, orientation)
             if abs(psi) > 10.0:
                 warnings.append(
                     f"the device's forward axis is {abs(psi):.0f}° {'left' if psi > 0 else 'right'} of the "
                     "running direction given by sensor.axes (from acceleration vs GNSS speed changes): "
                     "corrected; check sensor.axes")
         orientation.yaw = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in yaw.items()}
-    timings["orient"] = time.perf_counter() - t0
-    tell("orient", 1.0)
+    return orientation, acc_v, gyro_v
 
-    tell("distance", 0.0)
-    t0 = time.perf_counter()
-    stationary = _stationary(acc_v, bounds, fs_hz)
+
+def _speed_and_distance(grid: _Grid, gnss: _GnssFixes, acc_v: np.ndarray, fs_hz: float,
+                        warnings: list[str]) -> _Motion:
+    """GNSS latency, then the Kalman fusion of GNSS speed and longitudinal acceleration (again with
+    the measured scatter when the receiver is noisier than assumed)."""
+    t, g_t, g_v, g_sigma = grid.t, gnss.t, gnss.speed_mps, gnss.sigma_mps
+    stationary = _stationary(acc_v, grid.bounds, fs_hz)
     lag_s, lag_info = 0.0, {"lag_s": 0.0}
-    if source_kind != "positions":
+    if gnss.source != "positions":
         # Phones log a fix after the speed it reports; a lag left in shifts distance by lag × speed.
         lag_s, lag_info = estimate_gnss_lag(t, acc_v[:, 1], g_t, g_v)
     kin, bridges = _fuse_with_position_bridges(
-        t, acc_v[:, 1], g_t - lag_s, g_v, g_sigma, stationary, bounds, t_pos, lat_f, lon_f)
+        t, acc_v[:, 1], g_t - lag_s, g_v, g_sigma, stationary, grid.bounds, gnss.t_pos, gnss.lat, gnss.lon)
     scatter = _gnss_scatter(t, kin.speed_mps, g_t - lag_s, g_v)
-    if source_kind != "positions" and scatter is not None and scatter > GNSS_SCATTER_REFIT * GNSS_SIGMA_MPS:
+    if gnss.source != "positions" and scatter is not None and scatter > GNSS_SCATTER_REFIT * GNSS_SIGMA_MPS:
         # A noisier receiver than assumed: fuse again with its measured scatter, so that the
         # speed is smoothed more and the stated distance uncertainty is not too small.
         used = min(scatter, 2.0)
         g_sigma = np.full(g_t.size, used)
         kin, bridges = _fuse_with_position_bridges(
-            t, acc_v[:, 1], g_t - lag_s, g_v, g_sigma, stationary, bounds, t_pos, lat_f, lon_f)
+            t, acc_v[:, 1], g_t - lag_s, g_v, g_sigma, stationary, grid.bounds, gnss.t_pos, gnss.lat, gnss.lon)
         warnings.append(f"the GNSS speed scatters by {scatter:.2f} m/s around the fused speed, more than "
                         f"the {GNSS_SIGMA_MPS:.1f} m/s assumed: fused again with {used:.2f} m/s")
     warnings.extend(kin.warnings)
-    lat_i, lon_i = _interp_positions(t, t_pos, lat_f, lon_f)
-    timings["distance"] = time.perf_counter() - t0
-    tell("distance", 1.0)
+    return _Motion(kinematics=kin, bridges=bridges, lag_s=float(lag_s), lag_info=lag_info, scatter_mps=scatter,
+                   sigma_mps=g_sigma)
 
-    pieces = []
-    for (a, b), (l0, l1) in zip(bounds, lines):
-        pieces.append(Piece(
-            t_s=t[a:b], fs_hz=float(fs_hz), acc_mps2=acc_v[a:b], gyro_rps=gyro_v[a:b],
-            speed_mps=kin.speed_mps[a:b], distance_m=kin.distance_m[a:b],
-            distance_sigma_m=kin.distance_sigma_m[a:b], moving=kin.moving[a:b],
-            lat_deg=lat_i[a:b], lon_deg=lon_i[a:b], speed_sigma_mps=kin.speed_sigma_mps[a:b],
-            speed_valid=kin.speed_valid[a:b], line_first=l0, line_last=l1,
-        ))
-    timings["total"] = time.perf_counter() - t_start
+
+def _summary(raw: RawLog, report: ValidationReport, pieces: list[Piece], orientation: Orientation,
+             gnss: _GnssFixes, motion: _Motion, fs_hz: float, timings: dict[str, float]) -> dict[str, Any]:
+    """The JSON-able figures of :attr:`PreparedRun.summary`."""
+    kin, g_sigma, scatter = motion.kinematics, motion.sigma_mps, motion.scatter_mps
     total_m = float(kin.distance_m[-1])
-    summary = {
+    return {
         "source_name": raw.source_name,
-        "fs_in_hz": fs_in,
+        "fs_in_hz": float(report.facts["fs_hz"]),
         "fs_hz": float(fs_hz),
         "n_rows": raw.n_rows,
         "duration_s": report.facts.get("duration_s"),
@@ -466,12 +550,12 @@ def prepare_run(
                     "line_last": p.line_last, "distance0_m": float(p.distance_m[0]),
                     "distance1_m": float(p.distance_m[-1])} for p in pieces],
         "orientation": orientation.to_dict(),
-        "speed_source": source_kind,
-        "gnss_lag_s": float(lag_s),
+        "speed_source": gnss.source,
+        "gnss_lag_s": motion.lag_s,
         "gnss_speed_scatter_mps": None if scatter is None else round(scatter, 4),
         "gnss_speed_sigma_used_mps": round(float(np.max(g_sigma)) if np.size(g_sigma) else GNSS_SIGMA_MPS, 4),
-        "position_bridges": bridges,
-        "gnss_lag": lag_info,
+        "position_bridges": motion.bridges,
+        "gnss_lag": motion.lag_info,
         "n_fix": report.facts.get("n_fix"),
         "distance_total_m": round(total_m, 3),
         "distance_sigma_end_m": round(float(kin.distance_sigma_m[-1]), 3),
@@ -486,8 +570,6 @@ def prepare_run(
                           "max_abs": round(float(np.abs(kin.bias_mps2).max()), 4)},
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
     }
-    return PreparedRun(pieces=pieces, orientation=orientation, report=report, warnings=warnings,
-                       summary=summary, kinematics=kin)
 
 
 __all__ = ["Piece", "PreparedRun", "prepare_run", "RawLog", "LogError"]
