@@ -44,6 +44,11 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("commands", ("trackscope.commands", "trackscope.cli")),
 )
 
+#: Layer pairs that must stay apart although the order would allow it: (importer, imported) -> why.
+SEPARATE: dict[tuple[str, str], str] = {
+    ("ingest", "simulate"): "ingest reads real recordings: the forward models both use live in track/",
+}
+
 #: Violations known and owned by an open issue: (importing module, imported module) -> owner.
 #: The test fails when one of them is gone too, so that this list cannot go stale.
 KNOWN_VIOLATIONS: dict[tuple[str, str], str] = {}
@@ -109,9 +114,13 @@ def _violations() -> dict[tuple[str, str], str]:
         own = _layer_index(module)
         for target, line in _imports(path):
             other = _layer_index(target)
-            if other is not None and own is not None and other > own:
+            if other is None or own is None:
+                continue
+            apart = SEPARATE.get((LAYERS[own][0], LAYERS[other][0]))
+            if other > own or apart:
+                why = f" ({apart})" if apart else ""
                 out[(module, target)] = (f"{path.relative_to(PACKAGE_DIR.parent)}:{line}: {module} "
-                                         f"(layer {LAYERS[own][0]}) imports {target} (layer {LAYERS[other][0]})")
+                                         f"(layer {LAYERS[own][0]}) imports {target} (layer {LAYERS[other][0]}){why}")
     return out
 
 
