@@ -34,10 +34,10 @@ from trackscope.estimation.params import load_vehicle
 from trackscope.ingest.metadata import read_sidecar
 from trackscope.pipeline import analyze_run
 from trackscope.simulate.run import simulate_run
+from trackscope.track.earth import EARTH_RADIUS_M
 from trackscope.track.filters import bandpass_distance
 
 G0 = 9.80665  # m/s^2 per g (spec section 1)
-EARTH_R_M = 6_371_000.0
 DEFAULT_AXES = {"lateral": "+x", "longitudinal": "+y", "vertical": "+z"}
 
 
@@ -142,7 +142,7 @@ def _hand_built_log(
     # GNSS: 1 Hz fixes on a straight line heading north, exact ground speed.
     lat0, lon0 = 35.0, 135.0
     fix = (np.arange(t.size) % int(round(fs_hz))) == 0
-    lat_deg = np.where(fix, lat0 + np.degrees(s / EARTH_R_M), np.nan)
+    lat_deg = np.where(fix, lat0 + np.degrees(s / EARTH_RADIUS_M), np.nan)
     lon_deg = np.where(fix, lon0, np.nan)
     speed = np.where(fix, v, np.nan)
     frame = pd.DataFrame({
