@@ -92,6 +92,11 @@ def _iso(t) -> str | None:
     return t.isoformat()
 
 
+def _recorded_offset(run: m.Run) -> str | None:
+    """UTC offset the recording's start time was given in (metadata started_at), None if unknown."""
+    return repo.utc_offset_text((run.metadata_json or {}).get("started_at")) if run.started_at else None
+
+
 def run_summary(run: m.Run) -> dict[str, Any]:
     an = run.current_analysis
     length_km = None
@@ -103,7 +108,8 @@ def run_summary(run: m.Run) -> dict[str, Any]:
         "line": run.line_code, "direction": (an.direction if an is not None and an.direction else run.direction),
         "from_station": run.from_station, "to_station": run.to_station,
         "device": run.device.code if run.device else None, "train": run.train, "vehicle": run.vehicle,
-        "started_at": _iso(run.started_at), "uploaded_at": _iso(run.uploaded_at), "length_km": length_km,
+        "started_at": _iso(run.started_at), "started_at_utc_offset": _recorded_offset(run),
+        "uploaded_at": _iso(run.uploaded_at), "length_km": length_km,
         "warnings": list(an.warnings or []) if an is not None else [], "error": run.error,
     }
 
@@ -454,7 +460,7 @@ def _latest_by_section(db: DbSession, line_code: str) -> dict[str, list[tuple[m.
 
 def _latest_summary(r: m.SectionResultRow, run: m.Run) -> dict[str, Any]:
     return {"run_id": run.id, "run_started_at": _iso(run.started_at or run.uploaded_at),
-            "worst_level": r.worst_level, "sd_max_vertical_mm": r.sd_max_vertical_mm,
+            "run_started_at_utc_offset": _recorded_offset(run), "worst_level": r.worst_level, "sd_max_vertical_mm": r.sd_max_vertical_mm,
             "sd_max_lateral_mm": r.sd_max_lateral_mm, "fra_class": r.fra_class,
             "max_abs_versine_mm": r.max_abs_versine_mm, "n_exceedances": r.n_exceedances}
 
@@ -517,6 +523,12 @@ def line_exceedances(code: str, p: Principal = Depends(viewer), db: DbSession = 
     return sorted(out, key=lambda e: e["start_m"])
 
 
+def _worst_peak(r: m.SectionResultRow, channel: str) -> float | None:
+    """Largest |10 m versine| of the section (also for rows whose column held exceedance peaks only)."""
+    v = (r.max_abs_versine_mm or {}).get(channel)
+    return v if v is not None else getattr(r, f"worst_peak_{channel}_mm")
+
+
 @router.get("/lines/{code}/sections/{section}", tags=["lines"])
 def line_section(code: str, section: str, p: Principal = Depends(viewer), db: DbSession = Depends(get_db)):
     line = _get_line(db, code)
@@ -525,8 +537,9 @@ def line_section(code: str, section: str, p: Principal = Depends(viewer), db: Db
         raise HTTPException(404, f"section {section!r} not found on line {code!r}")
     results = _latest_by_section(db, line.code).get(section, [])
     history = [{"run_id": run.id, "run_started_at": _iso(run.started_at or run.uploaded_at),
+                "run_started_at_utc_offset": _recorded_offset(run),
                 "sd_max_vertical_mm": r.sd_max_vertical_mm, "sd_max_lateral_mm": r.sd_max_lateral_mm,
-                "worst_peak_vertical_mm": r.worst_peak_vertical_mm, "worst_peak_lateral_mm": r.worst_peak_lateral_mm,
+                "worst_peak_vertical_mm": _worst_peak(r, "vertical"), "worst_peak_lateral_mm": _worst_peak(r, "lateral"),
                 "worst_level": r.worst_level, "fra_class": r.fra_class} for r, run in results]
     latest = _section_result_dict(results[0][0]) if results else None
     ref = repo.current_reference(db, line.id)

@@ -71,6 +71,26 @@ def parse_time(value: Any) -> dt.datetime | None:
     return t.astimezone(dt.timezone.utc) if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
 
 
+def utc_offset_text(value: Any) -> str | None:
+    """UTC offset an ISO-8601 time was written in ("+09:00", "-05:30", "+00:00" for Z), None if it has none.
+
+    The stored start time is UTC (see :func:`parse_time`); this keeps the zone the recording gave, so
+    that pages can show the time as it was recorded.
+    """
+    if not value:
+        return None
+    try:
+        t = dt.datetime.fromisoformat(str(value).replace("Z", "+00:00"))
+    except (ValueError, TypeError, OverflowError):
+        return None
+    off = t.utcoffset()
+    if off is None:
+        return None
+    minutes = int(off.total_seconds() // 60)
+    sign = "-" if minutes < 0 else "+"
+    return f"{sign}{abs(minutes) // 60:02d}:{abs(minutes) % 60:02d}"
+
+
 # ---------------------------------------------------------------------------------------------- lines
 def line_from_definition(definition: dict[str, Any]):
     """Validate a line definition with trackscope.ingest.line.load_line (ValueError if invalid)."""

@@ -191,8 +191,10 @@ def _section_row(analysis: m.Analysis, run: m.Run, sec: Any, line_code: str | No
         return max(vals) if vals else None
 
     def _peak(channel: str) -> float | None:
-        vals = [abs(e["peak_mm"]) for e in d.get("exceedances", []) if e.get("channel") == channel]
-        return max(vals) if vals else None
+        # The section's largest |10 m versine|, whether or not it exceeded a level (the exceedance peaks
+        # left it empty for a section within tolerance and mixed in the peaks of 200 m SD exceedances).
+        v = (d.get("max_abs_versine_mm") or {}).get(channel)
+        return float(v) if v is not None else None
 
     return m.SectionResultRow(
         run_id=run.id, line_code=line_code, section_code=sec.code, start_m=float(sec.start_m),
