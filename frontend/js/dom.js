@@ -59,9 +59,3 @@ export function table(columns, id) {
 export function emptyRow(ncols, message) {
   return el('tr', {}, el('td', { class: 'empty', colspan: ncols }, message));
 }
-
-/** Error banner for a failed request or a rejected file; the detail is shown verbatim (as text). */
-export function errorBox(title, detail) {
-  return el('div', { class: 'message error', role: 'alert' },
-    el('strong', {}, title), detail ? el('div', { class: 'detail' }, detail) : null);
-}

@@ -1,7 +1,9 @@
 // Page frame: top bar (TrackScope, Lines, Runs, Upload, user + role, log out) and page start-up.
 
 import { me, logout, hasRole, ApiError } from './api.js';
-import { el, errorBox } from './dom.js';
+import { el } from './dom.js';
+import { errorBox } from './notices.js';
+import { browserZoneName, browserOffset, offsetLabel } from './times.js';
 
 /**
  * Build the top bar for `user` and mark `active` ("lines" | "runs" | "upload") as the current page.
@@ -41,7 +43,9 @@ export async function startPage(active, render) {
     user = await me();
   } catch (err) {
     if (err instanceof ApiError && err.status === 401) return; // redirected to /login
-    main.replaceChildren(errorBox('Could not reach the TrackScope service.', err.message));
+    main.replaceChildren(errorBox('Could not reach the TrackScope service.', err.message,
+      'Check that the service is running and the network is up, then reload the page.'));
+    document.body.dataset.ready = '1';
     return;
   }
   document.body.insertBefore(topBar(user, active), document.body.firstChild);
@@ -49,7 +53,17 @@ export async function startPage(active, render) {
     await render(user, main);
   } catch (err) {
     console.error(err);
-    main.appendChild(errorBox('This page could not be loaded.', err.message));
+    main.appendChild(errorBox('This page could not be shown completely.', err.message,
+      'Reload the page; if the message stays, tell the administrator what it says.'));
   }
+  document.body.appendChild(footer());
   document.body.dataset.ready = '1';
+}
+
+/** Page footer: which zones the times are in. */
+function footer() {
+  const zone = browserZoneName();
+  return el('footer', { class: 'page-foot', id: 'time-zones' },
+    'Times: a run\'s recording time is shown in the time zone the recording gave (UTC when it gave none); '
+    + `upload and analysis times in your browser's zone, ${offsetLabel(browserOffset())}${zone ? ` (${zone})` : ''}.`);
 }

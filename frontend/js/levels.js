@@ -64,10 +64,31 @@ export function chip(level, opts = {}) {
   return el('span', { class: `chip ${c}`, title: `condition: ${c}` }, label);
 }
 
-/** What the analysis is doing in each pipeline stage (docs/api.md). */
+/** What the analysis is doing in each pipeline stage (docs/api.md), in pipeline order. */
 export const STAGE_LABELS = {
   parse: 'parsing', orient: 'orienting', distance: 'distance', filter: 'filtering', sections: 'sections',
 };
+export const STAGES = Object.keys(STAGE_LABELS);
+
+/** What each stage does, for the stage list of the upload and run pages. */
+export const STAGE_HELP = {
+  parse: 'read and check the log',
+  orient: 'sensor tilt and sign convention',
+  distance: 'speed and distance, stops',
+  filter: 'Kalman filter and smoother: the profiles',
+  sections: 'versines, SD, PSD, tolerances, sections',
+};
+
+const KIND_LABELS = { versine_10m: '10 m versine', sd_200m: '200 m SD', sd_200: '200 m SD' };
+
+/** Readable name of an exceedance quantity ("versine_10m" -> "10 m versine"); unknown kinds as sent. */
+export function kindLabel(kind) {
+  if (!kind) return '–';
+  if (KIND_LABELS[kind]) return KIND_LABELS[kind];
+  const m = String(kind).match(/^(versine|sd)_(\d+)m?$/i);
+  if (m) return m[1].toLowerCase() === 'sd' ? `${m[2]} m SD` : `${m[2]} m versine`;
+  return String(kind).replace(/_/g, ' ');
+}
 
 /** Human label of a run's state: queued, parsing, filtering, ..., done, failed. */
 export function statusLabel(status, stage) {

@@ -2,11 +2,14 @@
 // section, and a chainage strip of the whole line with the exceedances of the latest results.
 
 import { api } from './api.js';
-import { el, table, emptyRow, errorBox } from './dom.js';
-import { chainage, length, num, date, stationNamer } from './format.js';
+import { el, table, emptyRow } from './dom.js';
+import { chartFigure, loadPlotly } from './charts.js';
+import { chainage, length, num, stationNamer } from './format.js';
 import { chip, parseTolerances, COLORS, CONDITIONS } from './levels.js';
 import { startPage } from './layout.js';
+import { infoBox, warnBox } from './notices.js';
 import { renderStrip } from './plots.js';
+import { itemTimeEl } from './times.js';
 
 function sectionHref(line, section, atM) {
   const base = `/lines/${encodeURIComponent(line.code)}/sections/${encodeURIComponent(section.code)}`;
@@ -15,62 +18,73 @@ function sectionHref(line, section, atM) {
 
 function legend() {
   return el('div', { class: 'legend-inline strip-legend' },
-    CONDITIONS.map((c) => el('span', {}, el('span', { class: 'swatch', style: { background: COLORS[c] } }), c)),
+    el('span', {}, 'Bar: each section coloured by the worst level of its newest run:'),
+    CONDITIONS.map((c) => el('span', {}, el('span', { class: 'swatch', style: { background: COLORS[c] } }), c === 'ok' ? 'ok (within all levels)' : c)),
     el('span', {}, el('span', { class: 'swatch', style: { background: COLORS.none, opacity: 0.5 } }), 'no data'),
-    el('span', {}, '▼ exceedance (latest run per section; click to open)'));
+    el('span', {}, '▼ exceedance (click to open the section there)'));
 }
 
-function sectionsTable(line, order) {
+function sectionsTable(line, order, checked) {
   const name = stationNamer(line.stations);
   const cols = [
     { label: 'Section' }, { label: 'Chainage (km+m)', num: true }, { label: 'Length', num: true }, { label: 'Condition' },
-    { label: 'SD 200 m max V / L (mm)', num: true, title: 'largest 200 m standard deviation, vertical / lateral' },
-    { label: 'FRA class V / L', num: true }, { label: 'Max |versine| V / L (mm)', num: true },
-    { label: 'Exceedances', num: true }, { label: 'Newest run' },
+    { label: 'Largest 200 m SD V / L (mm)', num: true, title: 'largest 200 m standard deviation, vertical / lateral' },
+    { label: 'FRA class V / L', num: true }, { label: 'Largest |versine| V / L (mm)', num: true, title: '10 m chord versine' },
+    { label: 'Exceedances', num: true }, { label: 'Newest run (recorded)' },
   ];
   const t = table(cols, `sections-${line.code}`);
-  if (!(line.sections || []).length) t.tbody.appendChild(emptyRow(cols.length, 'This line has no sections.'));
+  if (!(line.sections || []).length) t.tbody.appendChild(emptyRow(cols.length, 'This line has no sections: its definition names fewer than two stations.'));
   for (const s of line.sections || []) {
     const L = s.latest;
     const fra = (L && L.fra_class) || {};
     const mv = (L && L.max_abs_versine_mm) || {};
     t.tbody.appendChild(el('tr', { dataset: { section: s.code } },
-      el('td', {}, el('a', { href: sectionHref(line, s) }, `${name(s.from_station)} → ${name(s.to_station)}`),
+      el('td', {}, el('a', { href: sectionHref(line, s), class: 'nowrap' }, `${name(s.from_station)} → ${name(s.to_station)}`),
         el('div', { class: 'muted mono' }, s.code)),
       el('td', { class: 'num' }, `${chainage(s.start_m)} – ${chainage(s.end_m)}`),
       el('td', { class: 'num' }, length(s.end_m - s.start_m)),
-      el('td', {}, L ? chip(L.worst_level, { order }) : chip(null, { noData: true })),
+      el('td', {}, !L ? chip(null, { noData: true }) : checked ? chip(L.worst_level, { order }) : el('span', { class: 'chip', title: 'the line has no tolerance table' }, 'not checked')),
       el('td', { class: 'num' }, L ? `${num(L.sd_max_vertical_mm, 2)} / ${num(L.sd_max_lateral_mm, 2)}` : '–'),
       el('td', { class: 'num' }, L ? `${fra.vertical ?? '–'} / ${fra.lateral ?? '–'}` : '–'),
       el('td', { class: 'num' }, L ? `${num(mv.vertical, 1)} / ${num(mv.lateral, 1)}` : '–'),
-      el('td', { class: 'num' }, L ? String(L.n_exceedances ?? '–') : '–'),
-      el('td', {}, L ? el('a', { href: `/runs/${encodeURIComponent(L.run_id)}` }, date(L.run_started_at)) : '–')));
+      el('td', { class: 'num' }, !L ? '–' : checked ? String(L.n_exceedances ?? '–') : 'not checked'),
+      el('td', {}, L ? el('a', { href: `/runs/${encodeURIComponent(L.run_id)}` }, `#${L.run_id} `,
+        itemTimeEl(L)) : el('span', { class: 'muted' }, 'none yet'))));
   }
   return t.wrap;
 }
 
 async function lineCard(line) {
-  const strip = el('div', { class: 'plot plot-strip', id: `strip-${line.code}` });
+  const strip = chartFigure({ id: `strip-${line.code}`, cls: 'plot plot-strip', label: `chainage strip of line ${line.code}` });
   const card = el('section', { class: 'panel line-card', dataset: { line: line.code } },
     el('div', { class: 'panel-head' },
       el('h2', {}, line.name ? `${line.code} · ${line.name}` : line.code),
       el('span', { class: 'muted' }, `${length(line.length_m)} · ${(line.sections || []).length} sections`),
       el('div', { class: 'actions' }, el('a', { class: 'button', href: `/runs?line=${encodeURIComponent(line.code)}` }, 'Runs on this line'))),
-    strip, legend(), el('div', { style: { height: '8px' } }));
-  let order = [];
+    strip.figure, legend(), el('div', { class: 'spacer-8' }));
+  let tol = parseTolerances(null);
   let exceedances = [];
+  let detailOk = false;
   try {
     const [detail, exc] = await Promise.all([
       api(`/api/v1/lines/${encodeURIComponent(line.code)}`),
       api(`/api/v1/lines/${encodeURIComponent(line.code)}/exceedances`),
     ]);
-    order = parseTolerances(detail && detail.tolerances).order;
+    tol = parseTolerances(detail && detail.tolerances);
+    detailOk = true;
     exceedances = Array.isArray(exc) ? exc : (exc && exc.items) || [];
   } catch (err) {
-    card.appendChild(errorBox('Exceedances of this line could not be loaded.', err.message));
+    card.appendChild(warnBox(`The tolerance levels and exceedances of line ${line.code} could not be loaded.`, err.message,
+      'The sections are listed without them; reload the page to try again.'));
   }
-  card.appendChild(sectionsTable(line, order));
-  return { card, draw: () => renderStrip(strip, line, exceedances, order, (e) => {
+  // Without the line's details the levels are unknown: show the conditions as the API gave them.
+  const checked = !detailOk || tol.flat.length > 0;
+  if (detailOk && !checked) {
+    card.appendChild(infoBox('No tolerance table for this line: sections are not checked against levels.', null,
+      'An engineer can add a table to the line definition (docs/lines-references-curves.md).'));
+  }
+  card.appendChild(sectionsTable(line, tol.order, checked));
+  return { card, draw: () => renderStrip(strip.plot, line, exceedances, tol.order, (e) => {
     const s = (line.sections || []).find((x) => x.code === e.section)
       || (line.sections || []).find((x) => e.peak_m >= x.start_m && e.peak_m <= x.end_m);
     if (s) location.assign(sectionHref(line, s, e.peak_m));
@@ -78,12 +92,14 @@ async function lineCard(line) {
 }
 
 startPage('lines', async (user, main) => {
+  const plotly = loadPlotly();
+  plotly.catch(() => {});
   const lines = await api('/api/v1/lines');
   main.replaceChildren(el('div', { class: 'page-head' }, el('h1', {}, 'Lines'),
-    el('span', { class: 'muted' }, 'Latest condition of each section; colours: ok · target · maintenance · urgent')));
+    el('span', { class: 'muted' }, 'Latest condition of each section from its newest analysed run')));
   const list = Array.isArray(lines) ? lines : (lines && lines.items) || [];
   if (!list.length) {
-    main.appendChild(el('div', { class: 'message info' }, 'No lines defined yet. An engineer can add one through POST /api/v1/lines (see docs/api.md).'));
+    main.appendChild(infoBox('No lines defined yet.', null, 'An engineer can add one through POST /api/v1/lines (see docs/api.md); runs uploaded with that line code are then placed on it.'));
     return;
   }
   const cards = await Promise.all(list.map(lineCard));

@@ -1,7 +1,8 @@
 // Login page: POST /api/v1/auth/login, then go to ?next= (same-origin paths only).
 
 import { login } from './api.js';
-import { byId, replace, errorBox } from './dom.js';
+import { byId, replace } from './dom.js';
+import { errorBox } from './notices.js';
 
 function safeNext() {
   const next = new URLSearchParams(location.search).get('next');
@@ -21,7 +22,9 @@ form.addEventListener('submit', async (ev) => {
     location.assign(safeNext());
   } catch (err) {
     const msg = err.status === 401 ? 'Wrong user name or password.' : err.message;
-    replace(byId('login-error'), errorBox('Login failed.', msg));
+    const advice = err.status === 401 ? 'Check both and try again; an administrator can reset a password.'
+      : 'Check that the service is running, then try again.';
+    replace(byId('login-error'), errorBox('Login failed.', msg, advice));
     button.disabled = false;
   }
 });

@@ -1,14 +1,21 @@
-// Run detail: metadata, analysis progress (polled until done), the validator's or analyser's message
-// for a failed run, warnings, per-section results, and the same charts as the section view over the
-// whole run.
+// Run detail: metadata, analysis progress (polled with backoff until done), the analyser's message
+// for a failed run, warnings, the analysis summary, per-section results, and the same charts as the
+// section view over the whole run.
 
 import { api, hasRole } from './api.js';
-import { el, replace, errorBox } from './dom.js';
-import { dateTime, km, num, stationNamer } from './format.js';
+import { el, replace } from './dom.js';
+import { chartFigure, loadPlotly } from './charts.js';
+import { km, length, stationNamer } from './format.js';
 import { parseTolerances, statusChip } from './levels.js';
 import { startPage } from './layout.js';
+import { Notices, errorBox, requestErrorBox, warnBox } from './notices.js';
 import { ChainageViewer, renderPsd } from './plots.js';
-import { exceedanceTable, exportLinks, facts, runProgress, runSectionsTable, toleranceNote } from './widgets.js';
+import { Poller } from './poll.js';
+import { recordedEl, timeEl } from './times.js';
+import {
+  checkState, exceedanceCount, exceedanceTable, exportLinks, facts, runProgress, runSectionsTable, runSummaryPanel,
+  stageList, toleranceNote,
+} from './widgets.js';
 
 const POLL_MS = 1000;
 
@@ -18,28 +25,31 @@ function runId() {
   return decodeURIComponent(m[1]);
 }
 
-function metaFacts(run) {
-  const a = run.analysis || {};
-  const timings = a.timings_s ? Object.values(a.timings_s).reduce((s, v) => s + (Number(v) || 0), 0) : null;
+/** "1.50 km from first to last result · 1.43 km analysed" (the same two figures as the summary). */
+function lengthText(run) {
+  const analysed = run.summary && Number.isFinite(run.summary.length_m) ? run.summary.length_m : null;
+  if (!Number.isFinite(run.length_km)) return null;
+  return analysed !== null ? `${km(run.length_km)} first to last result · ${length(analysed)} analysed` : km(run.length_km);
+}
+
+function metaFacts(run, stationName) {
   return facts([
-    ['Line', run.line ? `${run.line}${run.direction ? ` (${run.direction})` : ''}` : 'not placed on a line'],
-    ['Stations', run.from_station || run.to_station ? `${run.from_station || '?'} → ${run.to_station || '?'}` : null],
+    ['Line', run.line ? `${run.line}${run.direction ? ` (${run.direction})` : ''}` : 'not on a line'],
+    ['Stations', run.from_station || run.to_station ? `${stationName(run.from_station)} → ${stationName(run.to_station)}` : null],
     ['Vehicle', run.vehicle], ['Device', run.device], ['Train', run.train],
-    ['Recorded', dateTime(run.started_at)], ['Uploaded', dateTime(run.uploaded_at)],
-    ['Length', km(run.length_km)],
-    ['Algorithm', a.algorithm_version], ['Analysis time', timings !== null ? `${num(timings, 1)} s` : null],
+    ['Recorded', recordedEl(run)], ['Uploaded', timeEl(run.uploaded_at)],
+    ['Length', lengthText(run)],
+    ['Size', Number.isFinite(run.size_bytes) ? `${(run.size_bytes / 1e6).toFixed(2)} MB` : null],
     ['SHA-256', run.sha256 ? el('span', { class: 'mono', title: run.sha256 }, `${run.sha256.slice(0, 12)}…`) : null],
   ], 'run-facts');
 }
 
-function summaryFacts(summary) {
-  if (!summary || typeof summary !== 'object') return null;
-  const pairs = [];
-  for (const [k, v] of Object.entries(summary)) {
-    if (v === null || typeof v === 'object') continue;
-    pairs.push([k.replace(/_/g, ' '), typeof v === 'number' ? num(v, 3) : String(v)]);
-  }
-  return pairs.length ? facts(pairs, 'run-summary') : null;
+/** What to do about a failed analysis. */
+function failureAdvice(run) {
+  const msg = String(run.error || '');
+  if (/vehicle/i.test(msg)) return 'The metadata names a vehicle the service does not know. An engineer can store it (POST /api/v1/vehicles) under that name and press Re-analyse.';
+  if (/line|station/i.test(msg)) return 'Check that the line and stations in the metadata exist (Lines page); after the line is defined, press Re-analyse.';
+  return 'If the message names something missing on the service (vehicle, line, reference), add it and press Re-analyse. If the recording itself is at fault, fix it and upload it as a new file.';
 }
 
 startPage('runs', async (user, main) => {
@@ -47,9 +57,32 @@ startPage('runs', async (user, main) => {
   let run = await api(`/api/v1/runs/${encodeURIComponent(id)}`);
   document.title = `Run #${id} · TrackScope`;
   const head = el('div', { class: 'page-head' });
+  const notices = new Notices();
   const progressBox = el('div', { id: 'run-progress-box' });
   const body = el('div', { id: 'run-body' });
-  main.replaceChildren(head, progressBox, body);
+  main.replaceChildren(head, notices.node, progressBox, body);
+  const firstSeen = Date.now();
+
+  let line = null;
+  const lineLoad = run.line
+    ? api(`/api/v1/lines/${encodeURIComponent(run.line)}`).catch((err) => {
+      notices.show('line', warnBox(`Line ${run.line} could not be loaded.`, err.message,
+        'Station names, tolerance bands and the reference overlay are missing below; reload to try again.'));
+      return null;
+    })
+    : Promise.resolve(null);
+  line = await lineLoad;
+  const stationName = stationNamer(line && line.stations);
+
+  const poller = new Poller(async () => {
+    run = await api(`/api/v1/runs/${encodeURIComponent(id)}`);
+    drawHead();
+    if (run.status === 'queued' || run.status === 'running') return true;
+    if (run.status === 'done') {
+      drawResults().catch((err) => notices.show('results', requestErrorBox('The results could not be shown.', err)));
+    }
+    return false;
+  }, { intervalMs: POLL_MS, notices, what: `the analysis of run #${id}` });
 
   function drawHead() {
     const reanalyze = hasRole(user, 'engineer') && (run.status === 'done' || run.status === 'failed')
@@ -59,11 +92,11 @@ startPage('runs', async (user, main) => {
         reanalyze.disabled = true;
         try {
           await api(`/api/v1/runs/${encodeURIComponent(id)}/reanalyze`, { method: 'POST' });
-          run = await api(`/api/v1/runs/${encodeURIComponent(id)}`);
-          drawHead();
-          poll();
+          notices.clear('reanalyze');
+          drawn = false; // draw the new results when they are stored
+          poller.start();
         } catch (err) {
-          progressBox.appendChild(errorBox('Re-analysis was refused.', err.message));
+          notices.show('reanalyze', requestErrorBox('Re-analysis was refused.', err));
           reanalyze.disabled = false;
         }
       });
@@ -72,79 +105,84 @@ startPage('runs', async (user, main) => {
       el('div', {},
         el('div', { class: 'muted' }, el('a', { href: '/runs' }, 'Runs'), ' / ', `#${run.id}`),
         el('h1', {}, `Run #${run.id} `, statusChip(run.status, run.stage)),
-        el('div', { class: 'mono', id: 'run-filename' }, run.filename || '')),
+        el('div', { class: 'filename', id: 'run-filename', title: run.filename || '' }, run.filename || '')),
       el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id) : null, reanalyze));
     const warnings = run.warnings || [];
+    const running = run.status === 'queued' || run.status === 'running';
     replace(progressBox,
-      el('section', { class: 'panel' }, metaFacts(run)),
-      run.status === 'queued' || run.status === 'running'
-        ? el('section', { class: 'panel', id: 'progress-panel' }, el('h2', {}, 'Analysis in progress'), runProgress(run)) : null,
-      run.status === 'failed' ? errorBox('The analysis failed.', run.error || 'no message') : null,
-      warnings.length ? el('section', { class: 'panel', id: 'warnings' }, el('h2', {}, `Warnings (${warnings.length})`),
+      el('section', { class: 'panel' }, metaFacts(run, stationName)),
+      running
+        ? el('section', { class: 'panel', id: 'progress-panel' }, el('h2', {}, 'Analysis in progress'), runProgress(run),
+          stageList(run, { queuedForS: (Date.now() - firstSeen) / 1000 }),
+          run.analysis ? el('p', { class: 'plot-note' }, 'The previous results stay shown below until the new ones are stored.') : null)
+        : null,
+      run.status === 'failed'
+        ? errorBox('The analysis failed.', run.error || 'The analyser gave no message.', failureAdvice(run)) : null,
+      warnings.length ? el('section', { class: 'panel', id: 'warnings' }, el('h2', {}, `Warnings of the analysis (${warnings.length})`),
         el('ul', {}, warnings.map((w) => el('li', {}, w)))) : null);
   }
 
-  async function poll() {
-    drawHead();
-    while (run.status === 'queued' || run.status === 'running') {
-      await new Promise((r) => setTimeout(r, POLL_MS));
-      run = await api(`/api/v1/runs/${encodeURIComponent(id)}`);
-      drawHead();
-    }
-    if (run.status === 'done') await drawResults();
-  }
-
+  let drawn = false;
   async function drawResults() {
+    if (drawn) return;
+    drawn = true;
+    const plotly = loadPlotly();
+    plotly.catch(() => {});
+    const rid = encodeURIComponent(id);
     const [sections, exceedances, psd] = await Promise.all([
-      api(`/api/v1/runs/${encodeURIComponent(id)}/sections`),
-      api(`/api/v1/runs/${encodeURIComponent(id)}/exceedances`),
-      api(`/api/v1/runs/${encodeURIComponent(id)}/psd`),
+      api(`/api/v1/runs/${rid}/sections`), api(`/api/v1/runs/${rid}/exceedances`), api(`/api/v1/runs/${rid}/psd`),
     ]);
-    let tol = parseTolerances(null);
-    let stationName = stationNamer(null);
     let hasReference = false;
     if (run.line) {
       try {
         const refs = await api('/api/v1/references');
         hasReference = (Array.isArray(refs) ? refs : []).some((r) => r.line === run.line && r.is_current !== false);
-      } catch { /* overlay is optional */ }
-      try {
-        const line = await api(`/api/v1/lines/${encodeURIComponent(run.line)}`);
-        tol = parseTolerances(line.tolerances);
-        stationName = stationNamer(line.stations);
-      } catch { /* the line was removed */ }
+      } catch (err) {
+        notices.show('refs', warnBox('Whether the line has a recording-car reference could not be checked.', err.message,
+          'The charts are shown without the reference overlay; reload to try again.'));
+      }
     }
-    const flatTol = tol.flat;
-    const order = tol.order;
-    const versineEl = el('div', { class: 'plot plot-versine', id: 'versine-plot' });
-    const profileEl = el('div', { class: 'plot plot-profile', id: 'profile-plot' });
-    const psdEl = el('div', { class: 'plot plot-psd', id: 'psd-plot' });
+    const tol = parseTolerances(line && line.tolerances);
+    const state = checkState(run, line ? tol : parseTolerances(null));
+    const placed = !!(run.analysis && run.analysis.referenced);
+    const axisTitle = placed ? 'chainage (km+m)' : 'distance travelled (km+m)';
+    const versine = chartFigure({ id: 'versine-plot', cls: 'plot plot-versine', label: '10 m chord versine of the whole run' });
+    const profile = chartFigure({ id: 'profile-plot', cls: 'plot plot-profile', label: 'estimated profile and speed' });
+    const psdFig = chartFigure({ id: 'psd-plot', cls: 'plot plot-psd', label: 'power spectral density of the whole run' });
     const status = el('div', { class: 'plot-note', id: 'window-status' });
-    const summary = summaryFacts(run.summary);
+    const sectionsEmpty = !run.line ? 'Not on a line: the results are along the distance travelled, without sections.'
+      : !placed ? `The run could not be placed on line ${run.line} (see the warnings): no sections.` : 'The run covers no section of its line.';
+    const exc = exceedances || [];
     replace(body,
-      summary ? el('section', { class: 'panel' }, el('h2', {}, 'Run summary'), summary) : null,
-      el('section', { class: 'panel' }, el('h2', {}, 'Sections'), runSectionsTable(sections || [], run.line, order, stationName)),
+      el('section', { class: 'panel', id: 'summary-panel' }, el('h2', {}, 'Analysis summary'), runSummaryPanel(run, stationName)),
+      el('section', { class: 'panel', id: 'sections-panel' }, el('h2', {}, 'Sections'), (sections || []).length
+        ? runSectionsTable(sections, run.line, tol.order, stationName, sectionsEmpty)
+        : el('p', { class: 'muted', id: 'no-sections' }, sectionsEmpty)),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine (whole run)'),
-        el('span', { class: 'plot-note' }, 'drag to zoom along chainage, double-click to reset; ◆ exceedance peaks'),
-        toleranceNote(tol)), versineEl, status),
+        el('span', { class: 'plot-note' }, `mm, vertical above lateral, along the ${axisTitle.replace(/ \(km\+m\)$/, '')}; drag to zoom, double-click to reset${state.checked ? '; ◆ exceedance peaks' : ''}`),
+        toleranceNote(tol, state)), versine.figure, status),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Exceedances'),
-        el('span', { class: 'muted' }, `${(exceedances || []).length} in this run`)),
-      exceedanceTable(exceedances || [], order, (e) => {
+        exceedanceCount(exc.length, 'run', state)),
+      exceedanceTable(exc, tol.order, (e) => {
         const w = 60;
         viewer.zoomTo(Math.max(viewer.extent[0], e.peak_m - w), Math.min(viewer.extent[1], e.peak_m + w))
-          .then(() => versineEl.scrollIntoView({ behavior: 'smooth', block: 'center' }));
-      }, { showSection: true })),
-      el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Estimated profile and speed')), profileEl),
-      el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Power spectral density (whole run)')), psdEl));
+          .then(() => versine.plot.scrollIntoView({ behavior: 'smooth', block: 'center' }));
+      }, { showSection: true, ...state })),
+      el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Estimated profile and speed'),
+        el('span', { class: 'plot-note' }, 'profiles in mm, band-limited 6–60 m wavelength; speed in km/h; zoom is linked with the versine chart')), profile.figure),
+      el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Power spectral density (whole run)'),
+        el('span', { class: 'plot-note' }, 'grey: FRA class curves 1–6, the assigned class solid')), psdFig.figure));
     const viewer = new ChainageViewer({
-      versineEl, profileEl, statusEl: status, extent: null, tolerances: flatTol, order, exceedances: exceedances || [],
-      fetchRun: (kind, params) => api(`/api/v1/runs/${encodeURIComponent(id)}/profile`, { params: { ...params, kind } }),
-      fetchRef: hasReference
+      versineEl: versine.plot, profileEl: profile.plot, statusEl: status, extent: null, tolerances: tol.flat, order: tol.order,
+      exceedances: exc, axisTitle,
+      fetchRun: (kind, params) => api(`/api/v1/runs/${rid}/profile`, { params: { ...params, kind } }),
+      fetchRef: hasReference && placed
         ? (kind, params) => api(`/api/v1/lines/${encodeURIComponent(run.line)}/reference/profile`, { params: { ...params, kind } })
         : null,
+      onRefError: (err) => notices.show('ref', warnBox('The recording-car reference could not be loaded for the charts.', err.message, 'The run is shown without it.')),
     });
     await viewer.load();
-    await renderPsd(psdEl, psd);
+    await renderPsd(psdFig.plot, psd);
     const m = location.hash.match(/at=(-?[\d.]+)/);
     if (m) {
       const at = Number(m[1]);
@@ -152,5 +190,7 @@ startPage('runs', async (user, main) => {
     }
   }
 
-  await poll();
+  drawHead();
+  if (run.status === 'queued' || run.status === 'running') poller.start();
+  else if (run.status === 'done') await drawResults();
 });

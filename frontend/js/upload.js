@@ -1,18 +1,25 @@
 // Upload: a run log (log v1, .csv or .csv.gz) by drag-and-drop or file picker plus its metadata
 // (spec section 2). Shows the transfer progress (XMLHttpRequest upload.onprogress), then the analysis
-// stages (polling GET /api/v1/runs/{id}), and the validator's message when the file is rejected.
+// stages (polling GET /api/v1/runs/{id} with backoff), and the validator's message when the file is
+// rejected. An error while following the analysis is not an upload error: the file is stored and the
+// analysis goes on; the page says so and keeps trying.
 
 import { api, hasRole, uploadRun } from './api.js';
-import { el, byId, replace, errorBox } from './dom.js';
+import { el, replace } from './dom.js';
 import { pct } from './format.js';
 import { startPage } from './layout.js';
-import { statusChip, statusLabel } from './levels.js';
+import { Notices, errorBox, infoBox, warnBox } from './notices.js';
+import { Poller } from './poll.js';
+import { browserOffset, browserZoneName, duration, offsetLabel } from './times.js';
+import { progressBar, runStateText, setProgress, stageList } from './widgets.js';
 
-const POLL_MS = 1000;
+const POLL_MS = 700;
 
 function field(id, label, input, hint) {
   input.id = id;
-  return el('div', { class: 'field' }, el('label', { for: id }, label), input, hint ? el('div', { class: 'hint' }, hint) : null);
+  const hintEl = hint ? el('div', { class: 'hint', id: `${id}-hint` }, hint) : null;
+  if (hintEl) input.setAttribute('aria-describedby', hintEl.id);
+  return el('div', { class: 'field' }, el('label', { for: id }, label), input, hintEl);
 }
 
 function options(values, selected) {
@@ -26,7 +33,8 @@ function vehicleOptions(resp) {
     if (typeof item === 'string') out.push([item, group ? `${item} (${group})` : item]);
     else if (item && typeof item === 'object') {
       const name = item.name ?? item.code ?? item.id ?? item.preset;
-      if (name !== undefined) out.push([String(name), `${name}${item.description ? ` – ${item.description}` : ''}${group ? ` (${group})` : ''}`]);
+      const kind = item.preset === true ? 'preset' : item.preset === false ? 'stored' : group;
+      if (name !== undefined) out.push([String(name), `${name}${item.description ? ` – ${item.description}` : ''}${kind ? ` (${kind})` : ''}`]);
     }
   };
   if (Array.isArray(resp)) resp.forEach((i) => add(i));
@@ -39,21 +47,46 @@ function vehicleOptions(resp) {
   return out;
 }
 
+/** UTC offsets from −12:00 to +14:00 in quarter hours: [[minutes, "UTC+09:00"], ...]. */
+function offsetOptions() {
+  const out = [];
+  for (let m = -12 * 60; m <= 14 * 60; m += 15) out.push([String(m), offsetLabel(m)]);
+  return out;
+}
+
+/** "2026-12-10T08:15:00" + 540 -> "2026-12-10T08:15:00+09:00". */
+export function withOffset(localText, minutes) {
+  const t = localText.length === 16 ? `${localText}:00` : localText;
+  const a = Math.abs(minutes);
+  const p = (n) => String(n).padStart(2, '0');
+  return `${t}${minutes < 0 ? '-' : '+'}${p(Math.floor(a / 60))}:${p(a % 60)}`;
+}
+
 startPage('upload', async (user, main) => {
   main.replaceChildren(el('div', { class: 'page-head' }, el('h1', {}, 'Upload a run')));
   if (!hasRole(user, 'engineer')) {
-    main.appendChild(el('div', { class: 'message info', id: 'upload-forbidden' },
+    main.appendChild(el('div', { class: 'message info', id: 'upload-forbidden', role: 'status' },
       `Your role (${user.role}) can view results but cannot upload runs. Ask an engineer or an administrator.`));
     return;
   }
+  const notices = new Notices();
+  main.appendChild(notices.node);
   const [vehicles, lines] = await Promise.all([
-    api('/api/v1/vehicles').catch(() => []),
-    api('/api/v1/lines').catch(() => []),
+    api('/api/v1/vehicles').catch((err) => {
+      notices.show('vehicles', warnBox('The vehicle presets could not be loaded.', err.message,
+        'You can still upload: the service\'s default vehicle is used, or the one in the file\'s metadata. Reload the page to try again.'));
+      return [];
+    }),
+    api('/api/v1/lines').catch((err) => {
+      notices.show('lines', warnBox('The list of lines could not be loaded.', err.message,
+        'You can still upload a run without a line; reload the page to choose a line.'));
+      return [];
+    }),
   ]);
   const lineList = Array.isArray(lines) ? lines : [];
 
   // ---- file
-  const fileInput = el('input', { type: 'file', id: 'file-input', accept: '.csv,.gz,.csv.gz,text/csv,application/gzip', class: 'hidden' });
+  const fileInput = el('input', { type: 'file', id: 'file-input', accept: '.csv,.gz,.csv.gz,text/csv,application/gzip', class: 'hidden', 'aria-label': 'log file' });
   const fileName = el('div', { class: 'filename', id: 'file-name' });
   const drop = el('div', { class: 'dropzone', id: 'dropzone', tabindex: 0, role: 'button' },
     el('strong', {}, 'Drop a log file here'), el('div', { class: 'muted' }, 'or click to choose · log v1, .csv or .csv.gz'),
@@ -81,6 +114,8 @@ startPage('upload', async (user, main) => {
   const fromSel = el('select', {});
   const toSel = el('select', {});
   const startedAt = el('input', { type: 'datetime-local', step: '1' });
+  const zoneName = browserZoneName();
+  const zoneSel = el('select', {}, el('option', { value: 'browser' }, `this browser's (${offsetLabel(browserOffset())})`), options(offsetOptions(), ''));
   const device = el('input', { type: 'text', placeholder: 'e.g. phone-07' });
   const train = el('input', { type: 'text', placeholder: 'e.g. EMU-1203' });
   const fillStations = () => {
@@ -96,13 +131,14 @@ startPage('upload', async (user, main) => {
   fillStations();
 
   const submit = el('button', { type: 'submit', class: 'primary', id: 'upload-submit', disabled: true }, 'Upload and analyse');
-  const result = el('div', { id: 'upload-result' });
-  const transferBar = el('div', { style: { width: '0%' } });
-  const transfer = el('div', { id: 'transfer', class: 'hidden' }, el('h3', {}, 'Transfer'),
-    el('div', { class: 'progress', id: 'transfer-bar' }, transferBar), el('div', { class: 'progress-label', id: 'transfer-label' }));
-  const analysisBar = el('div', { style: { width: '0%' } });
-  const analysis = el('div', { id: 'analysis', class: 'hidden' }, el('h3', {}, 'Analysis'),
-    el('div', { class: 'progress', id: 'analysis-bar' }, analysisBar), el('div', { class: 'progress-label', id: 'analysis-label' }));
+  const result = el('div', { id: 'upload-result', 'aria-live': 'polite' });
+  const transferBar = progressBar({ id: 'transfer-bar', label: 'file transfer' });
+  const transferLabel = el('div', { class: 'progress-label', id: 'transfer-label' });
+  const transfer = el('div', { id: 'transfer', class: 'hidden' }, el('h3', {}, 'Transfer'), transferBar, transferLabel);
+  const analysisBar = progressBar({ id: 'analysis-bar', label: 'analysis' });
+  const analysisLabel = el('div', { class: 'progress-label', id: 'analysis-label' });
+  const stagesBox = el('div', { id: 'analysis-stages' });
+  const analysis = el('div', { id: 'analysis', class: 'hidden' }, el('h3', {}, 'Analysis'), analysisBar, analysisLabel, stagesBox);
 
   const form = el('form', { id: 'upload-form' },
     drop,
@@ -117,7 +153,8 @@ startPage('upload', async (user, main) => {
       field('meta-from', 'From station', fromSel),
       field('meta-to', 'To station', toSel))),
     el('fieldset', {}, el('legend', {}, 'Recording'), el('div', { class: 'form-grid' },
-      field('meta-started', 'Started at (local time)', startedAt, 'empty: from the log'),
+      field('meta-started', 'Started at (local time of the recording)', startedAt, 'empty: from the log'),
+      field('meta-utc-offset', 'Time zone of that time', zoneSel, `sent with the time; pages show the recording in it${zoneName ? ` (this browser: ${zoneName})` : ''}`),
       field('meta-device', 'Device', device),
       field('meta-train', 'Train', train))),
     submit);
@@ -136,39 +173,55 @@ startPage('upload', async (user, main) => {
     if (fromSel.value) m.from_station = fromSel.value;
     if (toSel.value) m.to_station = toSel.value;
     if (startedAt.value) {
-      const d = new Date(startedAt.value);
-      if (!Number.isNaN(d.getTime())) m.started_at = d.toISOString();
+      // The recording's own zone goes with the time, so that pages can show it as it was recorded.
+      const local = new Date(startedAt.value);
+      const minutes = zoneSel.value === 'browser' ? browserOffset(local.getTime()) : Number(zoneSel.value);
+      if (!Number.isNaN(local.getTime())) m.started_at = withOffset(startedAt.value, minutes);
     }
     if (device.value.trim()) m.device = device.value.trim();
     if (train.value.trim()) m.train = train.value.trim();
     return m;
   }
 
-  function setBar(bar, labelId, frac, text, state) {
-    bar.style.width = `${Math.round(Math.max(0, Math.min(1, frac)) * 100)}%`;
-    bar.parentElement.className = `progress ${state || ''}`;
-    byId(labelId).textContent = text;
-  }
-
-  async function watch(runId) {
+  /** Follow the analysis of an uploaded run until it is done or failed. */
+  function watch(runId, uploadedAt) {
     analysis.classList.remove('hidden');
-    for (;;) {
-      const run = await api(`/api/v1/runs/${encodeURIComponent(runId)}`);
-      const frac = run.status === 'done' ? 1 : run.progress || 0;
-      setBar(analysisBar, 'analysis-label', frac, `${statusLabel(run.status, run.stage)} · ${pct(frac)}`, run.status);
-      if (run.status === 'done') {
-        replace(result, el('div', { class: 'message ok', id: 'upload-done' }, 'Analysis finished. ',
-          el('a', { href: `/runs/${encodeURIComponent(runId)}`, id: 'open-run' }, `Open run #${runId}`)));
-        return;
-      }
-      if (run.status === 'failed') {
-        replace(result, errorBox('The analysis failed.', run.error || 'no message'),
-          el('a', { href: `/runs/${encodeURIComponent(runId)}` }, `Run #${runId}`));
-        return;
-      }
-      replace(result, el('div', { class: 'message info' }, 'Analysing: ', statusChip(run.status, run.stage)));
-      await new Promise((r) => setTimeout(r, POLL_MS));
-    }
+    const openLink = (text) => el('a', { href: `/runs/${encodeURIComponent(runId)}`, id: 'open-run' }, text);
+    return new Promise((resolve) => {
+      const poller = new Poller(async () => {
+        const run = await api(`/api/v1/runs/${encodeURIComponent(runId)}`);
+        const frac = run.status === 'done' ? 1 : run.progress || 0;
+        const text = runStateText(run);
+        setProgress(analysisBar, frac, text, run.status);
+        analysisLabel.textContent = run.status === 'queued' ? `${text} · ${duration((Date.now() - uploadedAt) / 1000)}` : text;
+        replace(stagesBox, stageList(run, { queuedForS: (Date.now() - uploadedAt) / 1000 }));
+        if (run.status === 'done') {
+          const total = Object.values((run.analysis && run.analysis.timings_s) || {}).reduce((a, v) => a + (Number(v) || 0), 0);
+          replace(result, el('div', { class: 'message ok', id: 'upload-done', role: 'status' },
+            `Analysis finished${total ? ` in ${duration(total)}` : ''}. `, openLink(`Open run #${runId}`)));
+          resolve();
+          return false;
+        }
+        if (run.status === 'failed') {
+          const box = errorBox('The file was uploaded, but its analysis failed.', run.error || 'The analyser gave no message.',
+            'Open the run for what to do; a re-upload of the same file opens this run again.', [openLink(`Run #${runId}`)]);
+          box.id = 'analysis-failed';
+          replace(result, box);
+          resolve();
+          return false;
+        }
+        return true;
+      }, {
+        intervalMs: POLL_MS, notices, what: `the analysis of run #${runId} (the file is stored)`,
+        onFatal: (err) => {
+          replace(result, errorBox(`The file was uploaded as run #${runId}, but its analysis can no longer be followed here.`, err.message,
+            'The analysis goes on in the service; open the run to see its state.', [openLink(`Open run #${runId}`)]));
+          result.firstChild.id = 'watch-error';
+          resolve();
+        },
+      });
+      poller.start();
+    });
   }
 
   form.addEventListener('submit', async (ev) => {
@@ -176,28 +229,33 @@ startPage('upload', async (user, main) => {
     if (!file) return;
     submit.disabled = true;
     replace(result);
+    notices.clear('duplicate');
     analysis.classList.add('hidden');
     transfer.classList.remove('hidden');
-    setBar(transferBar, 'transfer-label', 0, 'starting…');
+    const show = (frac, text, state) => { setProgress(transferBar, frac, text, state); transferLabel.textContent = text; };
+    show(0, 'starting…');
+    let body;
     try {
-      const { body } = await uploadRun(file, metadata(), (loaded, total) =>
-        setBar(transferBar, 'transfer-label', loaded / total, `${(loaded / 1e6).toFixed(2)} of ${(total / 1e6).toFixed(2)} MB · ${pct(loaded / total)}`));
-      setBar(transferBar, 'transfer-label', 1, 'transferred', 'done');
-      if (body.duplicate) {
-        replace(result, el('div', { class: 'message info', id: 'upload-duplicate' },
-          'This file was uploaded before; showing the existing run. ',
-          el('a', { href: `/runs/${encodeURIComponent(body.id)}` }, `Run #${body.id}`)));
-      }
-      await watch(body.id);
+      ({ body } = await uploadRun(file, metadata(), (loaded, total) =>
+        show(loaded / total, `${(loaded / 1e6).toFixed(2)} of ${(total / 1e6).toFixed(2)} MB · ${pct(loaded / total)}`)));
     } catch (err) {
-      setBar(transferBar, 'transfer-label', 1, err.status === 0 ? 'transfer failed' : `refused by the service (HTTP ${err.status})`, 'failed');
-      const title = err.status === 422 ? 'The file was rejected.'
-        : err.status === 413 ? 'The file is too large.'
-          : err.status === 403 ? 'Not allowed.' : 'Upload failed.';
-      replace(result, errorBox(title, err.message));
+      show(1, err.status === 0 ? 'transfer failed' : `refused by the service (HTTP ${err.status})`, 'failed');
+      const [title, advice] = err.status === 422 ? ['The file was rejected; nothing was stored.', 'Correct the file (the message names the line) and upload it again.']
+        : err.status === 413 ? ['The file is too large.', 'Compress it (.csv.gz) or split the recording, then upload again.']
+          : err.status === 403 ? ['Not allowed.', 'Log in as an engineer to upload runs.']
+            : err.status === 0 ? ['Upload failed: the connection broke.', 'Check the network and upload again; nothing was stored.']
+              : [`Upload failed (HTTP ${err.status}).`, 'Try again; if it fails again, ask the administrator to look at the service log.'];
+      replace(result, errorBox(title, err.message, advice));
       result.firstChild.id = 'upload-error';
-    } finally {
       submit.disabled = !file;
+      return;
     }
+    show(1, 'transferred', 'done');
+    if (body.duplicate) {
+      notices.show('duplicate', infoBox('This file was uploaded before: showing the existing run.', null, null,
+        [el('a', { href: `/runs/${encodeURIComponent(body.id)}`, id: 'upload-duplicate' }, `Run #${body.id}`)]));
+    }
+    await watch(body.id, Date.now());
+    submit.disabled = !file;
   });
 });

@@ -7,12 +7,14 @@ Playwright; nothing is downloaded at test time. Without /usr/bin/chromium the te
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 import socket
 import subprocess
 import sys
+import tarfile
 import time
 import urllib.error
 import urllib.request
@@ -21,6 +23,9 @@ from pathlib import Path
 import pytest
 
 CHROMIUM = Path("/usr/bin/chromium")
+BROWSER_ZONE = "Europe/Berlin"  # not the zone the test runs are recorded in (+09:00): both must show
+AXE_VERSION = "4.14.1"          # axe-core from the npm registry (`npm pack`), cached in a gitignored folder
+AXE_CACHE = Path(__file__).resolve().parent / ".cache"
 CHROMIUM_ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -99,10 +104,12 @@ class Server:
                 return e.code, text
 
 
-@pytest.fixture(scope="session")
-def server(tmp_path_factory):
-    """``trackscope serve`` on a free port with a fresh SQLite database, an engineer, a viewer and an API key."""
-    data_dir = tmp_path_factory.mktemp("trackscope-data")
+@contextlib.contextmanager
+def running_server(data_dir: Path):
+    """``trackscope serve`` on a free port with a fresh SQLite database, an engineer, a viewer and an API key.
+
+    Shared by the ``server`` fixture and the review / benchmark scripts of this folder.
+    """
     port = _free_port()
     log_path = data_dir / "server.log"
     log = open(log_path, "w")
@@ -145,6 +152,13 @@ def server(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def server(tmp_path_factory):
+    """The real service for the whole browser-test session (see :func:`running_server`)."""
+    with running_server(tmp_path_factory.mktemp("trackscope-data")) as srv:
+        yield srv
+
+
+@pytest.fixture(scope="session")
 def browser_context(tmp_path_factory):
     """Headless Debian Chromium with a fresh user-data directory (one context for the session)."""
     if not CHROMIUM.exists():
@@ -156,7 +170,8 @@ def browser_context(tmp_path_factory):
     with sync_playwright() as pw:
         ctx = pw.chromium.launch_persistent_context(
             str(user_data), executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True,
-            viewport={"width": 1366, "height": 900}, accept_downloads=True, downloads_path=str(downloads))
+            viewport={"width": 1366, "height": 900}, accept_downloads=True, downloads_path=str(downloads),
+            timezone_id=BROWSER_ZONE)
         ctx.set_default_timeout(20_000)
         try:
             yield ctx
@@ -204,4 +219,50 @@ def plot_traces(page, element_id: str) -> list[dict]:
         element_id)
 
 
-__all__ = ["ENGINEER", "VIEWER", "LINE_CODE", "login", "screenshot", "plot_traces", "shutil"]
+@pytest.fixture(scope="session")
+def axe_source() -> str:
+    """axe-core's axe.min.js: ``npm pack axe-core@AXE_VERSION`` once into tests/browser/.cache/ (gitignored)."""
+    target = AXE_CACHE / f"axe-core-{AXE_VERSION}" / "axe.min.js"
+    if not target.exists():
+        npm = shutil.which("npm")
+        if npm is None:
+            pytest.skip("npm not installed: the accessibility check needs axe-core from the npm registry")
+        AXE_CACHE.mkdir(exist_ok=True)
+        proc = subprocess.run([npm, "pack", f"axe-core@{AXE_VERSION}", "--silent", "--pack-destination", str(AXE_CACHE)],
+                              capture_output=True, text=True, timeout=180)
+        assert proc.returncode == 0, f"npm pack axe-core@{AXE_VERSION} failed: {proc.stderr.strip()}"
+        tgz = AXE_CACHE / f"axe-core-{AXE_VERSION}.tgz"
+        with tarfile.open(tgz) as tar:
+            member = tar.extractfile("package/axe.min.js")
+            assert member is not None, "axe.min.js missing from the axe-core package"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(member.read())
+        tgz.unlink()
+    return target.read_text(encoding="utf-8")
+
+
+def axe_violations(page, axe_js: str, impacts=("serious", "critical")) -> list[dict]:
+    """Run axe-core on the page as it is now; the violations of the given impacts (id, impact, help, targets)."""
+    if not page.evaluate("!!window.axe"):
+        page.add_script_tag(content=axe_js)
+    result = page.evaluate("""async () => { const r = await axe.run(document, {resultTypes: ['violations']});
+        return r.violations.map((v) => ({id: v.id, impact: v.impact, help: v.help,
+          targets: v.nodes.slice(0, 5).map((n) => n.target.join(' '))})); }""")
+    return [v for v in result if v["impact"] in impacts]
+
+
+def rects(page, selector: str) -> list[dict]:
+    """Bounding client rects (x, y, w, h) and texts of the elements matching `selector`."""
+    return page.evaluate("""(sel) => [...document.querySelectorAll(sel)].map((e) => { const r = e.getBoundingClientRect();
+        return {x: r.left, y: r.top, w: r.width, h: r.height, right: r.right, bottom: r.bottom, text: e.textContent}; })""",
+                         selector)
+
+
+def overlap(a: dict, b: dict, tol: float = 0.5) -> bool:
+    """True when two rects (from :func:`rects`) overlap by more than `tol` px in both directions."""
+    return (min(a["right"], b["right"]) - max(a["x"], b["x"]) > tol
+            and min(a["bottom"], b["bottom"]) - max(a["y"], b["y"]) > tol)
+
+
+__all__ = ["ENGINEER", "VIEWER", "LINE_CODE", "BROWSER_ZONE", "login", "screenshot", "plot_traces", "axe_violations",
+           "rects", "overlap"]

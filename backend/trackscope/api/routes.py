@@ -460,7 +460,7 @@ def _latest_by_section(db: DbSession, line_code: str) -> dict[str, list[tuple[m.
 
 def _latest_summary(r: m.SectionResultRow, run: m.Run) -> dict[str, Any]:
     return {"run_id": run.id, "run_started_at": _iso(run.started_at or run.uploaded_at),
-            "run_started_at_utc_offset": _recorded_offset(run), "worst_level": r.worst_level, "sd_max_vertical_mm": r.sd_max_vertical_mm,
+            "run_recorded_at": _iso(run.started_at), "run_started_at_utc_offset": _recorded_offset(run), "worst_level": r.worst_level, "sd_max_vertical_mm": r.sd_max_vertical_mm,
             "sd_max_lateral_mm": r.sd_max_lateral_mm, "fra_class": r.fra_class,
             "max_abs_versine_mm": r.max_abs_versine_mm, "n_exceedances": r.n_exceedances}
 
@@ -537,7 +537,7 @@ def line_section(code: str, section: str, p: Principal = Depends(viewer), db: Db
         raise HTTPException(404, f"section {section!r} not found on line {code!r}")
     results = _latest_by_section(db, line.code).get(section, [])
     history = [{"run_id": run.id, "run_started_at": _iso(run.started_at or run.uploaded_at),
-                "run_started_at_utc_offset": _recorded_offset(run),
+                "run_recorded_at": _iso(run.started_at), "run_started_at_utc_offset": _recorded_offset(run),
                 "sd_max_vertical_mm": r.sd_max_vertical_mm, "sd_max_lateral_mm": r.sd_max_lateral_mm,
                 "worst_peak_vertical_mm": _worst_peak(r, "vertical"), "worst_peak_lateral_mm": _worst_peak(r, "lateral"),
                 "worst_level": r.worst_level, "fra_class": r.fra_class} for r, run in results]
