@@ -13,7 +13,6 @@ import os
 import secrets
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from trackscope.net import free_port  # noqa: F401  (re-exported for the test modules)
+
 # The in-process service (TestClient tests) uses a private data dir; set before trackscope.worker.queue
 # is imported, because the Huey instance reads the settings at import time.
 _SESSION_DIR = Path(tempfile.mkdtemp(prefix="trackscope-tests-"))
@@ -30,6 +31,7 @@ os.environ["TRACKSCOPE_DATA_DIR"] = str(_SESSION_DIR / "inproc")
 os.environ.pop("TRACKSCOPE_DATABASE_URL", None)
 os.environ.pop("TRACKSCOPE_QUEUE_URL", None)
 os.environ.setdefault("TRACKSCOPE_SAMPLE_RUNS_DIR", str(_SESSION_DIR / "no-demo"))
+os.environ["TRACKSCOPE_CONFIG"] = ""  # no configuration file of the machine's user leaks into the tests
 
 REPO = Path(__file__).resolve().parents[1]
 TRACKSCOPE = str(Path(sys.executable).with_name("trackscope"))
@@ -90,10 +92,6 @@ def database_url(request):
         admin.dispose()
 
 
-TABLES_IN_DELETE_ORDER = ("sessions", "api_keys", "users", "exceedances", "section_results", "analysis_arrays",
-                          "reference_arrays", "jobs")
-
-
 def wipe(url: str) -> None:
     """Delete every row (keeps the schema)."""
     from sqlalchemy import text
@@ -102,8 +100,8 @@ def wipe(url: str) -> None:
 
     with get_engine(url).begin() as c:
         c.execute(text("UPDATE runs SET current_analysis_id = NULL"))
-        for t in ("sessions", "api_keys", "users", "exceedances", "section_results", "analysis_arrays", "analyses",
-                  "runs", "reference_arrays", "reference_recordings", "stations", "sections", "lines", "devices",
+        for t in ("sessions", "api_keys", "users", "exceedances", "section_results", "profile_arrays", "analyses",
+                  "runs", "reference_recordings", "stations", "sections", "lines", "devices",
                   "vehicles", "jobs"):
             c.execute(text(f"DELETE FROM {t}"))
 
@@ -160,7 +158,7 @@ _HASHES: dict[str, str] = {}
 
 def password_hash(password: str) -> str:
     """argon2 hash of a test password, computed once per session (hashing is deliberately slow)."""
-    from trackscope.api.security import hash_password
+    from trackscope.auth.accounts import hash_password
 
     if password not in _HASHES:
         _HASHES[password] = hash_password(password)
@@ -173,7 +171,7 @@ def client(service_db):
     from fastapi.testclient import TestClient
 
     from trackscope.api.app import create_app
-    from trackscope.api.security import create_api_key
+    from trackscope.auth.accounts import create_api_key
     from trackscope.db.session import session_scope
 
     from trackscope.db import models as m
@@ -197,12 +195,6 @@ def login(client, username: str, password: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- subprocesses
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class Proc:
     """A `trackscope ...` subprocess in its own process group, with its output in a file."""
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from test_service_results import fake_result, stored_run, write
 
-from trackscope.db.repo import utc_offset_text
+from trackscope.api.views import utc_offset_text
 from trackscope.results import SectionResult
 
 

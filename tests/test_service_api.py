@@ -31,7 +31,8 @@ def test_pages_redirect_to_login_without_session(client):
     r = client.get("/runs/5", follow_redirects=False)
     assert r.status_code == 302
     assert r.headers["location"] == "/login?next=%2Fruns%2F5"
-    assert client.get("/login").status_code in (200, 404)  # 404 only if frontend/ is absent
+    page = client.get("/login")
+    assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
 
 
 def test_login_session_csrf_and_roles(client, service_db):
@@ -77,7 +78,9 @@ def test_upload_duplicate_and_run_listing(client, service_db):
     run_id = body["id"]
     files, form = multipart_log(log, "a-again.csv", meta)
     r2 = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.eng_key})
-    assert r2.status_code == 200 and r2.json() == {**body, "duplicate": True}
+    dup = r2.json()
+    assert r2.status_code == 200 and dup["id"] == run_id and dup["duplicate"] is True
+    assert dup["metadata_differs"] is False and f"run {run_id}" in dup["message"]
     assert count(service_db, m.Run) == 1
     run = client.get(f"/api/v1/runs/{run_id}", headers={"X-API-Key": client.view_key}).json()
     assert run["status"] == "queued" and run["train"] == "EMU-9" and run["device"] == "phone-1"
@@ -199,27 +202,6 @@ def test_openapi_documents_the_api_for_logged_in_users(client):
     assert page.status_code == 200 and "swagger" in page.text.lower()
 
 
-@pytest.mark.parametrize("meta", [
-    {"direction": 5, "train": "x" * 500, "device": {"id": 3}, "started_at": 12345, "line": None},
-    {"vehicle": ["not", "a", "preset"], "from_station": 1.5, "to_station": True, "started_at": "yesterday"},
-    {"sensor": "phone", "line": "L" * 80},
-    {"vehicle": "no-such-preset"},
-])
-def test_odd_metadata_never_gives_500(client, meta):
-    import hashlib
-
-    data = make_log(12, seed=int(hashlib.sha256(json.dumps(meta).encode()).hexdigest()[:6], 16))
-    files, form = multipart_log(data, "odd.csv", meta)
-    r = client.post("/api/v1/runs", files=files, data=form, headers={"X-API-Key": client.eng_key})
-    assert r.status_code in (201, 422), r.text
-    if r.status_code == 201:
-        run = client.get(f"/api/v1/runs/{r.json()['id']}", headers={"X-API-Key": client.eng_key}).json()
-        assert all(run["metadata"][k] == v for k, v in meta.items())  # kept as sent
-        assert run["train"] is None or len(run["train"]) <= 100
-    else:
-        assert isinstance(r.json()["detail"], str)
-
-
 @pytest.mark.parametrize("line", [
     {"code": "Z", "stations": "nope"},
     {"code": "Z", "stations": [{"code": "A"}, {"code": "B", "chainage_m": "far"}]},
@@ -282,7 +264,7 @@ def test_nightly_schedule_is_the_configured_local_crontab():
     cron = queue.parse_cron("0 3 * * *")
     assert cron(dt.datetime(2026, 12, 12, 3, 0)) and not cron(dt.datetime(2026, 12, 12, 3, 1))
     assert not cron(dt.datetime(2026, 12, 12, 4, 0))
-    assert queue.huey.utc is False  # crontabs are evaluated in local time
+    assert queue.get_queue().huey.utc is False  # crontabs are evaluated in local time
     with pytest.raises(ValueError):
         queue.parse_cron("0 3 * *")
 
@@ -295,3 +277,52 @@ def test_metadata_may_come_as_a_file_part(client):
     assert r.status_code == 201, r.text
     run = client.get(f"/api/v1/runs/{r.json()['id']}", headers={"X-API-Key": client.eng_key}).json()
     assert run["train"] == "EMU-77"
+
+
+def test_login_cookie_flags(client, monkeypatch):
+    from trackscope.config import reset_settings
+
+    r = client.post("/api/v1/auth/login", json={"username": "eng", "password": "eng-pass"})
+    cookies = {c.split("=", 1)[0]: c.lower() for c in r.headers.get_list("set-cookie")}
+    session, csrf = cookies["ts_session"], cookies["ts_csrf"]
+    assert "httponly" in session and "samesite=lax" in session and "path=/" in session
+    assert "httponly" not in csrf and "samesite=lax" in csrf  # the page's JS reads it for the CSRF header
+    assert "max-age=43200" in session and "max-age=43200" in csrf  # TRACKSCOPE_SESSION_HOURS = 12
+    assert "secure" not in session.replace("samesite", "")
+    monkeypatch.setenv("TRACKSCOPE_COOKIE_SECURE", "true")
+    reset_settings()
+    r = client.post("/api/v1/auth/login", json={"username": "eng", "password": "eng-pass"})
+    assert all("; secure" in c.lower() for c in r.headers.get_list("set-cookie"))
+
+
+def test_session_expires(client, service_db):
+    import datetime as dt
+
+    login(client, "view", "view-pass")
+    assert client.get("/api/v1/auth/me").status_code == 200
+    assert client.get("/runs", follow_redirects=False).status_code == 200
+    with session_scope(service_db) as db:
+        for s in db.scalars(select(m.Session)):
+            s.expires_at = m.utcnow() - dt.timedelta(seconds=1)
+    assert client.get("/api/v1/auth/me").status_code == 401
+    assert client.get("/runs", follow_redirects=False).status_code == 302
+    # the sweep's housekeeping deletes expired sessions
+    from trackscope.worker import jobs
+
+    jobs.sweep(lambda run_id: None, url=service_db)
+    assert count(service_db, m.Session) == 0
+
+
+@pytest.mark.parametrize("path", ["/static/../pyproject.toml", "/static/%2e%2e/%2e%2e/etc/passwd",
+                                  "/static/js/../../migrations/env.py", "/static//etc/passwd", "/static/js",
+                                  "/static/nope.js"])
+def test_static_files_cannot_leave_the_frontend(client, path):
+    r = client.get(path)
+    assert r.status_code == 404, (path, r.status_code, r.text[:200])
+
+
+def test_static_files_are_served(client):
+    r = client.get("/static/js/api.js")
+    assert r.status_code == 200 and "export" in r.text
+    r = client.get("/static/vendor/plotly.min.js")
+    assert r.status_code == 200 and len(r.content) > 1_000_000

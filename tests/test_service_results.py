@@ -177,7 +177,7 @@ def test_reanalysis_replaces_results_atomically(service_db, tmp_path):
         run = db.get(m.Run, run_id)
         assert run.current_analysis_id == second and run.status == "done"
         assert db.get(m.Analysis, first).status == "superseded"
-        for model in (m.SectionResultRow, m.ExceedanceRow, m.AnalysisArray):
+        for model in (m.SectionResultRow, m.ExceedanceRow, m.ProfileArray):
             assert db.scalar(select(func.count()).select_from(model).where(model.analysis_id == first)) == 0
         assert db.scalar(select(func.count()).select_from(m.SectionResultRow)
                          .where(m.SectionResultRow.run_id == run_id)) == 2
@@ -240,9 +240,9 @@ def test_nightly_selects_changed_inputs_and_runs_once_per_slot(service_db, tmp_p
     # the scheduled task itself (Huey periodic task, run here in-process): real analysis in a child process
     from trackscope.worker import queue
 
-    first = queue.nightly_task.call_local()
+    first = queue.get_queue().nightly_task.call_local()
     assert first is not None and first["n_selected"] == 1 and first["n_done"] == 1, first
-    assert queue.nightly_task.call_local() is None  # same night: the slot is taken, nothing runs twice
+    assert queue.get_queue().nightly_task.call_local() is None  # same night: the slot is taken, nothing runs twice
     after = stale_runs(service_db)
     with session_scope(service_db) as db:
         others = [(r.id, r.filename, r.uploaded_by) for r in db.scalars(select(m.Run).where(m.Run.id != run_id))]

@@ -11,7 +11,6 @@ import contextlib
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tarfile
@@ -21,6 +20,8 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+
+from trackscope.net import free_port
 
 CHROMIUM = Path("/usr/bin/chromium")
 BROWSER_ZONE = "Europe/Berlin"  # not the zone the test runs are recorded in (+09:00): both must show
@@ -52,12 +53,6 @@ def pytest_collection_modifyitems(config, items):
 def _trackscope() -> list[str]:
     exe = Path(sys.executable).with_name("trackscope")
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "trackscope.cli"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _env() -> dict[str, str]:
@@ -110,7 +105,7 @@ def running_server(data_dir: Path):
 
     Shared by the ``server`` fixture and the review / benchmark scripts of this folder.
     """
-    port = _free_port()
+    port = free_port()
     log_path = data_dir / "server.log"
     log = open(log_path, "w")
     proc = subprocess.Popen(

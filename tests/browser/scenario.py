@@ -74,7 +74,7 @@ def wait_for(server, run_id: int, timeout_s: float = 240.0) -> dict:
 
 def setup_line(server, work: Path) -> dict:
     """Create the line and its recording-car reference; upload the older run (day 0) with the API key."""
-    from trackscope.ingest.line import Line
+    from trackscope.track.line import Line
     from trackscope.simulate.line_run import recording_car_reference, simulate_line_run, true_track
 
     definition = line_definition()
