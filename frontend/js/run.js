@@ -48,7 +48,8 @@ function metaFacts(run, stationName) {
 function failureAdvice(run) {
   const msg = String(run.error || '');
   if (/vehicle/i.test(msg)) return 'The metadata names a vehicle the service does not know. An engineer can store it (POST /api/v1/vehicles) under that name and press Re-analyse.';
-  if (/line|station/i.test(msg)) return 'Check that the line and stations in the metadata exist (Lines page); after the line is defined, press Re-analyse.';
+  if (/GNSS|speed/i.test(msg)) return 'The analysis needs GNSS speed or positions for the distance travelled. Record with GNSS (location) switched on and upload the new file; re-analysing this one will fail again.';
+  if (/line|station/i.test(msg)) return 'The line or a station named in the run\'s metadata is not (or no longer) defined. Correct the run\'s metadata (PATCH /api/v1/runs/{id}) or restore the line\'s stations (Lines page), then press Re-analyse.';
   return 'If the message names something missing on the service (vehicle, line, reference), add it and press Re-analyse. If the recording itself is at fault, fix it and upload it as a new file.';
 }
 
@@ -78,7 +79,7 @@ startPage('runs', async (user, main) => {
     run = await api(`/api/v1/runs/${encodeURIComponent(id)}`);
     drawHead();
     if (run.status === 'queued' || run.status === 'running') return true;
-    if (run.status === 'done') {
+    if (run.status === 'done' || (run.status === 'failed' && run.analysis)) {
       drawResults().catch((err) => notices.show('results', requestErrorBox('The results could not be shown.', err)));
     }
     return false;
@@ -118,6 +119,10 @@ startPage('runs', async (user, main) => {
         : null,
       run.status === 'failed'
         ? errorBox('The analysis failed.', run.error || 'The analyser gave no message.', failureAdvice(run)) : null,
+      run.status === 'failed' && run.analysis
+        ? el('p', { class: 'message info', id: 'previous-results', role: 'status' },
+          'The results below are from the previous analysis (', timeEl(run.analysis.finished_at), '); they stay until an analysis succeeds.')
+        : null,
       warnings.length ? el('section', { class: 'panel', id: 'warnings' }, el('h2', {}, `Warnings of the analysis (${warnings.length})`),
         el('ul', {}, warnings.map((w) => el('li', {}, w)))) : null);
   }
@@ -192,5 +197,5 @@ startPage('runs', async (user, main) => {
 
   drawHead();
   if (run.status === 'queued' || run.status === 'running') poller.start();
-  else if (run.status === 'done') await drawResults();
+  else if (run.status === 'done' || (run.status === 'failed' && run.analysis)) await drawResults();
 });

@@ -23,7 +23,7 @@ TRACK_FRA_CLASS = 6           # smooth track: only the dip exceeds the illustrat
 OLD_RUN_STARTED = "2026-11-01T08:00:00+09:00"
 UNPLACED_STARTED = "2026-12-15T21:04:00+09:00"
 HOSTILE_TRAIN = '<img src=x onerror="window.__xss=1">EMU-1'
-UNKNOWN_VEHICLE = "no-such-vehicle"
+FAILURE_TEXT = "the log covers only"  # what the analyser says about the failing run
 
 
 def line_definition() -> dict:
@@ -114,10 +114,22 @@ def upload_unplaced_run(server, work: Path) -> int:
 
 
 def upload_failing_run(server, work: Path) -> int:
-    """A valid log whose metadata names a vehicle that does not exist: its analysis fails."""
+    """A run whose re-analysis fails: its stored log was damaged after a first, good analysis.
+
+    (Everything a log or its metadata can get wrong is refused at upload; what is left to fail in the
+    worker is what changed on the service afterwards.) The results of the first analysis stay served.
+    """
     from trackscope.simulate.run import simulate_run
 
-    sim = simulate_run(work / "unknown_vehicle.csv", length_m=300.0, speed_kmh=60.0, seed=9)
+    sim = simulate_run(work / "damaged_later.csv", length_m=300.0, speed_kmh=60.0, seed=9)
     meta = json.loads(sim["metadata"].read_text())
-    meta["vehicle"] = UNKNOWN_VEHICLE
-    return upload(server, sim["log"], meta)
+    meta["started_at"] = "2026-12-16T07:30:00+09:00"
+    run_id = upload(server, sim["log"], meta)
+    run = wait_for(server, run_id)
+    assert run["status"] == "done", run
+    stored = server.data_dir / "raw" / run["sha256"][:2] / run["sha256"]
+    assert stored.is_file(), stored
+    stored.write_text("\n".join(sim["log"].read_text().splitlines()[:40]) + "\n")  # the first 0.3 s only
+    status, body = server.request("POST", f"/api/v1/runs/{run_id}/reanalyze")
+    assert status == 202, body
+    return run_id

@@ -262,7 +262,7 @@ def test_runs_list_times_errors_filters_and_pager(page, server, uploaded_run, ot
         assert r["h"] < 24, r  # one line
     # A failed run: the analyser's message under the row, across the table.
     err = page.wait_for_selector(f"#runs-table tr[data-error-of='{other_runs['failed']}']")
-    assert "Analysis failed" in err.inner_text() and scenario.UNKNOWN_VEHICLE in err.inner_text()
+    assert "Analysis failed" in err.inner_text() and scenario.FAILURE_TEXT in err.inner_text()
     # The pager: text and buttons side by side, not overlapping.
     assert re.match(r"runs 1–\d+ of \d+", page.inner_text("#pager-text"))
     b = {k: rects(page, f"#{k}")[0] for k in ("page-newer", "pager-text", "page-older")}
@@ -409,11 +409,13 @@ def test_failed_run_says_what_happened_and_what_to_do(page, server, other_runs):
     login(page, server.base_url, ENGINEER)
     ready(page, f"/runs/{other_runs['failed']}", server.base_url)
     box = page.inner_text(".message.error")
-    assert "The analysis failed." in box and scenario.UNKNOWN_VEHICLE in box and "Re-analyse" in box
+    assert "The analysis failed." in box and scenario.FAILURE_TEXT in box
+    assert "Re-analyse" in page.inner_text(".message.error .advice")  # what to do
     assert page.query_selector("#reanalyze") is not None
-    assert page.query_selector("#versine-plot") is None
-    assert page.evaluate("typeof window.Plotly") == "undefined"  # nothing to draw: plotly.js not loaded
-    assert "not in the metadata" in page.inner_text("#run-facts")
+    # The results of the analysis before the failing one are still served: shown, and said so.
+    assert "results below are from the previous analysis" in page.inner_text("#previous-results")
+    page.wait_for_selector("#versine-plot .main-svg")
+    assert "2026-12-16 07:30 UTC+09:00" in page.inner_text("#run-facts")
 
 
 def test_run_page_polling_retries_with_a_notice(page, server, uploaded_run):
