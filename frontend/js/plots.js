@@ -47,17 +47,17 @@ function channelTraces(resp, channel, o) {
   const traces = [];
   if (Array.isArray(ch.min) && Array.isArray(ch.max)) {
     traces.push({
-      x, y: ch.min, yaxis: o.yaxis, type: 'scattergl', mode: 'lines', line: { width: 0, color: o.colour },
+      x, y: ch.min, yaxis: o.yaxis, type: 'scatter', mode: 'lines', line: { width: 0, color: o.colour },
       hoverinfo: 'skip', showlegend: false, legendgroup: o.legendgroup, name: `${o.name} min`,
     });
     traces.push({
-      x, y: ch.max, yaxis: o.yaxis, type: 'scattergl', mode: 'lines', line: { width: 0, color: o.colour },
+      x, y: ch.max, yaxis: o.yaxis, type: 'scatter', mode: 'lines', line: { width: 0, color: o.colour },
       fill: 'tonexty', fillcolor: o.fill, hoverinfo: 'skip', showlegend: false, legendgroup: o.legendgroup,
       name: `${o.name} min–max`,
     });
   }
   traces.push({
-    x, y: ch.value, yaxis: o.yaxis, type: 'scattergl', mode: 'lines', line: { width: o.width || 1.3, color: o.colour, dash: o.dash || 'solid' },
+    x, y: ch.value, yaxis: o.yaxis, type: 'scatter', mode: 'lines', line: { width: o.width || 1.3, color: o.colour, dash: o.dash || 'solid' },
     opacity: o.opacity || 1,
     name: o.name, legendgroup: o.legendgroup, showlegend: o.showlegend !== false, text,
     hovertemplate: `%{text}<br>${o.quantity} %{y:.2f} mm<extra>${o.name}</extra>`,
@@ -197,7 +197,6 @@ export class ChainageViewer {
 
   /** First draw over the full extent. */
   async load() {
-    await loadPlotly();
     await this.show(this.extent ? this.extent[0] : null, this.extent ? this.extent[1] : null);
     for (const fig of [this.versineEl, this.profileEl]) {
       fig.on('plotly_relayout', (ev) => this.onRelayout(ev));
@@ -250,11 +249,13 @@ export class ChainageViewer {
     }
     const wantRef = !!this.fetchRef;
     const refFailed = (err) => { if (this.onRefError) this.onRefError(err); return null; };
+    // The chart library loads while the data are fetched (only pages that draw load it at all).
     const [ver, pro, refVer, refPro] = await Promise.all([
       this.fetchRun('versine', params),
       this.fetchRun('profile', params),
       wantRef ? this.fetchRef('versine', params).catch(refFailed) : null,
       wantRef ? this.fetchRef('profile', params).catch(refFailed) : null,
+      loadPlotly(),
     ]);
     if (seq !== this.seq) return; // a newer window was requested meanwhile
     if (!this.extent) this.extent = [ver.from_m, ver.to_m];
@@ -360,7 +361,7 @@ export class ChainageViewer {
     ];
     if (Array.isArray(pro.speed_kmh)) {
       traces.push({
-        x: pro.distance_m, y: pro.speed_kmh, yaxis: 'y3', type: 'scattergl', mode: 'lines', line: { width: 1.3, color: SPEED_COLOR },
+        x: pro.distance_m, y: pro.speed_kmh, yaxis: 'y3', type: 'scatter', mode: 'lines', line: { width: 1.3, color: SPEED_COLOR },
         name: 'speed', text: chainageText(pro.distance_m), hovertemplate: '%{text}<br>speed %{y:.0f} km/h<extra></extra>',
         meta: { role: 'speed' },
       });

@@ -187,7 +187,9 @@ startPage('runs', async (user, main) => {
       onRefError: (err) => notices.show('ref', warnBox('The recording-car reference could not be loaded for the charts.', err.message, 'The run is shown without it.')),
     });
     await viewer.load();
+    performance.mark('trackscope:run-first-render'); // tests/browser/bench_first_render.py reads these marks
     await renderPsd(psdFig.plot, psd);
+    performance.mark('trackscope:run-complete');
     const m = location.hash.match(/at=(-?[\d.]+)/);
     if (m) {
       const at = Number(m[1]);

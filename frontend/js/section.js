@@ -65,6 +65,8 @@ startPage('lines', async (user, main) => {
   plotly.catch(() => {});
   const { lineCode, sectionCode } = parsePath();
   const base = `/api/v1/lines/${encodeURIComponent(lineCode)}`;
+  // Everything the first screen needs is asked for at once (the reference list too, used when the line has one).
+  const refsP = api('/api/v1/references').then((r) => ({ refs: r }), (err) => ({ err }));
   const [data, line] = await Promise.all([api(`${base}/sections/${encodeURIComponent(sectionCode)}`), api(base)]);
   const sec = data.section;
   const tol = parseTolerances(line && line.tolerances);
@@ -104,15 +106,22 @@ startPage('lines', async (user, main) => {
   const body = byId('section-body');
   let refInfo = null;
   if (reference.available) {
-    try {
-      const refs = await api('/api/v1/references');
-      refInfo = (Array.isArray(refs) ? refs : []).find((r) => r.line === lineCode && r.is_current !== false) || null;
-    } catch (err) {
-      notices.show('ref-info', warnBox('The reference recording\'s details could not be loaded.', err.message, 'The overlay and scores are still shown; reload to try again.'));
-    }
+    const { refs, err } = await refsP;
+    if (err) notices.show('ref-info', warnBox('The reference recording\'s details could not be loaded.', err.message, 'The overlay and scores are still shown; reload to try again.'));
+    else refInfo = (Array.isArray(refs) ? refs : []).find((r) => r.line === lineCode && r.is_current !== false) || null;
+  }
+
+  /** The "run #N · recorded ... · vehicle · direction" line of the condition panel. */
+  function runShown(runId, run) {
+    return el('span', { class: 'muted', id: 'run-shown' }, 'run ', el('a', { href: `/runs/${encodeURIComponent(runId)}` }, `#${runId}`),
+      !run ? '' : run.started_at ? [' · recorded ', recordedEl(run)] : [' · uploaded ', timeEl(run.uploaded_at)],
+      run && run.vehicle ? ` · ${run.vehicle}` : '', run && run.direction ? ` · ${run.direction}` : '');
   }
 
   async function showRun(runId) {
+    // The run's own facts are not needed for the charts: they arrive while the charts load.
+    const runP = api(`/api/v1/runs/${encodeURIComponent(runId)}`);
+    runP.catch(() => {});
     let result;
     if (String(runId) === String(latestRunId) && data.latest) result = data.latest;
     else {
@@ -120,7 +129,6 @@ startPage('lines', async (user, main) => {
       result = (list || []).find((s) => s.code === sec.code);
       if (!result) throw new Error(`run ${runId} has no result for section ${sec.code}`);
     }
-    const run = await api(`/api/v1/runs/${encodeURIComponent(runId)}`);
     const exceedances = result.exceedances || [];
     const fetchRun = (kind, params) => api(`/api/v1/runs/${encodeURIComponent(runId)}/profile`, { params: { ...params, kind } });
     const extent = [sec.start_m, sec.end_m];
@@ -135,11 +143,7 @@ startPage('lines', async (user, main) => {
 
     replace(body,
       el('section', { class: 'panel' },
-        el('div', { class: 'panel-head' }, el('h2', {}, 'Condition'),
-          el('span', { class: 'muted', id: 'run-shown' }, 'run ', el('a', { href: `/runs/${encodeURIComponent(runId)}` }, `#${runId}`),
-            run.started_at ? [' · recorded ', recordedEl(run)] : [' · uploaded ', timeEl(run.uploaded_at)],
-            run.vehicle ? ` · ${run.vehicle}` : '', run.direction ? ` · ${run.direction}` : ''),
-          sectionExports(runId, sec)),
+        el('div', { class: 'panel-head' }, el('h2', {}, 'Condition'), runShown(runId, null), sectionExports(runId, sec)),
         sectionFacts(result, order, state)),
       el('section', { class: 'panel' },
         el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine'),
@@ -163,12 +167,16 @@ startPage('lines', async (user, main) => {
       fetchRef: reference.available ? (kind, params) => api(`${base}/reference/profile`, { params: { ...params, kind } }) : null,
       onRefError: (err) => notices.show('ref', warnBox('The recording-car reference could not be loaded for the charts.', err.message, 'The run is shown without it; zoom or reload to try again.')),
     });
+    runP.then((run) => byId('run-shown').replaceWith(runShown(runId, run)),
+      (err) => notices.show('run-facts', warnBox(`The facts of run #${runId} could not be loaded.`, err.message, 'The charts are shown; reload for the recording time and vehicle.')));
     await viewer.load();
-    performance.mark('trackscope:section-first-render');
+    await runP.catch(() => null);
+    performance.mark('trackscope:section-first-render'); // read by tests/browser/bench_first_render.py
     await Promise.all([
       renderPsd(psd.plot, result.psd),
       renderHistory(hist.plot, history, order, (id) => { runSel.value = String(id); runSel.dispatchEvent(new Event('change')); }),
     ]);
+    performance.mark('trackscope:section-complete');
     const at = hashAt();
     if (at !== null && at >= extent[0] && at <= extent[1]) await zoomAround(viewer, at, extent);
   }
