@@ -22,11 +22,34 @@ variable                           meaning                                      
 ``TRACKSCOPE_SESSION_HOURS``       lifetime of a login session, h                               12
 ``TRACKSCOPE_SAMPLE_RUNS_DIR``     demo data loaded on first ``serve``                          ``<repo>/sample_runs``
 =================================  ==========================================================  ======================
+
+Capacity and limits of one web process (docs/service.md, "Capacity, limits and hostile input"):
+
+=====================================  ======================================================  ==================
+``TRACKSCOPE_WEB_CONCURRENCY``         API requests served at once (the rest wait in a queue)  0: 2 x CPUs, >= 4
+``TRACKSCOPE_WEB_QUEUE``               API requests waiting at most (more: fast 503)           0: 8 x concurrency
+``TRACKSCOPE_QUEUE_WAIT_S``            longest wait in a queue before 503 + Retry-After, s      5
+``TRACKSCOPE_CLIENT_CONCURRENCY``      requests in flight per API key / session / address       0: see below
+``TRACKSCOPE_UPLOAD_CONCURRENCY``      uploads received and validated at once                   2
+``TRACKSCOPE_LOGIN_CONCURRENCY``       password hashes computed at once (argon2id 64 MiB each)  2
+``TRACKSCOPE_DB_POOL_TIMEOUT_S``       wait for a database connection before 503, s             10
+``TRACKSCOPE_MAX_INFLATED_MB``         decompressed size of one uploaded log or reference, MB   256
+``TRACKSCOPE_MAX_ROWS``                lines of one uploaded log or reference                   2 000 000
+``TRACKSCOPE_MAX_JSON_KB``             JSON request body, KiB                                   8192
+``TRACKSCOPE_LOGIN_FREE_FAILURES``     failed logins per user name before the lockout grows     5
+``TRACKSCOPE_LOGIN_FREE_FAILURES_ADDR`` failed logins per client address before it grows        20
+``TRACKSCOPE_LOGIN_LOCKOUT_MAX_S``     longest lockout, s                                       900
+``TRACKSCOPE_CSP_EXTRA``               sources added to the Content-Security-Policy             (none)
+=====================================  ======================================================  ==================
+
+``TRACKSCOPE_CLIENT_CONCURRENCY`` 0 means half of concurrency + queue: one client can fill at most half
+of the queue, so the others still get in.
 """
 
 from __future__ import annotations
 
 import os
+import stat
 from functools import lru_cache
 from pathlib import Path
 
@@ -57,6 +80,24 @@ class Settings(BaseSettings):
     sample_runs_dir: Path = REPO_ROOT / "sample_runs"
     frontend_dir: Path = REPO_ROOT / "frontend"
     cookie_secure: bool = False
+
+    # -- capacity and limits (see the module docstring) -----------------------------------------------
+    web_concurrency: int = 0
+    web_queue: int = 0
+    queue_wait_s: float = 5.0
+    client_concurrency: int = 0
+    upload_concurrency: int = 2
+    upload_queue: int = 32
+    upload_wait_s: float = 120.0
+    login_concurrency: int = 2
+    db_pool_timeout_s: float = 10.0
+    max_inflated_mb: float = 256.0
+    max_rows: int = 2_000_000
+    max_json_kb: int = 8192
+    login_free_failures: int = 5
+    login_free_failures_addr: int = 20
+    login_lockout_max_s: float = 900.0
+    csp_extra: str = ""
 
     # -- derived -------------------------------------------------------------------------------------
     @property
@@ -98,6 +139,54 @@ class Settings(BaseSettings):
     def max_upload_bytes(self) -> int:
         return int(self.max_upload_mb * 1024 * 1024)
 
+    @property
+    def max_inflated_bytes(self) -> int:
+        """Largest decompressed upload, bytes."""
+        return int(self.max_inflated_mb * 1024 * 1024)
+
+    @property
+    def api_concurrency(self) -> int:
+        """API requests one web process serves at once (``web_concurrency``, 0: 2 x CPUs, at least 4)."""
+        return self.web_concurrency if self.web_concurrency > 0 else max(4, 2 * (os.cpu_count() or 1))
+
+    @property
+    def api_queue(self) -> int:
+        """API requests that may wait for a slot (``web_queue``, 0: 8 x :attr:`api_concurrency`)."""
+        return self.web_queue if self.web_queue > 0 else 8 * self.api_concurrency
+
+    @property
+    def lanes(self) -> dict[str, tuple[int, int, float]]:
+        """Admission lanes of a web process: name -> (requests served at once, waiting at most, longest
+        wait s). See :mod:`trackscope.api.admission`; ``static`` needs no database connection."""
+        wait = self.queue_wait_s
+        return {
+            "api": (self.api_concurrency, self.api_queue, wait),
+            "health": (2, 64, wait),
+            "control": (2, 32, wait),  # /api/v1/admin, /api/v1/auth (but login)
+            "login": (self.login_concurrency, 16, 2 * wait),
+            "upload": (self.upload_concurrency, self.upload_queue, self.upload_wait_s),
+            "static": (8, 128, wait),
+        }
+
+    @property
+    def web_threads(self) -> int:
+        """Worker threads of a web process: one per request served at once, so that an admitted request
+        never waits for a thread (while holding a database connection or not)."""
+        return sum(limit for limit, _, _ in self.lanes.values()) + 2
+
+    @property
+    def db_pool_size(self) -> int:
+        """Database connections of one process: one per admitted request of the lanes that use the
+        database, plus 4 for the sweeper, the demo loader and the embedded worker's bookkeeping."""
+        return sum(limit for name, (limit, _, _) in self.lanes.items() if name != "static") + 4
+
+    @property
+    def per_client_concurrency(self) -> int:
+        """Requests one API key / session / address may have in flight (0: half of slots + queue)."""
+        if self.client_concurrency > 0:
+            return self.client_concurrency
+        return max(2, (self.api_concurrency + self.api_queue) // 2)
+
 
 @lru_cache(maxsize=1)
 def get_settings() -> Settings:
@@ -108,6 +197,41 @@ def get_settings() -> Settings:
 def reset_settings() -> None:
     """Forget the cached settings (after changing ``TRACKSCOPE_*`` variables, e.g. in ``serve``)."""
     get_settings.cache_clear()
+
+
+def _owner_only(path: Path, mode: int) -> None:
+    try:
+        st = path.lstat()
+        if st.st_uid == os.geteuid() and not stat.S_ISLNK(st.st_mode) and stat.S_IMODE(st.st_mode) & 0o077:
+            os.chmod(path, mode)
+    except OSError:  # gone meanwhile, or not ours to change
+        pass
+
+
+def secure_data_dir(settings: Settings | None = None) -> None:
+    """Make the service's files readable by its own user only.
+
+    Sets the process umask to 077 (files created from now on: mode 600, directories 700), and the modes
+    of what exists already: the data directory and its contents (SQLite database with its WAL/SHM files,
+    queue, raw uploads, scratch files) and a SQLite database outside it. A data directory that is not
+    ours, or is shared (sticky bit, e.g. /tmp), keeps its own mode; its contents are still restricted.
+    """
+    s = settings or get_settings()
+    os.umask(0o077)
+    root = s.data_path
+    root.mkdir(parents=True, exist_ok=True)
+    if not root.stat().st_mode & stat.S_ISVTX:
+        _owner_only(root, 0o700)
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in dirnames:
+            _owner_only(Path(dirpath) / name, 0o700)
+        for name in filenames:
+            _owner_only(Path(dirpath) / name, 0o600)
+    url = s.db_url
+    if url.startswith("sqlite:///") and ":memory:" not in url:
+        db_file = Path(url[len("sqlite:///"):].split("?", 1)[0])
+        for suffix in ("", "-wal", "-shm", ".migrate.lock"):
+            _owner_only(db_file.with_name(db_file.name + suffix), 0o600)
 
 
 def apply_cli_overrides(data_dir: str | os.PathLike | None = None, database_url: str | None = None) -> Settings:

@@ -1,23 +1,31 @@
 """The FastAPI application: REST API under /api/v1 (contract: docs/api.md), its interactive docs, the dashboard
-pages and their static files."""
+pages and their static files.
+
+Around every route (outermost first): security headers, admission control (lanes, fast 503, per-client
+limit; :mod:`trackscope.api.admission`), the request guard (URL and JSON body checks), the retry of safe
+requests whose database connection dropped (:mod:`trackscope.api.middleware`), and the exception handlers
+(:mod:`trackscope.api.errors`)."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from importlib import resources
 from pathlib import Path
 from urllib.parse import quote
 
+import anyio.to_thread
 from fastapi import FastAPI, HTTPException, Request
-from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
-from starlette.exceptions import HTTPException as StarletteHTTPException
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
 
 from trackscope import __version__
+from trackscope.api import errors
+from trackscope.api.admission import Admission, AdmissionControl
 from trackscope.api.deps import CurrentUser, has_session
+from trackscope.api.middleware import DbRetry, RequestGuard, SecurityHeaders, build_csp, inline_script_hashes
 from trackscope.api.routes import api_router
-from trackscope.config import get_settings
+from trackscope.config import get_settings, secure_data_dir
 
 log = logging.getLogger("trackscope.api")
 
@@ -36,19 +44,18 @@ DOCS_ASSETS = {"swagger-ui-bundle.js": "application/javascript", "swagger-ui.css
 _CACHE = {"Cache-Control": "public, max-age=86400"}
 
 
-def _validation_message(exc: RequestValidationError) -> str:
-    parts = []
-    for err in exc.errors():
-        loc = [str(x) for x in err.get("loc", ()) if x not in ("body",)]
-        where = " ".join(loc) if loc else "request"
-        parts.append(f"{where}: {err.get('msg', 'invalid')}")
-    return "; ".join(parts) or "invalid request"
-
-
 def create_app(db_url: str | None = None) -> FastAPI:
     """Build the app for ``db_url`` (default: the configured database). Does not migrate."""
     settings = get_settings()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(_app: FastAPI):
+        # One thread per request the lanes admit at once (the limiter belongs to the running event loop).
+        anyio.to_thread.current_default_thread_limiter().total_tokens = settings.web_threads
+        yield
+
     app = FastAPI(
+        lifespan=lifespan,
         title="TrackScope",
         version=__version__,
         description="Track geometry from in-service vehicle responses. Authenticate with the session cookie "
@@ -59,25 +66,26 @@ def create_app(db_url: str | None = None) -> FastAPI:
         openapi_url=None,
     )
     app.state.db_url = db_url or settings.db_url
+    app.state.admission = Admission(settings)
+    app.state.csp = build_csp(settings.csp_extra)
+    secure_data_dir(settings)
     app.include_router(api_router)
-
-    @app.exception_handler(RequestValidationError)
-    async def _validation(_request: Request, exc: RequestValidationError):
-        return JSONResponse({"detail": _validation_message(exc)}, status_code=422)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http(_request: Request, exc: StarletteHTTPException):
-        detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
-        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=exc.headers)
-
-    @app.exception_handler(Exception)
-    async def _unexpected(request: Request, exc: Exception):
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return JSONResponse({"detail": "internal server error"}, status_code=500)
-
+    errors.install(app)
     _add_docs(app)
     _add_pages(app, settings.frontend_dir)
+    # add_middleware wraps: the last added is the outermost.
+    app.add_middleware(DbRetry)
+    app.add_middleware(RequestGuard, max_json_bytes=settings.max_json_kb * 1024)
+    app.add_middleware(AdmissionControl, admission=app.state.admission)
+    app.add_middleware(SecurityHeaders, csp=app.state.csp, hsts=settings.cookie_secure)
     return app
+
+
+def _with_inline_scripts(page: HTMLResponse) -> HTMLResponse:
+    """A library-built page whose inline scripts are allowed by their hashes (nothing else inline)."""
+    page.headers["Content-Security-Policy"] = build_csp(get_settings().csp_extra,
+                                                        script_src=inline_script_hashes(page.body.decode()))
+    return page
 
 
 def _add_docs(app: FastAPI) -> None:
@@ -93,18 +101,17 @@ def _add_docs(app: FastAPI) -> None:
     def docs_page(request: Request):
         if not has_session(request):
             return RedirectResponse("/login?next=%2Fapi%2Fdocs", status_code=302)
-        return get_swagger_ui_html(openapi_url=OPENAPI_URL, title="TrackScope API",
-                                   swagger_js_url=f"{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
-                                   swagger_css_url=f"{DOCS_ASSETS_URL}/swagger-ui.css",
-                                   swagger_favicon_url=f"{DOCS_ASSETS_URL}/favicon.png")
+        return _with_inline_scripts(get_swagger_ui_html(
+            openapi_url=OPENAPI_URL, title="TrackScope API", swagger_js_url=f"{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_ASSETS_URL}/swagger-ui.css", swagger_favicon_url=f"{DOCS_ASSETS_URL}/favicon.png"))
 
     @app.get("/api/redoc", include_in_schema=False)
     def redoc_page(request: Request):
         if not has_session(request):
             return RedirectResponse("/login?next=%2Fapi%2Fredoc", status_code=302)
-        return get_redoc_html(openapi_url=OPENAPI_URL, title="TrackScope API",
-                              redoc_js_url=f"{DOCS_ASSETS_URL}/redoc.standalone.js",
-                              redoc_favicon_url=f"{DOCS_ASSETS_URL}/favicon.png", with_google_fonts=False)
+        return _with_inline_scripts(get_redoc_html(
+            openapi_url=OPENAPI_URL, title="TrackScope API", redoc_js_url=f"{DOCS_ASSETS_URL}/redoc.standalone.js",
+            redoc_favicon_url=f"{DOCS_ASSETS_URL}/favicon.png", with_google_fonts=False))
 
     @app.get(DOCS_ASSETS_URL + "/{name}", include_in_schema=False)
     def docs_asset(name: str):
@@ -152,7 +159,11 @@ def _add_pages(app: FastAPI, frontend: Path) -> None:
     @app.get("/static/{path:path}", include_in_schema=False)
     def static(path: str):
         root = frontend.resolve()
-        target = (root / path).resolve()
-        if root not in target.parents or not target.is_file():
+        try:
+            target = (root / path).resolve()
+            found = root in target.parents and target.is_file()
+        except (ValueError, OSError):  # NUL byte, name too long, ...
+            found = False
+        if not found:
             raise HTTPException(404, "not found")
         return FileResponse(target)

@@ -3,6 +3,13 @@
 ``DbSession`` is a request-scoped database session; ``CurrentUser`` authenticates the request (API key
 first, then the session cookie; state-changing requests with the cookie need the CSRF header);
 ``ViewerKey`` / ``EngineerKey`` / ``AdminKey`` additionally require that role.
+
+Authentication ends its database transaction, so the request holds no pooled connection between the
+look-up of its credentials and the route's own first query (nor while an upload is being received).
+
+Typed parameters refuse what the database could not take, at the door with a 422: ``RunId`` / ``RowId``
+(ids within the ``INTEGER`` columns), ``Offset`` (within 64 bits), ``Metres`` (finite, within
+:data:`MAX_ABS_M`).
 """
 
 from __future__ import annotations
@@ -11,7 +18,7 @@ import hmac
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Path, Query, Request
 from sqlalchemy.orm import Session
 
 from trackscope.auth.accounts import Principal, apikey_principal, session_principal
@@ -22,6 +29,18 @@ CSRF_COOKIE = "ts_csrf"
 CSRF_HEADER = "X-CSRF-Token"
 API_KEY_HEADER = "X-API-Key"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+#: Largest id of the ``INTEGER`` primary keys (32-bit on PostgreSQL).
+MAX_ID = 2**31 - 1
+#: Largest offset of a listing (64-bit on both databases).
+MAX_OFFSET = 2**63 - 1
+#: Largest distance accepted as a range bound, m (a million km; beyond it index arithmetic overflows).
+MAX_ABS_M = 1e9
+
+RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id")]
+RowId = Annotated[int, Path(ge=1, le=MAX_ID, description="row id")]
+Offset = Annotated[int, Query(ge=0, le=MAX_OFFSET, description="rows to skip")]
+Metres = Annotated[float | None, Query(ge=-MAX_ABS_M, le=MAX_ABS_M, allow_inf_nan=False,
+                                       description="chainage / distance bound, m (finite)")]
 
 
 def get_db(request: Request) -> Iterator[Session]:
@@ -38,6 +57,13 @@ DbSession = Annotated[Session, Depends(get_db)]
 
 def current_principal(request: Request, db: DbSession) -> Principal:
     """Authenticate the request (API key first, then session cookie); 401 / 403 otherwise."""
+    try:
+        return _authenticate(request, db)
+    finally:
+        db.rollback()  # end the look-up's transaction: the connection goes back to the pool
+
+
+def _authenticate(request: Request, db: Session) -> Principal:
     key = request.headers.get(API_KEY_HEADER)
     if key:
         p = apikey_principal(db, key.strip())

@@ -12,6 +12,7 @@ from fastapi import HTTPException
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from trackscope.api.deps import MAX_ABS_M
 from trackscope.db import arrays
 from trackscope.db import models as m
 from trackscope.pipeline import PROFILE_COLUMNS
@@ -27,10 +28,10 @@ def channels_of(channel: str) -> list[str]:
 
 
 def check_range(from_m: float | None, to_m: float | None) -> None:
-    """422 for a non-finite bound or ``to_m < from_m``."""
+    """422 for a non-finite bound, one beyond ``MAX_ABS_M`` or ``to_m < from_m``."""
     for name, v in (("from_m", from_m), ("to_m", to_m)):
-        if v is not None and not math.isfinite(v):
-            raise HTTPException(422, f"{name} must be a finite number of metres")
+        if v is not None and not (math.isfinite(v) and abs(v) <= MAX_ABS_M):
+            raise HTTPException(422, f"{name} must be a finite number of metres within ±{MAX_ABS_M:.0e}")
     if from_m is not None and to_m is not None and to_m < from_m:
         raise HTTPException(422, "to_m must not be smaller than from_m")
 

@@ -9,14 +9,43 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import tempfile
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import unquote
 
 from fastapi import HTTPException, Request
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 MAX_FIELD_BYTES = 1024 * 1024  # metadata JSON and other small fields
+#: Longest stored file name, characters (the ``filename`` columns).
+MAX_FILENAME_CHARS = 255
+_EXT_FILENAME = re.compile(rb"filename\*\s*=\s*([^;]+)", re.IGNORECASE)
+
+
+def part_filename(disposition: bytes, opts: dict[bytes, bytes]) -> str | None:
+    """The file name of a multipart part: RFC 5987/2231 ``filename*=UTF-8''...`` (which python-multipart
+    ignores) over plain ``filename="..."`` (browsers and curl send UTF-8 there); None if neither."""
+    m = _EXT_FILENAME.search(disposition)
+    if m:
+        charset, _, rest = m.group(1).strip().strip(b'"').partition(b"'")
+        _lang, _, encoded = rest.partition(b"'")
+        try:
+            return unquote(encoded.decode("ascii"), encoding=charset.decode("ascii") or "utf-8", errors="replace")
+        except (LookupError, UnicodeDecodeError):
+            pass
+    fn = opts.get(b"filename")
+    return fn.decode("utf-8", "replace") if fn is not None else None
+
+
+def safe_filename(name: str, default: str = "upload.csv") -> str:
+    """A client's file name as stored: the last path component, without control or format characters
+    (NUL cannot be stored by PostgreSQL, newlines break headers), at most :data:`MAX_FILENAME_CHARS`."""
+    base = os.path.basename(name.replace("\\", "/"))
+    base = "".join(c for c in base if unicodedata.category(c) not in ("Cc", "Cf", "Cs")).strip()
+    return base[-MAX_FILENAME_CHARS:] or default
 
 
 @dataclass
@@ -94,16 +123,16 @@ async def receive_multipart(request: Request, tmp_dir: Path, limit_bytes: int, f
         state["header_field"], state["header_value"] = b"", b""
 
     def on_headers_finished():
-        disp, opts = parse_options_header(state["headers"].get("content-disposition", b""))
+        raw_disposition = state["headers"].get("content-disposition", b"")
+        _disp, opts = parse_options_header(raw_disposition)
         state["name"] = opts.get(b"name", b"").decode("utf-8", "replace")
-        fn = opts.get(b"filename")
-        state["filename"] = fn.decode("utf-8", "replace") if fn is not None else None
+        state["filename"] = part_filename(raw_disposition, opts)
         if state["name"] == file_field and state["filename"] is not None and out.path is None:
             fd, path = tempfile.mkstemp(prefix="upload-", dir=tmp_dir)
             state["fh"] = os.fdopen(fd, "wb")
             state["hasher"] = hashlib.sha256()
             out.path = Path(path)
-            out.filename = os.path.basename(state["filename"].replace("\\", "/")) or "upload.csv"
+            out.filename = safe_filename(state["filename"])
 
     def on_part_data(data, start, end):
         chunk = data[start:end]

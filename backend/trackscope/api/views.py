@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
+import re
 from typing import Any
+from urllib.parse import quote
 
 from fastapi import HTTPException
 from sqlalchemy import func, select
@@ -19,6 +21,14 @@ def iso(t: dt.datetime | None) -> str | None:
     if t.tzinfo is None:
         t = t.replace(tzinfo=dt.timezone.utc)
     return t.isoformat()
+
+
+def attachment(filename: str) -> dict[str, str]:
+    """``Content-Disposition`` header of a download named ``filename`` (any script): an ASCII fallback
+    plus the exact name as RFC 5987 ``filename*`` (a header must be Latin-1; non-Latin-1 names used to
+    make the response fail)."""
+    fallback = re.sub(r"[^A-Za-z0-9._-]+", "_", filename).strip("_") or "download"
+    return {"Content-Disposition": f"attachment; filename=\"{fallback}\"; filename*=UTF-8''{quote(filename, safe='')}"}
 
 
 # ---------------------------------------------------------------------------------------------- runs

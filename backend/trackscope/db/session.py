@@ -2,6 +2,11 @@
 
 One engine per process and database URL. SQLite gets WAL mode, a busy timeout and enforced foreign
 keys; PostgreSQL gets ``pool_pre_ping`` so that a database restart costs one reconnect, not an error.
+
+The pool has :attr:`~trackscope.config.Settings.db_pool_size` connections and no overflow: the web
+process admits no more requests at once than that (:mod:`trackscope.api.admission`), so a request never
+waits long for a connection; if one does, it waits ``TRACKSCOPE_DB_POOL_TIMEOUT_S`` and gets a 503, not
+a 30 s stall and a 500.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from sqlalchemy import create_engine, event
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from trackscope.config import REPO_ROOT, get_settings
+from trackscope.config import REPO_ROOT, get_settings, secure_data_dir
 
 MIGRATIONS_DIR = REPO_ROOT / "migrations"
 APPLICATION_NAME = "trackscope"
@@ -32,8 +37,12 @@ def is_sqlite(url: str) -> bool:
 
 def make_engine(url: str) -> Engine:
     """Create an engine configured for the service (see module docstring)."""
+    s = get_settings()
+    pool = {"pool_size": s.db_pool_size, "max_overflow": 0, "pool_timeout": s.db_pool_timeout_s}
     if is_sqlite(url):
-        engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False})
+        in_memory = ":memory:" in url or url.rstrip("/") in ("sqlite:", "sqlite+pysqlite:")
+        engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False},
+                               **({} if in_memory else pool))
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(dbapi_conn, _record):  # pragma: no cover - trivial
@@ -45,7 +54,7 @@ def make_engine(url: str) -> Engine:
 
         return engine
     connect_args = {"application_name": APPLICATION_NAME} if url.startswith("postgresql") else {}
-    return create_engine(url, pool_pre_ping=True, pool_size=5, max_overflow=10, connect_args=connect_args)
+    return create_engine(url, pool_pre_ping=True, connect_args=connect_args, **pool)
 
 
 def get_engine(url: str | None = None) -> Engine:
@@ -113,6 +122,7 @@ def alembic_config(url: str | None = None):
 def migrate(url: str | None = None) -> None:
     """Bring the database to the newest schema (``alembic upgrade head``)."""
     url = url or get_settings().db_url
+    secure_data_dir()
     lock_fh = None
     if is_sqlite(url):
         path = url.split("///", 1)[-1].split("?", 1)[0]

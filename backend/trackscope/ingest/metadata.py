@@ -14,6 +14,7 @@ Decisions:
 * Nesting deeper than :data:`MAX_DEPTH` or more than :data:`MAX_ITEMS` values are refused before the
   JSON parser could hit the recursion limit; the text is bounded to :data:`MAX_BYTES`.
 * Keys the spec does not define are kept and passed on unchecked (loggers add their own).
+* No text (value or key) may contain NUL: PostgreSQL cannot store it.
 """
 
 from __future__ import annotations
@@ -162,10 +163,15 @@ def _check_shape(obj: Any) -> None:
         n += 1
         if n > MAX_ITEMS:
             raise MetadataError(f"metadata has more than {MAX_ITEMS} values")
+        if isinstance(value, str) and "\x00" in value:
+            # PostgreSQL cannot store text with NUL; no metadata field needs it.
+            raise MetadataError(f"metadata text must not contain NUL characters (\\u0000): {value!r:.40}")
         if isinstance(value, (dict, list)):
             if depth > MAX_DEPTH:
                 raise MetadataError(f"metadata is nested deeper than {MAX_DEPTH} levels")
             children = value.values() if isinstance(value, dict) else value
+            if isinstance(value, dict):
+                stack.extend((k, depth + 1) for k in value if isinstance(k, str) and "\x00" in k)
             stack.extend((c, depth + 1) for c in children)
 
 

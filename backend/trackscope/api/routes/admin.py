@@ -6,7 +6,7 @@ from fastapi import APIRouter, HTTPException, Query, Response
 from sqlalchemy import select
 
 from trackscope.api import views
-from trackscope.api.deps import AdminKey, DbSession
+from trackscope.api.deps import AdminKey, DbSession, RowId
 from trackscope.api.schemas import ERRORS, ApiKeyCreated, ApiKeyIn, ApiKeyOut, JobOut, UserCreated, UserIn, UserOut, \
     err
 from trackscope.auth import accounts
@@ -52,7 +52,7 @@ def add_key(payload: ApiKeyIn, p: AdminKey, db: DbSession):
 
 
 @router.delete("/apikeys/{key_id}", status_code=204, response_class=Response, responses={404: err("unknown key")})
-def revoke_key(key_id: int, p: AdminKey, db: DbSession):
+def revoke_key(key_id: RowId, p: AdminKey, db: DbSession):
     """Revoke an API key (it stays listed with ``revoked_at``)."""
     row = db.get(m.ApiKey, key_id)
     if row is None:

@@ -8,7 +8,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import select
 
 from trackscope.api import profiles, views
-from trackscope.api.deps import DbSession, EngineerKey, ViewerKey
+from trackscope.api.deps import DbSession, EngineerKey, Metres, ViewerKey
 from trackscope.api.schemas import (
     ERRORS,
     ChannelChoice,
@@ -59,8 +59,8 @@ def list_references(p: ViewerKey, db: DbSession):
 
 @router.get("/lines/{code}/reference/profile", response_model=Profile,
             responses={404: err("unknown line or no reference")})
-def reference_profile(code: str, p: ViewerKey, db: DbSession, from_m: float | None = None,
-                      to_m: float | None = None, channel: ChannelChoice = "both", kind: ProfileKind = "profile",
+def reference_profile(code: str, p: ViewerKey, db: DbSession, from_m: Metres = None, to_m: Metres = None,
+                      channel: ChannelChoice = "both", kind: ProfileKind = "profile",
                       max_points: int = Query(2000, ge=2, le=200000)):
     """A range of the line's current reference profile (same shape as a run's profile, no speed)."""
     line = views.get_line(db, code)

@@ -12,7 +12,7 @@ from fastapi import APIRouter, Query, Response
 from fastapi.responses import JSONResponse
 
 from trackscope.api import profiles, views
-from trackscope.api.deps import DbSession, ViewerKey
+from trackscope.api.deps import DbSession, Metres, RunId, ViewerKey
 from trackscope.api.schemas import ERRORS, ChannelChoice, ExceedanceOut, Profile, ProfileKind, PsdChannel, \
     SectionResultOut, err
 from trackscope.pipeline import profile_to_csv
@@ -26,7 +26,7 @@ CSV = {200: {"content": {"text/csv": {}}, "description": "CSV file"}}
 
 
 @router.get("/profile", response_model=Profile)
-def run_profile(run_id: int, p: ViewerKey, db: DbSession, from_m: float | None = None, to_m: float | None = None,
+def run_profile(run_id: RunId, p: ViewerKey, db: DbSession, from_m: Metres = None, to_m: Metres = None,
                 channel: ChannelChoice = "both", kind: ProfileKind = "profile",
                 max_points: int = Query(2000, ge=2, le=200000)):
     """A range of the run's profile from the stored float32 arrays, bucket-downsampled with a min/max envelope."""
@@ -36,15 +36,13 @@ def run_profile(run_id: int, p: ViewerKey, db: DbSession, from_m: float | None =
 
 
 @router.get("/profile.csv", response_class=Response, responses=CSV)
-def run_profile_csv(run_id: int, p: ViewerKey, db: DbSession, from_m: float | None = None,
-                    to_m: float | None = None):
+def run_profile_csv(run_id: RunId, p: ViewerKey, db: DbSession, from_m: Metres = None, to_m: Metres = None):
     """The profile in the spec's section-3 CSV format: the whole run, or ``from_m``..``to_m`` (e.g. a section)."""
     profiles.check_range(from_m, to_m)
     run, an = views.current_analysis(db, run_id)
     text = profile_to_csv(profiles.profile_frame(db, an, from_m, to_m))
     base = run.filename.split(".")[0] or f"run{run_id}"
-    return Response(text, media_type="text/csv",
-                    headers={"Content-Disposition": f'attachment; filename="{base}_profile.csv"'})
+    return Response(text, media_type="text/csv", headers=views.attachment(f"{base}_profile.csv"))
 
 
 def _exceedances(db, run_id: int) -> list[dict]:
@@ -53,13 +51,13 @@ def _exceedances(db, run_id: int) -> list[dict]:
 
 
 @router.get("/exceedances", response_model=list[ExceedanceOut])
-def run_exceedances(run_id: int, p: ViewerKey, db: DbSession):
+def run_exceedances(run_id: RunId, p: ViewerKey, db: DbSession):
     """Tolerance exceedances of the run's current analysis, by chainage."""
     return _exceedances(db, run_id)
 
 
 @router.get("/exceedances.csv", response_class=Response, responses=CSV)
-def run_exceedances_csv(run_id: int, p: ViewerKey, db: DbSession, section: str | None = None):
+def run_exceedances_csv(run_id: RunId, p: ViewerKey, db: DbSession, section: str | None = None):
     """Exceedances as CSV: all of the run, or those of one ``section`` (e.g. ``S1-S2``)."""
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=EXCEEDANCE_FIELDS, lineterminator="\n")
@@ -67,12 +65,11 @@ def run_exceedances_csv(run_id: int, p: ViewerKey, db: DbSession, section: str |
     for e in _exceedances(db, run_id):
         if section is None or e["section"] == section:
             w.writerow({k: ("" if e[k] is None else e[k]) for k in EXCEEDANCE_FIELDS})
-    return Response(buf.getvalue(), media_type="text/csv",
-                    headers={"Content-Disposition": f'attachment; filename="run{run_id}_exceedances.csv"'})
+    return Response(buf.getvalue(), media_type="text/csv", headers=views.attachment(f"run{run_id}_exceedances.csv"))
 
 
 @router.get("/psd", response_model=dict[str, PsdChannel])
-def run_psd(run_id: int, p: ViewerKey, db: DbSession):
+def run_psd(run_id: RunId, p: ViewerKey, db: DbSession):
     """Power spectral density per channel with the nearest FRA class and the class curves."""
     _, an = views.current_analysis(db, run_id)
     out = {}
@@ -86,7 +83,7 @@ def run_psd(run_id: int, p: ViewerKey, db: DbSession):
 
 
 @router.get("/sections", response_model=list[SectionResultOut])
-def run_sections(run_id: int, p: ViewerKey, db: DbSession):
+def run_sections(run_id: RunId, p: ViewerKey, db: DbSession):
     """Per-section results of the run's current analysis."""
     _, an = views.current_analysis(db, run_id)
     return [views.section_result_dict(r) for r in an.sections]

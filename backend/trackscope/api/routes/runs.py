@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse, Response
 from sqlalchemy import func, select
 
 from trackscope.api import views
-from trackscope.api.deps import AdminKey, DbSession, EngineerKey, ViewerKey
+from trackscope.api.deps import AdminKey, DbSession, EngineerKey, Offset, RunId, ViewerKey
 from trackscope.api.schemas import (
     ERRORS,
     RunCreated,
@@ -87,7 +87,7 @@ async def upload_run(request: Request, p: EngineerKey, db: DbSession):
 
 @router.get("", response_model=RunList, responses=ERRORS)
 def list_runs(p: ViewerKey, db: DbSession, line: str | None = None, status: RunStatus | None = None,
-              limit: int = Query(50, ge=1, le=1000), offset: int = Query(0, ge=0)):
+              limit: int = Query(50, ge=1, le=1000), offset: Offset = 0):
     """Runs, newest (started_at, else uploaded_at) first; filter by line code and status."""
     q = select(m.Run)
     if line:
@@ -101,14 +101,14 @@ def list_runs(p: ViewerKey, db: DbSession, line: str | None = None, status: RunS
 
 
 @router.get("/{run_id}", response_model=RunDetail, responses={404: err("unknown run"), **ERRORS})
-def get_run(run_id: int, p: ViewerKey, db: DbSession):
+def get_run(run_id: RunId, p: ViewerKey, db: DbSession):
     """One run: status, progress, metadata, the current analysis and its section codes."""
     return views.run_detail(views.get_run(db, run_id))
 
 
 @router.post("/{run_id}/reanalyze", status_code=202, response_model=RunQueued,
              responses={404: err("unknown run"), 409: err("already queued or running"), **ERRORS})
-def reanalyze_run(run_id: int, p: EngineerKey, db: DbSession):
+def reanalyze_run(run_id: RunId, p: EngineerKey, db: DbSession):
     """Queue the run for analysis again (the current results stay served until the new ones are written)."""
     views.get_run(db, run_id)
     if not jobs.request_reanalysis(db, run_id):
@@ -125,7 +125,7 @@ def reanalyze_run(run_id: int, p: EngineerKey, db: DbSession):
                                  "(JSON merge patch of the top level)"}}}}},
               responses={404: err("unknown run"), 409: err("the run is being analysed"),
                          413: err("body too large"), **ERRORS})
-async def patch_run(run_id: int, request: Request, p: EngineerKey, db: DbSession):
+async def patch_run(run_id: RunId, request: Request, p: EngineerKey, db: DbSession):
     """Correct a run's metadata: the merged metadata is validated like an upload's (and the stored log with
     it), stored, and the run is queued for analysis again. The previous results stay served until then."""
     run = views.get_run(db, run_id)
@@ -151,7 +151,7 @@ async def patch_run(run_id: int, request: Request, p: EngineerKey, db: DbSession
 
 @router.delete("/{run_id}", status_code=204, response_class=Response,
                responses={404: err("unknown run"), **ERRORS})
-def delete_run(run_id: int, p: AdminKey, db: DbSession):
+def delete_run(run_id: RunId, p: AdminKey, db: DbSession):
     """Delete a run with its stored raw file, analyses and results (admin). An analysis still running for it
     is discarded (its claim is gone)."""
     views.get_run(db, run_id)
