@@ -100,7 +100,7 @@ def wipe(url: str) -> None:
         c.execute(text("UPDATE runs SET current_analysis_id = NULL"))
         for t in ("sessions", "api_keys", "users", "exceedances", "section_results", "profile_arrays", "analyses",
                   "runs", "reference_recordings", "stations", "sections", "lines", "devices",
-                  "vehicles", "jobs"):
+                  "vehicles", "jobs", "login_throttle"):
             c.execute(text(f"DELETE FROM {t}"))
 
 

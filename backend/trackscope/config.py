@@ -30,7 +30,8 @@ Capacity and limits of one web process (docs/service.md, "Capacity, limits and h
 ``TRACKSCOPE_WEB_QUEUE``               API requests waiting at most (more: fast 503)           0: 8 x concurrency
 ``TRACKSCOPE_QUEUE_WAIT_S``            longest wait in a queue before 503 + Retry-After, s      5
 ``TRACKSCOPE_CLIENT_CONCURRENCY``      requests in flight per API key / session / address       0: see below
-``TRACKSCOPE_UPLOAD_CONCURRENCY``      uploads received and validated at once                   2
+``TRACKSCOPE_UPLOAD_STREAMS``          uploads received at once (streamed to disk)              16
+``TRACKSCOPE_UPLOAD_CONCURRENCY``      uploads inspected and validated at once (memory bound)   2
 ``TRACKSCOPE_LOGIN_CONCURRENCY``       password hashes computed at once (argon2id 64 MiB each)  2
 ``TRACKSCOPE_DB_POOL_TIMEOUT_S``       wait for a database connection before 503, s             10
 ``TRACKSCOPE_MAX_INFLATED_MB``         decompressed size of one uploaded log or reference, MB   256
@@ -86,6 +87,7 @@ class Settings(BaseSettings):
     web_queue: int = 0
     queue_wait_s: float = 5.0
     client_concurrency: int = 0
+    upload_streams: int = 16
     upload_concurrency: int = 2
     upload_queue: int = 32
     upload_wait_s: float = 120.0
@@ -164,7 +166,7 @@ class Settings(BaseSettings):
             "health": (2, 64, wait),
             "control": (2, 32, wait),  # /api/v1/admin, /api/v1/auth (but login)
             "login": (self.login_concurrency, 16, 2 * wait),
-            "upload": (self.upload_concurrency, self.upload_queue, self.upload_wait_s),
+            "upload": (self.upload_streams, self.upload_queue, self.upload_wait_s),
             "static": (8, 128, wait),
         }
 

@@ -8,6 +8,7 @@ requests whose database connection dropped (:mod:`trackscope.api.middleware`), a
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import logging
 from importlib import resources
@@ -25,6 +26,7 @@ from trackscope.api.admission import Admission, AdmissionControl
 from trackscope.api.deps import CurrentUser, has_session
 from trackscope.api.middleware import DbRetry, RequestGuard, SecurityHeaders, build_csp, inline_script_hashes
 from trackscope.api.routes import api_router
+from trackscope.auth import accounts
 from trackscope.config import get_settings, secure_data_dir
 
 log = logging.getLogger("trackscope.api")
@@ -52,6 +54,7 @@ def create_app(db_url: str | None = None) -> FastAPI:
     async def lifespan(_app: FastAPI):
         # One thread per request the lanes admit at once (the limiter belongs to the running event loop).
         anyio.to_thread.current_default_thread_limiter().total_tokens = settings.web_threads
+        _app.state.validation_slots = asyncio.Semaphore(settings.upload_concurrency)
         yield
 
     app = FastAPI(
@@ -69,6 +72,7 @@ def create_app(db_url: str | None = None) -> FastAPI:
     app.state.admission = Admission(settings)
     app.state.csp = build_csp(settings.csp_extra)
     secure_data_dir(settings)
+    accounts.dummy_hash()  # now, so that the first login of an unknown user takes no longer than others
     app.include_router(api_router)
     errors.install(app)
     _add_docs(app)

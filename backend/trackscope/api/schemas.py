@@ -40,8 +40,8 @@ class Health(Closed):
 
 
 class LoginIn(Closed):
-    username: str
-    password: str
+    username: str = Field(max_length=100)
+    password: str = Field(max_length=4096)
 
 
 class LoginOut(Closed):

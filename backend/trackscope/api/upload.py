@@ -3,11 +3,25 @@
 Bytes are counted and hashed (SHA-256) while they arrive; a body over the limit is refused with 413
 as soon as the count passes it (or before reading anything when Content-Length already says so).
 Nothing is kept in memory but the small form fields.
+
+What follows the reception is bounded per process: at most ``TRACKSCOPE_UPLOAD_CONCURRENCY`` uploads are
+inspected and validated at once (:func:`validation_slot`); the inspection (:func:`inspect`) streams the
+decompressed file once to apply the inflated-size and line caps (413) and to compute its content hash,
+before any parser sees it; afterwards freed memory is handed back to the operating system.
+
+An upload is stored only if its client is still connected when validation has finished
+(:func:`client_gone`): a client that timed out does not find its file stored minutes later. Uploads are
+idempotent by content, so a client that is unsure retries and gets 200 with the run if it was stored.
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import ctypes
+import ctypes.util
 import hashlib
+import logging
 import os
 import re
 import tempfile
@@ -17,7 +31,13 @@ from pathlib import Path
 from urllib.parse import unquote
 
 from fastapi import HTTPException, Request
+from fastapi.concurrency import run_in_threadpool
 from python_multipart.multipart import MultipartParser, parse_options_header
+
+from trackscope.config import get_settings
+from trackscope.db.content import Content, ContentLimitError, scan_file
+
+log = logging.getLogger("trackscope.api")
 
 MAX_FIELD_BYTES = 1024 * 1024  # metadata JSON and other small fields
 #: Longest stored file name, characters (the ``filename`` columns).
@@ -183,3 +203,52 @@ async def receive_multipart(request: Request, tmp_dir: Path, limit_bytes: int, f
         out.cleanup()
         raise HTTPException(422, f"no file in form field '{file_field}'")
     return out
+
+
+# ---------------------------------------------------------------------------------------------- after reception
+@contextlib.asynccontextmanager
+async def validation_slot(request: Request):
+    """One of the app's ``TRACKSCOPE_UPLOAD_CONCURRENCY`` slots for inspecting and validating an upload
+    (waited for in the event loop, holding no thread); freed memory is returned to the OS afterwards."""
+    slots = getattr(request.app.state, "validation_slots", None)
+    if slots is None:  # app used without its lifespan (e.g. a TestClient outside ``with``)
+        slots = request.app.state.validation_slots = asyncio.Semaphore(get_settings().upload_concurrency)
+    async with slots:
+        try:
+            yield
+        finally:
+            await run_in_threadpool(release_memory)
+
+
+def inspect(rec: ReceivedFile) -> Content:
+    """Stream the received file once (:func:`trackscope.db.content.scan_file`) with the configured caps.
+
+    Raises
+    ------
+    HTTPException
+        413 naming the cap the file passes.
+    """
+    s = get_settings()
+    try:
+        return scan_file(rec.path, max_inflated_bytes=s.max_inflated_bytes, max_lines=s.max_rows)
+    except ContentLimitError as exc:
+        raise HTTPException(413, f"{rec.filename}: {exc}") from None
+
+
+async def client_gone(request: Request, rec: ReceivedFile) -> bool:
+    """True (and logged) when the client has disconnected: its upload is then not stored."""
+    if await request.is_disconnected():
+        log.info("upload %s (%s) discarded: the client disconnected before it was stored", rec.filename,
+                 rec.sha256[:12])
+        return True
+    return False
+
+
+_libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+
+
+def release_memory() -> None:
+    """Hand freed heap memory back to the operating system (glibc ``malloc_trim``; a no-op elsewhere)."""
+    trim = getattr(_libc, "malloc_trim", None)
+    if trim is not None:
+        trim(0)

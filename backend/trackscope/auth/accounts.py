@@ -1,6 +1,10 @@
 """User accounts, login sessions and API keys (callers own the transaction unless a function says otherwise).
 
-- Passwords: argon2id (argon2-cffi ``PasswordHasher``).
+- Passwords: argon2id (argon2-cffi ``PasswordHasher``, its RFC 9106 "low memory" defaults: 64 MiB, 3
+  passes, 4 lanes). At most ``TRACKSCOPE_LOGIN_CONCURRENCY`` hashes are computed at once per process (a
+  semaphore), so parallel logins cost at most that many x 64 MiB; a login for an unknown or disabled
+  user verifies against a dummy hash, so it takes as long as one for a known user (no enumeration by
+  timing). Throttling of guesses: :mod:`trackscope.auth.throttle`.
 - Browser sessions: a random token (the ``ts_session`` cookie); the ``sessions`` table keeps its SHA-256,
   the CSRF token of the session and the expiry (``TRACKSCOPE_SESSION_HOURS``).
 - API keys ``ts_<prefix>_<secret>``: only the SHA-256 is stored (the key has 256 bits of entropy, so a fast
@@ -12,7 +16,9 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import secrets
+import threading
 from dataclasses import dataclass
+from functools import lru_cache
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
@@ -26,19 +32,48 @@ from trackscope.db import repo
 from trackscope.db.session import session_scope
 
 _hasher = PasswordHasher()
+#: Longest wait for a hashing slot before giving up (the caller answers 503), s.
+HASH_WAIT_S = 30.0
+
+
+class HashingBusy(RuntimeError):
+    """No password-hashing slot became free in time."""
+
+
+@lru_cache(maxsize=1)
+def _hash_slots() -> threading.BoundedSemaphore:
+    return threading.BoundedSemaphore(max(1, get_settings().login_concurrency))
+
+
+class _HashSlot:
+    def __enter__(self):
+        if not _hash_slots().acquire(timeout=HASH_WAIT_S):
+            raise HashingBusy("too many password checks in progress; retry in a moment")
+
+    def __exit__(self, *exc):
+        _hash_slots().release()
 
 
 def hash_password(password: str) -> str:
-    """argon2id hash of a password."""
-    return _hasher.hash(password)
+    """argon2id hash of a password (waits for a hashing slot; :class:`HashingBusy` after ``HASH_WAIT_S``)."""
+    with _HashSlot():
+        return _hasher.hash(password)
 
 
 def verify_password(password_hash: str, password: str) -> bool:
-    """True when ``password`` matches the stored argon2 hash."""
-    try:
-        return _hasher.verify(password_hash, password)
-    except (VerificationError, InvalidHashError):
-        return False
+    """True when ``password`` matches the stored argon2 hash (waits for a hashing slot like
+    :func:`hash_password`)."""
+    with _HashSlot():
+        try:
+            return _hasher.verify(password_hash, password)
+        except (VerificationError, InvalidHashError):
+            return False
+
+
+@lru_cache(maxsize=1)
+def dummy_hash() -> str:
+    """A hash of a random password with the current parameters: verified for unknown users."""
+    return hash_password(secrets.token_urlsafe(16))
 
 
 def sha256_hex(text: str) -> str:
@@ -82,11 +117,23 @@ def create_api_key(db: DbSession, name: str, role: str = "engineer", device: str
 
 
 def authenticate(db: DbSession, username: str, password: str) -> m.User | None:
-    """The active user with this name and password, or None."""
+    """The active user with this name and password, or None.
+
+    The password is verified in every case (against :func:`dummy_hash` for an unknown user), so the
+    time taken does not tell whether the user exists; no database connection is held meanwhile.
+
+    Raises
+    ------
+    HashingBusy
+        No hashing slot became free in time.
+    """
     user = db.scalar(select(m.User).where(m.User.username == username))
-    if user is None or not user.active or not verify_password(user.password_hash, password):
+    found = user is not None and user.active
+    stored, user_id = (user.password_hash, user.id) if found else (dummy_hash(), None)
+    db.rollback()  # the connection goes back to the pool during the (slow) verification
+    if not verify_password(stored, password) or not found:
         return None
-    return user
+    return db.get(m.User, user_id)
 
 
 def create_session(db: DbSession, user: m.User) -> tuple[str, str]:

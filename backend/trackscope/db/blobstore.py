@@ -53,6 +53,15 @@ def put_bytes(data: bytes, raw_dir: Path | None = None) -> tuple[str, Path, bool
     return sha, path, created
 
 
+def sha256_file(path: Path) -> str:
+    """Hex SHA-256 of a file, read in chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 def discard(sha256: str, raw_dir: Path | None = None) -> None:
     """Remove a stored file (after a failed commit of the row that was to reference it)."""
     try:

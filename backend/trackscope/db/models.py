@@ -66,6 +66,17 @@ class User(Base):
     created_at: Mapped[dt.datetime] = mapped_column(TS, default=utcnow)
 
 
+class LoginThrottle(Base):
+    """Recent failed logins of one user name (``user:<name>``) or client address (``addr:<ip>``), shared by
+    every web process (:mod:`trackscope.auth.throttle`). Times are Unix epoch seconds."""
+
+    __tablename__ = "login_throttle"
+    key: Mapped[str] = mapped_column(String(200), primary_key=True)
+    failures: Mapped[int] = mapped_column(Integer, default=0)
+    last_failure_epoch_s: Mapped[float] = mapped_column(Float, default=0.0)
+    locked_until_epoch_s: Mapped[float] = mapped_column(Float, default=0.0)
+
+
 class Session(Base):
     """A browser login; the cookie holds a random token, the table its SHA-256."""
 
@@ -197,6 +208,9 @@ class Run(Base):
     __table_args__ = (Index("ix_runs_status_heartbeat", "status", "heartbeat_at"),)
     id: Mapped[int] = mapped_column(primary_key=True)
     sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    #: SHA-256 of the decompressed, normalised log text (trackscope.api.content): the same recording
+    #: re-gzipped or uncompressed is the same run. Null for runs stored before it was kept.
+    content_sha256: Mapped[str | None] = mapped_column(String(64), unique=True, nullable=True)
     filename: Mapped[str] = mapped_column(String(255))
     size_bytes: Mapped[int] = mapped_column(Integer)
     metadata_json: Mapped[dict[str, Any]] = mapped_column("metadata", JSON, default=dict)

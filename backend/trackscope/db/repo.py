@@ -9,10 +9,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import delete, select, update
+from sqlalchemy import delete, or_, select, update
 from sqlalchemy.orm import Session as DbSession
 
+from trackscope.config import get_settings
 from trackscope.db import arrays, blobstore
+from trackscope.db.content import scan_file
 from trackscope.db import models as m
 from trackscope.ingest.line import Line, load_line
 from trackscope.ingest.metadata import MetadataError, RunMetadata, check_metadata, check_on_line
@@ -92,13 +94,20 @@ def line_object(row: m.Line) -> Line:
 
 
 # ---------------------------------------------------------------------------------------------- references
-def store_reference(db: DbSession, line: m.Line, data: bytes, filename: str = "") -> tuple[m.ReferenceRecording, bool]:
+def store_reference(db: DbSession, line: m.Line, data: bytes | Path, filename: str = "",
+                    sha256: str | None = None) -> tuple[m.ReferenceRecording, bool]:
     """Validate (trackscope.ingest.reference.load_reference), store the raw file and its arrays.
 
-    The new reference becomes the line's current one. Returns ``(row, created)``.
-    Raises ValueError for a file the loader rejects.
+    ``data`` is the file's content or a received temp file (moved into the raw store when accepted; the
+    loader reads it from disk). The new reference becomes the line's current one. Returns
+    ``(row, created)``. Raises ValueError for a file the loader rejects.
     """
-    sha = hashlib.sha256(data).hexdigest()
+    if isinstance(data, Path):
+        sha = sha256 or blobstore.sha256_file(data)
+        size = data.stat().st_size
+    else:
+        sha = hashlib.sha256(data).hexdigest()
+        size = len(data)
     existing = db.scalar(select(m.ReferenceRecording).where(
         m.ReferenceRecording.line_id == line.id, m.ReferenceRecording.sha256 == sha))
     if existing is not None:
@@ -107,7 +116,7 @@ def store_reference(db: DbSession, line: m.Line, data: bytes, filename: str = ""
     for old in db.scalars(select(m.ReferenceRecording).where(m.ReferenceRecording.line_id == line.id)):
         old.is_current = False
     recorded_at = ref_obj.source.get("recorded_at")
-    row = m.ReferenceRecording(line_id=line.id, sha256=sha, filename=filename[:255], size_bytes=len(data),
+    row = m.ReferenceRecording(line_id=line.id, sha256=sha, filename=filename[:255], size_bytes=size,
                                is_current=True, recorded_at=str(recorded_at)[:64] if recorded_at else None)
     dist = np.asarray(ref_obj.chainage_m, dtype=float)
     if dist.size:
@@ -118,7 +127,10 @@ def store_reference(db: DbSession, line: m.Line, data: bytes, filename: str = ""
         row.arrays += [m.ProfileArray(name=k, data=arrays.encode(np.asarray(v, dtype=float)[order]))
                        for k, v in ref_obj.channels.items() if np.shape(v) == dist.shape]
     row.info = jsonable(ref_obj.summary())
-    blobstore.put_bytes(data)
+    if isinstance(data, Path):
+        blobstore.put_file(data, sha)
+    else:
+        blobstore.put_bytes(data)
     db.add(row)
     db.flush()
     return row, True
@@ -183,12 +195,22 @@ def apply_metadata(db: DbSession, run: m.Run, meta: RunMetadata) -> None:
     run.device_id = dev.id if dev else None
 
 
+def find_run_by_content(db: DbSession, sha256: str, content_sha256: str | None) -> m.Run | None:
+    """The run stored with these bytes, or with this content (:mod:`trackscope.db.content`), or None."""
+    cond = m.Run.sha256 == sha256
+    if content_sha256:
+        cond = or_(cond, m.Run.content_sha256 == content_sha256)
+    return db.scalars(select(m.Run).where(cond).order_by(m.Run.id)).first()
+
+
 def add_run(db: DbSession, *, tmp_path: Path, sha256: str, size_bytes: int, filename: str,
-            metadata: dict[str, Any], uploaded_by: str | None) -> tuple[m.Run, bool]:
+            metadata: dict[str, Any], uploaded_by: str | None, content_sha256: str | None = None
+            ) -> tuple[m.Run, bool]:
     """Store an upload: the raw file (moved from ``tmp_path``) and the run row, committed together.
 
-    Returns ``(run, duplicate)``; a duplicate (same SHA-256) leaves the existing run unchanged and
-    removes the temp file. On failure the stored file is removed again and the error re-raised.
+    Returns ``(run, duplicate)``; a duplicate (same SHA-256, or same content: ``content_sha256``, computed
+    here when not given) leaves the existing run unchanged and removes the temp file. On failure the
+    stored file is removed again and the error re-raised.
 
     Raises
     ------
@@ -200,21 +222,24 @@ def add_run(db: DbSession, *, tmp_path: Path, sha256: str, size_bytes: int, file
     except MetadataError:
         tmp_path.unlink(missing_ok=True)
         raise
-    existing = db.scalar(select(m.Run).where(m.Run.sha256 == sha256))
+    if content_sha256 is None:
+        s = get_settings()
+        content_sha256 = scan_file(tmp_path, max_inflated_bytes=s.max_inflated_bytes, max_lines=s.max_rows).sha256
+    existing = find_run_by_content(db, sha256, content_sha256)
     if existing is not None:
         tmp_path.unlink(missing_ok=True)
         return existing, True
     _, created = blobstore.put_file(tmp_path, sha256)
     try:
-        run = m.Run(sha256=sha256, filename=filename[:255], size_bytes=size_bytes, uploaded_by=uploaded_by,
-                    status=m.QUEUED, queued_at=m.utcnow())
+        run = m.Run(sha256=sha256, content_sha256=content_sha256, filename=filename[:255], size_bytes=size_bytes,
+                    uploaded_by=uploaded_by, status=m.QUEUED, queued_at=m.utcnow())
         apply_metadata(db, run, meta)
         db.add(run)
         db.commit()
     except Exception:
         db.rollback()
         # Another request may have stored the same file at the same moment: that one wins.
-        again = db.scalar(select(m.Run).where(m.Run.sha256 == sha256))
+        again = find_run_by_content(db, sha256, content_sha256)
         if again is not None:
             return again, True
         if created:

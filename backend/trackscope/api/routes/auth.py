@@ -5,19 +5,35 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, Request, Response
 
 from trackscope.api.deps import CSRF_COOKIE, SESSION_COOKIE, CurrentUser, DbSession
-from trackscope.api.schemas import ERRORS, LoginIn, LoginOut, Me
-from trackscope.auth import accounts
+from trackscope.api.schemas import ERRORS, LoginIn, LoginOut, Me, err
+from trackscope.auth import accounts, throttle
 from trackscope.config import get_settings
 
 router = APIRouter(prefix="/auth", tags=["auth"])
 
 
-@router.post("/login", response_model=LoginOut, responses={401: ERRORS[401], 422: ERRORS[422]})
-def login(payload: LoginIn, response: Response, db: DbSession):
-    """Log in; sets the ``ts_session`` (HttpOnly) and ``ts_csrf`` (readable by JS) cookies."""
-    user = accounts.authenticate(db, payload.username, payload.password)
+@router.post("/login", response_model=LoginOut,
+             responses={401: ERRORS[401], 422: ERRORS[422],
+                        429: err("too many failed logins for this user name or address (see Retry-After)"),
+                        503: err("too many logins in progress (see Retry-After)")})
+def login(payload: LoginIn, request: Request, response: Response, db: DbSession):
+    """Log in; sets the ``ts_session`` (HttpOnly) and ``ts_csrf`` (readable by JS) cookies.
+
+    Failed logins are throttled per user name and per client address (429 with ``Retry-After``)."""
+    address = request.client.host if request.client else "unknown"
+    wait_s = throttle.retry_after_s(db, payload.username, address)
+    if wait_s:
+        raise HTTPException(429, f"too many failed logins for this user name or from this address; try again in "
+                                 f"{wait_s} s", headers={"Retry-After": str(wait_s)})
+    try:
+        user = accounts.authenticate(db, payload.username, payload.password)
+    except accounts.HashingBusy as exc:
+        raise HTTPException(503, str(exc), headers={"Retry-After": "2"}) from None
     if user is None:
+        throttle.record_failure(db, payload.username, address)
+        db.commit()
         raise HTTPException(401, "wrong username or password")
+    throttle.record_success(db, payload.username)
     token, csrf = accounts.create_session(db, user)
     db.commit()
     s = get_settings()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from sqlalchemy import select
 
 from trackscope.api import profiles, views
@@ -19,7 +19,8 @@ from trackscope.api.schemas import (
     err,
     multipart_body,
 )
-from trackscope.api.upload import receive_multipart
+from trackscope.api.routes.runs import CLIENT_CLOSED
+from trackscope.api.upload import client_gone, inspect, receive_multipart, validation_slot
 from trackscope.config import get_settings
 from trackscope.db import models as m
 from trackscope.db import repo
@@ -32,21 +33,40 @@ router = APIRouter(tags=["references"], responses=ERRORS)
              responses={200: {"model": ReferenceOut, "description": "the same file was uploaded before"},
                         404: err("unknown line"), 413: err("upload too large")})
 async def upload_reference(code: str, request: Request, p: EngineerKey, db: DbSession):
-    """Upload a reference CSV (multipart ``file``); it becomes the line's current reference."""
+    """Upload a reference CSV (multipart ``file``); it becomes the line's current reference.
+
+    413 when the file passes the upload, inflated-size or line caps; 422 when the loader rejects it."""
     s = get_settings()
-    line = views.get_line(db, code)
     rec = await receive_multipart(request, s.tmp_dir, s.max_upload_bytes)
     try:
-        data = rec.path.read_bytes()
+        line = await run_in_threadpool(_line_released, db, code)
+        async with validation_slot(request):
+            await run_in_threadpool(inspect, rec)
+            if await client_gone(request, rec):
+                return Response(status_code=CLIENT_CLOSED)
+            ref, created = await run_in_threadpool(_store, db, line, rec)
+    except ValueError as exc:
+        raise HTTPException(422, f"invalid reference file: {exc}") from None
     finally:
         rec.cleanup()
-    try:
-        ref, created = await run_in_threadpool(repo.store_reference, db, line, data, rec.filename)
-        db.commit()
-    except ValueError as exc:
-        db.rollback()
-        raise HTTPException(422, f"invalid reference file: {exc}") from None
     return JSONResponse(views.reference_dict(ref, line.code), status_code=201 if created else 200)
+
+
+def _line_released(db, code: str) -> m.Line:
+    try:
+        return views.get_line(db, code)
+    finally:
+        db.rollback()
+
+
+def _store(db, line: m.Line, rec) -> tuple[m.ReferenceRecording, bool]:
+    try:
+        ref, created = repo.store_reference(db, line, rec.path, rec.filename, sha256=rec.sha256)
+        db.commit()
+    except Exception:
+        db.rollback()
+        raise
+    return ref, created
 
 
 @router.get("/references", response_model=list[ReferenceOut])

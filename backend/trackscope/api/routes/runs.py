@@ -23,7 +23,7 @@ from trackscope.api.schemas import (
     err,
     multipart_body,
 )
-from trackscope.api.upload import read_small_body, receive_multipart
+from trackscope.api.upload import client_gone, inspect, read_small_body, receive_multipart, validation_slot
 from trackscope.config import get_settings
 from trackscope.db import models as m
 from trackscope.db import blobstore, repo
@@ -32,12 +32,14 @@ from trackscope.ingest.reader import LogError, load_and_validate
 from trackscope.worker import jobs, queue
 
 router = APIRouter(prefix="/runs", tags=["runs"])
+#: Status logged for an upload whose client disconnected (nginx's "client closed request"; never received).
+CLIENT_CLOSED = 499
 log = logging.getLogger("trackscope.api")
 
 
 def _duplicate_body(run: m.Run, sent: dict[str, Any] | None) -> dict[str, Any]:
     differs = sent is not None and repo.jsonable(sent) != (run.metadata_json or {})
-    message = f"this file was uploaded before as run {run.id}; nothing was stored"
+    message = f"this file (or the same recording) was uploaded before as run {run.id}; nothing was stored"
     if differs:
         message += (" and its metadata was NOT changed (it differs from what you sent): "
                     f"PATCH /api/v1/runs/{run.id} to correct it")
@@ -54,7 +56,10 @@ async def upload_run(request: Request, p: EngineerKey, db: DbSession):
     """Upload a log (multipart ``file`` + optional ``metadata`` JSON).
 
     Metadata and log are validated before anything is stored: 422 with one message otherwise (unknown line,
-    vehicle or station, bad direction or ``started_at``, ... or the log validator's verdict).
+    vehicle or station, bad direction or ``started_at``, ... or the log validator's verdict); 413 when the
+    file passes the upload, inflated-size or line caps. The same file, or the same recording in another
+    compression or line-end convention, answers 200 with the run stored before. Nothing is stored when
+    the client has disconnected before validation finished.
     """
     s = get_settings()
     rec = await receive_multipart(request, s.tmp_dir, s.max_upload_bytes)
@@ -64,25 +69,40 @@ async def upload_run(request: Request, p: EngineerKey, db: DbSession):
         metadata = dict(sent or {})
         if p.device_code and not metadata.get("device"):
             metadata["device"] = p.device_code
-        repo.check_run_metadata(db, metadata)
-        existing = db.scalar(select(m.Run).where(m.Run.sha256 == rec.sha256))
-        if existing is not None:
-            return JSONResponse(RunCreated(**_duplicate_body(existing, None if sent is None else metadata))
-                                .model_dump(), status_code=200)
-        await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename)
+        async with validation_slot(request):
+            if await client_gone(request, rec):
+                return Response(status_code=CLIENT_CLOSED)
+            content = await run_in_threadpool(inspect, rec)
+            existing = await run_in_threadpool(_check_and_find, db, metadata, rec.sha256, content.sha256)
+            if existing is not None:
+                return JSONResponse(RunCreated(**_duplicate_body(existing, None if sent is None else metadata))
+                                    .model_dump(), status_code=200)
+            await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename)
+        if await client_gone(request, rec):
+            return Response(status_code=CLIENT_CLOSED)
         run, duplicate = await run_in_threadpool(
             repo.add_run, db, tmp_path=rec.path, sha256=rec.sha256, size_bytes=rec.size_bytes,
-            filename=rec.filename, metadata=metadata, uploaded_by=p.name)
+            filename=rec.filename, metadata=metadata, uploaded_by=p.name, content_sha256=content.sha256)
     except LogError as exc:  # MetadataError included
         raise HTTPException(422, str(exc)) from None
     finally:
         rec.cleanup()
     if duplicate:  # stored by a concurrent upload of the same file a moment ago
         return JSONResponse(RunCreated(**_duplicate_body(run, metadata)).model_dump(), status_code=200)
-    queue.enqueue(run.id)
+    await run_in_threadpool(queue.enqueue, run.id)
     body = RunCreated(id=run.id, status=run.status, status_url=f"/api/v1/runs/{run.id}", duplicate=False,
                       sha256=run.sha256)
     return JSONResponse(body.model_dump(), status_code=201)
+
+
+def _check_and_find(db, metadata: dict[str, Any], sha256: str, content_sha256: str | None) -> m.Run | None:
+    """Check the metadata against the database and find a run with the same bytes or content; ends the
+    transaction, so no connection is held during the validation that follows."""
+    try:
+        repo.check_run_metadata(db, metadata)
+        return repo.find_run_by_content(db, sha256, content_sha256)
+    finally:
+        db.rollback()
 
 
 @router.get("", response_model=RunList, responses=ERRORS)
