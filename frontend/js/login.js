@@ -5,9 +5,17 @@ import { byId, replace, errorBox } from './dom.js';
 
 function safeNext() {
   const next = new URLSearchParams(location.search).get('next');
-  // Only local absolute paths: no scheme, no protocol-relative "//host", no back-slash tricks.
-  if (next && next.startsWith('/') && !next.startsWith('//') && !next.includes('\\') && !next.startsWith('/login')) return next;
-  return '/';
+  if (!next || !next.startsWith('/')) return '/';
+  // Resolve it as the browser will: the URL parser drops tabs and newlines and reads "/\t/host", "//host" and
+  // "/\\host" as another host. Only a path on this origin is followed.
+  let url;
+  try {
+    url = new URL(next, location.origin);
+  } catch (err) {
+    return '/';
+  }
+  if (url.origin !== location.origin || url.pathname.startsWith('/login')) return '/';
+  return url.pathname + url.search + url.hash;
 }
 
 const form = byId('login-form');
