@@ -99,7 +99,10 @@ class Lane:
         if self.active < self.limit and not self.waiters:
             self.active += 1
             return True
-        if len(self.waiters) >= self.queue:
+        # Shed at once what could not be served within wait_s anyway (the queue is full, or the time to
+        # serve what waits already passes the longest wait): a fast 503, not a 503 after waiting.
+        expected_s = (len(self.waiters) + 1) * self.service_s / self.limit
+        if len(self.waiters) >= self.queue or expected_s > self.wait_s:
             self.shed += 1
             return False
         fut = asyncio.get_running_loop().create_future()

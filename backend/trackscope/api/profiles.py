@@ -128,17 +128,25 @@ def reference_profile(db: Session, ref: m.ReferenceRecording, from_m: float | No
 
 def profile_frame(db: Session, an: m.Analysis, from_m: float | None = None, to_m: float | None = None
                   ) -> pd.DataFrame:
-    """The analysis' profile as a frame with the spec section-3 columns (optionally a chainage range)."""
-    rows = dict(db.execute(select(A.name, A.data).where(A.analysis_id == an.id,
-                                                        A.name.in_(PROFILE_COLUMNS))).all())
-    if "distance_m" in rows:
-        dist = arrays.decode(rows["distance_m"], "<f8")
-    else:
-        dist = (an.grid_start_m or 0.0) + (an.grid_m or 0.25) * np.arange(an.n_points, dtype=float)
+    """The analysis' profile as a frame with the spec section-3 columns (optionally a chainage range).
+
+    On the regular grid only the range's bytes are read (``substr`` in the database), so a 1 km slice of
+    an 80 km run costs the same as one of a 1 km run."""
+    owner = A.analysis_id == an.id
+    columns = [c for c in PROFILE_COLUMNS if c != "distance_m"]
+    has_distance = db.scalar(select(func.count()).select_from(A).where(owner, A.name == "distance_m"))
+    if not has_distance:
+        start, grid = an.grid_start_m or 0.0, an.grid_m or 0.25
+        i0, i1 = arrays.index_range(start, grid, an.n_points, from_m, to_m)
+        cols = slice_arrays(db, owner, columns, i0, i1)
+        data = {"distance_m": start + grid * np.arange(i0, i1, dtype=float)}
+        data.update({c: cols[c].astype(float) for c in columns})
+        return pd.DataFrame(data)
+    rows = dict(db.execute(select(A.name, A.data).where(owner, A.name.in_(PROFILE_COLUMNS))).all())
+    dist = arrays.decode(rows["distance_m"], "<f8")
     data = {"distance_m": dist}
-    for c in PROFILE_COLUMNS:
-        if c != "distance_m":
-            data[c] = arrays.decode(rows[c]).astype(float) if c in rows else np.full(dist.size, np.nan)
+    for c in columns:
+        data[c] = arrays.decode(rows[c]).astype(float) if c in rows else np.full(dist.size, np.nan)
     frame = pd.DataFrame(data)
     if from_m is not None or to_m is not None:
         pos = frame["distance_m"]

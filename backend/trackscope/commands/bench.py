@@ -47,11 +47,37 @@ def add_parser(subparsers) -> None:
     al.add_argument("--km", type=float, default=20.0)
     al.add_argument("--exceptions", type=int, default=50)
     al.set_defaults(func=_alert)
+    ld = sub.add_parser("load", help="web service under load: throughput, shedding, health latency, uploads (issue 11)")
+    ld.add_argument("--database-url", help="a dedicated, empty database (default: SQLite in a temporary folder)")
+    ld.add_argument("--clients", type=int, default=200)
+    ld.add_argument("--seconds", type=float, default=30.0)
+    ld.add_argument("--peak-clients", type=int, default=8)
+    ld.add_argument("--uploads", type=int, default=20)
+    ld.add_argument("--ignore-retry-after", action="store_true", help="readers retry at once after 429/503")
+    ld.set_defaults(func=_load)
+    mem = sub.add_parser("memory", help="peak server RSS growth of single uploads incl. gzip bombs (issue 11)")
+    mem.add_argument("--bomb-mib", type=int, default=1000, help="inflated size of the bombs, MiB (default 1000)")
+    mem.add_argument("--log-minutes", type=float, default=30.0, help="length of the valid log, min (default 30)")
+    mem.set_defaults(func=_memory)
     r = sub.add_parser("robustness", add_help=False,
                        help="accuracy over speeds, sample rates, noise, parameter errors, mountings, curves "
                             "(options: trackscope bench robustness --help)")
     r.set_defaults(func=_robustness, forward_args=True)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _load(args) -> int:
+    from trackscope.bench.load import load_bench, print_load
+
+    r = load_bench(args.database_url, args.seconds, args.clients, args.peak_clients, n_uploads=args.uploads,
+                   honour_retry_after=not args.ignore_retry_after)
+    return 0 if print_load(r) else 1
+
+
+def _memory(args) -> int:
+    from trackscope.bench.load import memory_bench, print_memory
+
+    return 0 if print_memory(memory_bench(args.bomb_mib, args.log_minutes)) else 1
 
 
 def _report(args) -> int:

@@ -9,6 +9,7 @@ from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 from sqlalchemy import func, select
+from sqlalchemy.orm import selectinload
 
 from trackscope.api import views
 from trackscope.api.deps import AdminKey, DbSession, EngineerKey, Offset, RunId, ViewerKey
@@ -116,7 +117,8 @@ def list_runs(p: ViewerKey, db: DbSession, line: str | None = None, status: RunS
         q = q.where(m.Run.status == status)
     total = db.scalar(select(func.count()).select_from(q.subquery()))
     order = func.coalesce(m.Run.started_at, m.Run.uploaded_at).desc()
-    rows = db.scalars(q.order_by(order, m.Run.id.desc()).limit(limit).offset(offset))
+    rows = db.scalars(q.order_by(order, m.Run.id.desc()).limit(limit).offset(offset)
+                      .options(selectinload(m.Run.current_analysis), selectinload(m.Run.device)))
     return {"items": [views.run_summary(r) for r in rows], "total": int(total or 0)}
 
 
