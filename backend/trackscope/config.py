@@ -44,6 +44,7 @@ Capacity and limits of one web process (docs/service.md, "Capacity, limits and h
 ``TRACKSCOPE_UPLOAD_CONCURRENCY``      uploads inspected and validated at once (memory bound)   2
 ``TRACKSCOPE_LOGIN_CONCURRENCY``       password hashes computed at once (argon2id 64 MiB each)  2
 ``TRACKSCOPE_DB_POOL_TIMEOUT_S``       wait for a database connection before 503, s             10
+``TRACKSCOPE_SQLITE_BUSY_TIMEOUT_S``   SQLite: wait for another writer's lock before 503, s     30
 ``TRACKSCOPE_MAX_INFLATED_MB``         decompressed size of one uploaded log or reference, MB   256
 ``TRACKSCOPE_MAX_ROWS``                lines of one uploaded log or reference                   2 000 000
 ``TRACKSCOPE_MAX_JSON_KB``             JSON request body, KiB                                   8192
@@ -157,6 +158,7 @@ class Settings(BaseSettings):
     upload_wait_s: float = 120.0
     login_concurrency: int = 2
     db_pool_timeout_s: float = 10.0
+    sqlite_busy_timeout_s: float = 30.0
     max_inflated_mb: float = 256.0
     max_rows: int = 2_000_000
     max_json_kb: int = 8192

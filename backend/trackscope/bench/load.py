@@ -23,6 +23,7 @@ import multiprocessing
 import os
 import random
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -299,14 +300,23 @@ def wait_analysed(base: str, key: str, run_ids: list[int], timeout_s: float) -> 
 
 # ---------------------------------------------------------------------------------------------- bombs
 def gzip_bomb(header: bytes, row: bytes, inflated_bytes: int) -> bytes:
-    """A small gzip file that inflates to ``header`` + ``row`` repeated to ``inflated_bytes``."""
-    co = zlib.compressobj(9, zlib.DEFLATED, 31)
+    """A ~1 MB gzip file (one stream) that inflates to ``header`` + ``row`` repeated to ``inflated_bytes``.
+
+    Built without compressing it all: after a full flush a deflate stream forgets what came before, so the
+    compressed form of the same 1 MiB block is the same every time and is repeated; the trailer's CRC-32
+    is computed over the whole inflated text."""
     block = row * max(1, (1 << 20) // len(row))
-    parts = [co.compress(header)]
-    for _ in range(inflated_bytes // len(block)):
-        parts.append(co.compress(block))
-    parts.append(co.flush())
-    return b"".join(parts)
+    n = max(1, (inflated_bytes - len(header)) // len(block))
+    co = zlib.compressobj(9, zlib.DEFLATED, -15)
+    head = co.compress(header) + co.flush(zlib.Z_FULL_FLUSH)
+    body = co.compress(block) + co.flush(zlib.Z_FULL_FLUSH)
+    tail = co.flush(zlib.Z_FINISH)
+    crc = zlib.crc32(header)
+    for _ in range(n):
+        crc = zlib.crc32(block, crc)
+    size = len(header) + n * len(block)
+    return (b"\x1f\x8b\x08\x00\x00\x00\x00\x00\x02\xff" + head + body * n + tail
+            + struct.pack("<II", crc, size & 0xFFFFFFFF))
 
 
 RUN_HEADER = b"time_s,acc_x_g,acc_y_g,acc_z_g,gyro_x_rps,gyro_y_rps,gyro_z_rps,lat_deg,lon_deg,speed_mps\n"

@@ -44,7 +44,8 @@ def make_engine(url: str) -> Engine:
     pool = {"pool_size": s.db_pool_size, "max_overflow": 0, "pool_timeout": s.db_pool_timeout_s}
     if is_sqlite(url):
         in_memory = ":memory:" in url or url.rstrip("/") in ("sqlite:", "sqlite+pysqlite:")
-        engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False},
+        busy_s = s.sqlite_busy_timeout_s
+        engine = create_engine(url, connect_args={"timeout": busy_s, "check_same_thread": False},
                                **({} if in_memory else pool))
 
         @event.listens_for(engine, "connect")
@@ -52,7 +53,7 @@ def make_engine(url: str) -> Engine:
             cur = dbapi_conn.cursor()
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA foreign_keys=ON")
-            cur.execute("PRAGMA busy_timeout=30000")
+            cur.execute(f"PRAGMA busy_timeout={int(busy_s * 1000)}")
             cur.close()
 
         return engine
