@@ -189,13 +189,16 @@ def test_non_latin1_file_names_plain_and_rfc5987(client, service_db, tmp_path):
 def test_security_headers_on_pages_api_errors_and_static(client):
     csrf = login(client, "view", "view-pass")
     assert csrf
-    for path in ("/", "/login", "/api/v1/health", "/api/v1/runs", "/static/css/app.css", "/api/v1/runs/0",
+    for path in ("/", "/runs", "/login", "/api/v1/health", "/api/v1/runs", "/static/css/app.css", "/api/v1/runs/0",
                  "/static/%00", "/api/docs"):
         r = client.get(path, follow_redirects=False)
         assert r.headers["x-content-type-options"] == "nosniff", path
         assert r.headers["x-frame-options"] == "DENY", path
         csp = r.headers["content-security-policy"]
-        assert "frame-ancestors 'none'" in csp and "script-src 'self'" in csp and "'unsafe-eval'" not in csp, path
+        assert "frame-ancestors 'none'" in csp and "script-src 'self'" in csp and "'unsafe-inline'" not in \
+            csp.split("script-src", 1)[1].split(";")[0], path
+        # eval only where plotly's WebGL traces need it: the dashboard pages
+        assert ("'unsafe-eval'" in csp) == (path in ("/", "/runs")), path
         assert r.headers["referrer-policy"] == "same-origin"
     # the library-built docs page allows exactly its own inline script by hash
     docs = client.get("/api/docs")

@@ -71,6 +71,10 @@ def create_app(db_url: str | None = None) -> FastAPI:
     app.state.db_url = db_url or settings.db_url
     app.state.admission = Admission(settings)
     app.state.csp = build_csp(settings.csp_extra)
+    # The dashboard pages draw with plotly's WebGL traces, whose regl library compiles its draw calls with
+    # Function(): those pages also allow eval (still no inline script and no other origin); everything
+    # else, the login page included, gets the strict policy.
+    app.state.page_csp = build_csp(settings.csp_extra, script_src=["'unsafe-eval'"])
     secure_data_dir(settings)
     accounts.dummy_hash()  # now, so that the first login of an unknown user takes no longer than others
     app.include_router(api_router)
@@ -144,7 +148,7 @@ def _add_pages(app: FastAPI, frontend: Path) -> None:
                 target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
                 return RedirectResponse(f"/login?next={quote(target, safe='')}", status_code=302)
             return FileResponse(_page_file(frontend, name), media_type="text/html",
-                                headers={"Cache-Control": "no-store"})
+                                headers={"Cache-Control": "no-store", "Content-Security-Policy": app.state.page_csp})
 
         page.__name__ = f"page_{name.split('.')[0]}"
         return page
