@@ -90,7 +90,9 @@ def test_counts_are_shared_through_the_database(client, limits, service_db):
     assert attempt(client, "view", "view-pass").status_code == 429
 
 
-def test_known_and_unknown_users_take_the_same_time(client, limits):
+def test_known_and_unknown_users_take_the_same_time(client, limits, database_url):
+    if not database_url.startswith("sqlite"):
+        pytest.skip("the hashing time does not depend on the database: measured on SQLite")
     limits(login_free_failures=1000, login_free_failures_addr=1000)
     attempt(client, "eng", "warm-up")
 

@@ -35,7 +35,7 @@ def loaded_server(service_db, tmp_path):
         server.stop()
 
 
-def test_overload_is_shed_fast_without_500_and_health_admin_uploads_get_through(loaded_server):
+def test_overload_is_shed_fast_without_500_and_no_client_starves_the_others(loaded_server):
     server, run_id, keys, admin, engineer = loaded_server
     rng = random.Random(3)
     uploads = [make_log(12, seed=900 + i) for i in range(3)]
@@ -52,13 +52,9 @@ def test_overload_is_shed_fast_without_500_and_health_admin_uploads_get_through(
     assert set(res.statuses("health")) == {200} and res.latency_ms("health", 0.95) < 1500
     assert set(res.statuses("admin")) == {200} and res.latency_ms("admin", 1.0) < 5000
     assert [s for s, _ in res.uploads] == [201, 201, 201]
-    log = server.output()
-    assert "Traceback" not in log and "QueuePool" not in log and "pool exhausted" not in log, log[-3000:]
 
-
-def test_polite_key_is_served_while_a_greedy_key_hammers(loaded_server):
-    """Both at the same time: the greedy key holds at most its share of the slots and queue."""
-    server, run_id, keys, _admin, _engineer = loaded_server
+    # One greedy key (16 clients that ignore Retry-After) and, at the same time, a polite one with its own
+    # key: the greedy key holds at most its share of slots and queue (429 beyond it), the polite one is served.
     out = {}
 
     def hammer():
@@ -73,5 +69,9 @@ def test_polite_key_is_served_while_a_greedy_key_hammers(loaded_server):
         while th.is_alive() and len(polite) < 15:
             polite.append(c.get("/api/v1/runs?limit=50").status_code)
     th.join()
-    assert out["greedy"].statuses("read")[429] > 0
+    assert out["greedy"].statuses("read")[429] > 0 and 500 not in out["greedy"].statuses("read")
     assert polite and set(polite) == {200}, polite
+    log = server.output()
+    assert "Traceback" not in log and "QueuePool" not in log and "pool exhausted" not in log, log[-3000:]
+
+

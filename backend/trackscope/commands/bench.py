@@ -59,6 +59,12 @@ def add_parser(subparsers) -> None:
     mem.add_argument("--bomb-mib", type=int, default=1000, help="inflated size of the bombs, MiB (default 1000)")
     mem.add_argument("--log-minutes", type=float, default=30.0, help="length of the valid log, min (default 30)")
     mem.set_defaults(func=_memory)
+    fz = sub.add_parser("fuzz", help="schemathesis against the OpenAPI of a real server: server errors (issue 11)")
+    fz.add_argument("--max-examples", type=int, default=20, help="test cases per operation and phase (default 20)")
+    fz.add_argument("--seed", type=int, default=1)
+    fz.add_argument("--phases", default="examples,coverage,fuzzing")
+    fz.add_argument("--max-time", type=float, default=None, help="time budget, s")
+    fz.set_defaults(func=_fuzz)
     r = sub.add_parser("robustness", add_help=False,
                        help="accuracy over speeds, sample rates, noise, parameter errors, mountings, curves "
                             "(options: trackscope bench robustness --help)")
@@ -78,6 +84,12 @@ def _memory(args) -> int:
     from trackscope.bench.load import memory_bench, print_memory
 
     return 0 if print_memory(memory_bench(args.bomb_mib, args.log_minutes)) else 1
+
+
+def _fuzz(args) -> int:
+    from trackscope.bench.fuzz import fuzz, print_fuzz
+
+    return 0 if print_fuzz(fuzz(args.max_examples, args.seed, args.phases, args.max_time)) else 1
 
 
 def _report(args) -> int:
