@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from trackscope.bench.fuzz import SCHEMATHESIS, fuzz
+from trackscope.api.bench_fuzz import SCHEMATHESIS, fuzz
 
 
 def test_schemathesis_finds_no_server_error():

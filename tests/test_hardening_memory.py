@@ -7,7 +7,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from trackscope.bench.load import (
+from trackscope.api.bench_load import (
     REFERENCE_HEADER,
     REFERENCE_ROW,
     RUN_HEADER,
@@ -53,7 +53,7 @@ def test_gzip_bombs_are_refused_with_bounded_memory_given_back(server, bombs):
                               ("reference", "/api/v1/lines/MEM/references", bombs["reference"])):
         r = upload_peak(srv, key, path, f"{label}-bomb.csv.gz", data)
         assert r["status"] == 413, (label, r)
-        assert "MAX_INFLATED_MB" in r["detail"] or "MAX_ROWS" in r["detail"], r
+        assert "TRACKSCOPE_MAX_" in r["detail"], r
         assert r["peak_growth_mb"] < BOUND_MB, (label, r)
         assert r["left_mb"] < 50, (label, r)  # given back (it used to stay at 6.9 GB)
     with httpx.Client(base_url=srv.base, headers={"X-API-Key": key}) as c:

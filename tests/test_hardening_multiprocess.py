@@ -13,7 +13,7 @@ import pytest
 from conftest import free_port, make_log, wait_for, wait_http
 
 from trackscope.auth.accounts import create_api_key, create_user
-from trackscope.bench.load import RUN_HEADER, RUN_ROW
+from trackscope.api.bench_load import RUN_HEADER, RUN_ROW
 from trackscope.db.session import session_scope
 
 

@@ -14,7 +14,7 @@ import httpx
 import pytest
 from conftest import make_log
 
-from trackscope.bench.load import Server, api_keys, read_paths, run_phase, store_analysed_run, store_run_row
+from trackscope.api.bench_load import Server, api_keys, read_paths, run_phase, store_analysed_run, store_run_row
 
 LANES = {"TRACKSCOPE_WEB_CONCURRENCY": "2", "TRACKSCOPE_WEB_QUEUE": "6", "TRACKSCOPE_QUEUE_WAIT_S": "5",
          "TRACKSCOPE_CLIENT_CONCURRENCY": "4", "TRACKSCOPE_DB_POOL_TIMEOUT_S": "5"}

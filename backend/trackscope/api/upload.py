@@ -35,7 +35,8 @@ from fastapi.concurrency import run_in_threadpool
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 from trackscope.config import get_settings
-from trackscope.db.content import Content, ContentLimitError, scan_file
+from trackscope.db.content import Content, ContentLimitError, scan_limited
+from trackscope.ingest.limits import ReadLimits
 
 log = logging.getLogger("trackscope.api")
 
@@ -220,17 +221,17 @@ async def validation_slot(request: Request):
             await run_in_threadpool(release_memory)
 
 
-def inspect(rec: ReceivedFile) -> Content:
-    """Stream the received file once (:func:`trackscope.db.content.scan_file`) with the configured caps.
+def inspect(rec: ReceivedFile, limits: ReadLimits) -> Content:
+    """Stream the received file once (:func:`trackscope.db.content.scan_file`) with the caps the parser
+    applies too (``limits``; :func:`trackscope.db.content.scan_limited`).
 
     Raises
     ------
     HTTPException
         413 naming the cap the file passes.
     """
-    s = get_settings()
     try:
-        return scan_file(rec.path, max_inflated_bytes=s.max_inflated_bytes, max_lines=s.max_rows)
+        return scan_limited(rec.path, limits)
     except ContentLimitError as exc:
         raise HTTPException(413, f"{rec.filename}: {exc}") from None
 

@@ -73,7 +73,7 @@ def add_parser(subparsers) -> None:
 
 
 def _load(args) -> int:
-    from trackscope.bench.load import load_bench, print_load
+    from trackscope.api.bench_load import load_bench, print_load
 
     r = load_bench(args.database_url, args.seconds, args.clients, args.peak_clients, n_uploads=args.uploads,
                    honour_retry_after=not args.ignore_retry_after)
@@ -81,13 +81,13 @@ def _load(args) -> int:
 
 
 def _memory(args) -> int:
-    from trackscope.bench.load import memory_bench, print_memory
+    from trackscope.api.bench_load import memory_bench, print_memory
 
     return 0 if print_memory(memory_bench(args.bomb_mib, args.log_minutes)) else 1
 
 
 def _fuzz(args) -> int:
-    from trackscope.bench.fuzz import fuzz, print_fuzz
+    from trackscope.api.bench_fuzz import fuzz, print_fuzz
 
     return 0 if print_fuzz(fuzz(args.max_examples, args.seed, args.phases, args.max_time)) else 1
 

@@ -19,10 +19,15 @@ import re
 import zlib
 from dataclasses import dataclass
 
+from trackscope.ingest.limits import ReadLimits
+
 #: Input read per step, bytes (and the most output produced per step).
 CHUNK_BYTES = 1 << 20
 #: Longest line accepted while normalising (a log v1 line is far shorter), bytes.
 MAX_LINE_BYTES = 1 << 20
+#: Lines besides the data rows a log or reference may have (comments, header): the line cap of
+#: :func:`scan_limited` leaves room for them, so the scan never refuses what the parser accepts.
+PRELUDE_LINES = 10_000
 _TRAILING_BLANKS = re.compile(rb"[ \t]+\n")
 _BOM = b"\xef\xbb\xbf"
 
@@ -142,9 +147,9 @@ def scan_file(path: str | os.PathLike, *, max_inflated_bytes: int, max_lines: in
             lines += out.count(b"\n")
             if inflated > max_inflated_bytes:
                 raise ContentLimitError(f"the file is larger than {max_inflated_bytes / 2**20:.0f} MiB "
-                                        f"{'once decompressed ' if gzipped else ''}(TRACKSCOPE_MAX_INFLATED_MB)")
+                                        f"{'once decompressed ' if gzipped else ''}(TRACKSCOPE_MAX_*_TEXT_MB)")
             if lines > max_lines:
-                raise ContentLimitError(f"the file has more than {max_lines} lines (TRACKSCOPE_MAX_ROWS)")
+                raise ContentLimitError(f"the file has more than {max_lines} lines (TRACKSCOPE_MAX_*_ROWS)")
             if not broken:
                 norm.feed(out)
 
@@ -171,3 +176,8 @@ def scan_file(path: str | os.PathLike, *, max_inflated_bytes: int, max_lines: in
         if inflater is not None and fed and not inflater.eof:
             broken = True  # truncated: the parser reports it
     return Content(sha256=None if broken else norm.digest(), inflated_bytes=inflated, lines=lines, gzipped=gzipped)
+
+
+def scan_limited(path: str | os.PathLike, limits: ReadLimits) -> Content:
+    """:func:`scan_file` with the parser's caps (``TRACKSCOPE_MAX_LOG_*`` / ``TRACKSCOPE_MAX_REFERENCE_*``)."""
+    return scan_file(path, max_inflated_bytes=limits.max_inflated_bytes, max_lines=limits.max_rows + PRELUDE_LINES)

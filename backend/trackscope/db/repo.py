@@ -14,9 +14,9 @@ from sqlalchemy.orm import Session as DbSession
 
 from trackscope.config import get_settings
 from trackscope.db import arrays, blobstore
-from trackscope.db.content import scan_file
+from trackscope.db.content import scan_limited
 from trackscope.db import models as m
-from trackscope.ingest.line import Line, load_line
+from trackscope.track.line import Line, load_line
 from trackscope.ingest.metadata import MetadataError, RunMetadata, check_metadata, check_on_line
 from trackscope.ingest.reference import Reference, load_reference
 
@@ -59,7 +59,7 @@ def upsert_line(db: DbSession, definition: dict[str, Any]) -> tuple[m.Line, bool
     """Store (or replace) a line, its stations and sections from a line definition.
 
     Returns ``(row, changed)``; ``changed`` is False when an identical definition was stored already.
-    Raises ValueError (the line loader's :class:`~trackscope.ingest.line.LineError`) for an invalid definition.
+    Raises ValueError (the line loader's :class:`~trackscope.track.line.LineError`) for an invalid definition.
     """
     line_obj = load_line(definition)
     stored_def = jsonable(line_obj.to_dict())
@@ -112,7 +112,7 @@ def store_reference(db: DbSession, line: m.Line, data: bytes | Path, filename: s
         m.ReferenceRecording.line_id == line.id, m.ReferenceRecording.sha256 == sha))
     if existing is not None:
         return existing, False
-    ref_obj = load_reference(data, line.code)
+    ref_obj = load_reference(data, line.code, limits=get_settings().reference_limits())
     for old in db.scalars(select(m.ReferenceRecording).where(m.ReferenceRecording.line_id == line.id)):
         old.is_current = False
     recorded_at = ref_obj.source.get("recorded_at")
@@ -145,7 +145,7 @@ def current_reference(db: DbSession, line_id: int) -> m.ReferenceRecording | Non
 
 def reference_object(row: m.ReferenceRecording, line_code: str) -> Reference:
     """The pipeline's Reference for a stored recording (parsed again from the kept raw file)."""
-    return load_reference(blobstore.read_bytes(row.sha256), line_code)
+    return load_reference(blobstore.read_bytes(row.sha256), line_code, limits=get_settings().reference_limits())
 
 
 # ---------------------------------------------------------------------------------------------- runs
@@ -223,8 +223,7 @@ def add_run(db: DbSession, *, tmp_path: Path, sha256: str, size_bytes: int, file
         tmp_path.unlink(missing_ok=True)
         raise
     if content_sha256 is None:
-        s = get_settings()
-        content_sha256 = scan_file(tmp_path, max_inflated_bytes=s.max_inflated_bytes, max_lines=s.max_rows).sha256
+        content_sha256 = scan_limited(tmp_path, get_settings().log_limits()).sha256
     existing = find_run_by_content(db, sha256, content_sha256)
     if existing is not None:
         tmp_path.unlink(missing_ok=True)

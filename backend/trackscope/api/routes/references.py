@@ -41,7 +41,7 @@ async def upload_reference(code: str, request: Request, p: EngineerKey, db: DbSe
     try:
         line = await run_in_threadpool(_line_released, db, code)
         async with validation_slot(request):
-            await run_in_threadpool(inspect, rec)
+            await run_in_threadpool(inspect, rec, s.reference_limits())
             if await client_gone(request, rec):
                 return Response(status_code=CLIENT_CLOSED)
             ref, created = await run_in_threadpool(_store, db, line, rec)

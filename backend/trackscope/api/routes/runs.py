@@ -29,7 +29,8 @@ from trackscope.config import get_settings
 from trackscope.db import models as m
 from trackscope.db import blobstore, repo
 from trackscope.ingest.metadata import MAX_BYTES, parse_metadata_text
-from trackscope.ingest.reader import LogError, load_and_validate
+from trackscope.ingest.reader import LogError
+from trackscope.ingest.validation import load_and_validate
 from trackscope.worker import jobs, queue
 
 router = APIRouter(prefix="/runs", tags=["runs"])
@@ -73,12 +74,13 @@ async def upload_run(request: Request, p: EngineerKey, db: DbSession):
         async with validation_slot(request):
             if await client_gone(request, rec):
                 return Response(status_code=CLIENT_CLOSED)
-            content = await run_in_threadpool(inspect, rec)
+            content = await run_in_threadpool(inspect, rec, s.log_limits())
             existing = await run_in_threadpool(_check_and_find, db, metadata, rec.sha256, content.sha256)
             if existing is not None:
                 return JSONResponse(RunCreated(**_duplicate_body(existing, None if sent is None else metadata))
                                     .model_dump(), status_code=200)
-            await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename)
+            await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename,
+                                    limits=s.log_limits())
         if await client_gone(request, rec):
             return Response(status_code=CLIENT_CLOSED)
         run, duplicate = await run_in_threadpool(

@@ -15,7 +15,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from trackscope.bench.load import Server, _setup, api_keys, store_analysed_run
+from trackscope.api.bench_load import Server, _setup, api_keys, store_analysed_run
 from trackscope.db import repo
 from trackscope.db.session import session_scope
 
