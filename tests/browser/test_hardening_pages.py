@@ -75,32 +75,28 @@ def test_no_csp_violations_on_the_dashboard_pages(browser_context, server, analy
         page.close()
 
 
+def _login_with_next(browser_context, server, next_query: str) -> str:
+    """Log in on ``/login?next=<next_query>``; returns the URL the page went to."""
+    page = browser_context.new_page()
+    try:
+        page.context.clear_cookies()
+        page.goto(f"{server.base_url}/login?next={next_query}")
+        page.fill("#username", ENGINEER[0])
+        page.fill("#password", ENGINEER[1])
+        page.click("#login-submit")
+        page.wait_for_url(lambda u: "/login" not in u)
+        return page.url
+    finally:
+        page.close()
+
+
 @pytest.mark.parametrize("target", ["/%09/example.invalid/x", "//example.invalid/x", "/%5Cexample.invalid",
                                     "https://example.invalid/", "javascript:alert(1)", "/%0a/example.invalid"])
 def test_login_next_never_leaves_the_site(browser_context, server, target):
-    page = browser_context.new_page()
-    try:
-        page.context.clear_cookies()
-        page.goto(f"{server.base_url}/login?next={target}")
-        page.fill("#username", ENGINEER[0])
-        page.fill("#password", ENGINEER[1])
-        page.click("#login-submit")
-        page.wait_for_url(lambda u: "/login" not in u)
-        assert page.url.startswith(server.base_url + "/"), page.url
-        assert "example.invalid" not in page.url
-    finally:
-        page.close()
+    url = _login_with_next(browser_context, server, target)
+    assert url.startswith(server.base_url + "/") and "example.invalid" not in url, url
 
 
 def test_login_next_follows_a_same_origin_path(browser_context, server):
-    page = browser_context.new_page()
-    try:
-        page.context.clear_cookies()
-        page.goto(f"{server.base_url}/login?next=%2Fruns%3Fstatus%3Ddone%23top")
-        page.fill("#username", ENGINEER[0])
-        page.fill("#password", ENGINEER[1])
-        page.click("#login-submit")
-        page.wait_for_url(lambda u: "/login" not in u)
-        assert page.url == f"{server.base_url}/runs?status=done#top"
-    finally:
-        page.close()
+    url = _login_with_next(browser_context, server, "%2Fruns%3Fstatus%3Ddone%23top")
+    assert url == f"{server.base_url}/runs?status=done#top"

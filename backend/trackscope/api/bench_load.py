@@ -393,6 +393,13 @@ def load_bench(database_url: str | None = None, duration_s: float = 30.0, client
         server.stop()
 
 
+def _rows_at_cap(n: int) -> bytes:
+    """A plain log of ``n`` rows at 100 Hz (no GNSS: the validator refuses it after parsing every row)."""
+    t = np.arange(n) / 100.0
+    body = "\n".join(f"{x:.2f},0.001,0.002,-1.0003,0.0001,0.0002,0.0003,,," for x in t)
+    return RUN_HEADER + body.encode() + b"\n"
+
+
 def memory_bench(bomb_mib: int = 1000, log_minutes: float = 30.0) -> list[tuple[str, dict]]:
     """Peak server RSS growth of single uploads (see the module docstring)."""
     work = Path(tempfile.mkdtemp(prefix="ts-bench-memory-"))
@@ -406,7 +413,11 @@ def memory_bench(bomb_mib: int = 1000, log_minutes: float = 30.0) -> list[tuple[
         ("run log: gzip bomb", "/api/v1/runs", "bomb.csv.gz", gzip_bomb(RUN_HEADER, RUN_ROW, bomb_mib << 20)),
         ("reference: gzip bomb", "/api/v1/lines/DEMO/references", "bomb-ref.csv.gz",
          gzip_bomb(REFERENCE_HEADER, REFERENCE_ROW, bomb_mib << 20)),
+        ("run log: gzip bomb of 213-byte rows (the inflated-size cap first)", "/api/v1/runs", "wide.csv.gz",
+         gzip_bomb(RUN_HEADER, RUN_ROW.replace(b"0.00000,", b"0." + b"0" * 36 + b",", 7), bomb_mib << 20)),
         ("run log: 200 MB plain rows", "/api/v1/runs", "plain.csv", RUN_HEADER + RUN_ROW * (200_000_000 // len(RUN_ROW))),
+        ("run log: 1.49 M rows (just under the row cap), parsed in full", "/api/v1/runs", "at-cap.csv",
+         _rows_at_cap(1_490_000)),
         (f"run log: valid {log_minutes:g} min 100 Hz ({len(big_log) / 1e6:.1f} MB gz)", "/api/v1/runs", "big.csv.gz",
          big_log),
     ]
