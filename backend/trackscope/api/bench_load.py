@@ -17,6 +17,7 @@ The load generator (:func:`run_phase`) is also what ``tests/test_load.py`` drive
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import gzip
 import hashlib
 import multiprocessing
@@ -219,8 +220,11 @@ def run_phase(base: str, keys: list[str], n_clients: int, duration_s: float, pat
     if admin_key:
         probes.append(_start_probe(base, "admin", "/api/v1/admin/jobs?limit=5", {"X-API-Key": admin_key}, 1.0,
                                    duration_s))
-    res = asyncio.run(_phase(base, keys, n_clients, duration_s, paths_for, upload_key, uploads or [],
-                             honour_retry_after, timeout_s, clients_per_key))
+    phase = _phase(base, keys, n_clients, duration_s, paths_for, upload_key, uploads or [], honour_retry_after,
+                   timeout_s, clients_per_key)
+    # Its own thread and event loop: the caller may already run one (pytest after Playwright's sync API).
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        res = pool.submit(asyncio.run, phase).result()
     for proc, conn in probes:
         res.samples += conn.recv()
         proc.join(timeout=30)
