@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
+import re
 from typing import Any
+from urllib.parse import quote
 
 from fastapi import HTTPException
 from sqlalchemy import func, select
@@ -19,6 +21,45 @@ def iso(t: dt.datetime | None) -> str | None:
     if t.tzinfo is None:
         t = t.replace(tzinfo=dt.timezone.utc)
     return t.isoformat()
+
+
+def utc_offset_text(value: Any) -> str | None:
+    """UTC offset an ISO-8601 time was written in ("+09:00", "-05:30", "+00:00" for Z), None if it has none.
+
+    Start times are stored in UTC; this keeps the zone the recording gave, so that pages can show the
+    time as it was recorded.
+    """
+    if not isinstance(value, str) or not value.strip():
+        return None
+    try:
+        t = dt.datetime.fromisoformat(value.strip().replace("z", "Z").replace("Z", "+00:00"))
+    except ValueError:
+        return None
+    off = t.utcoffset()
+    if off is None:
+        return None
+    minutes = int(off.total_seconds() // 60)
+    sign = "-" if minutes < 0 else "+"
+    return f"{sign}{abs(minutes) // 60:02d}:{abs(minutes) % 60:02d}"
+
+
+def recorded_offset(run: m.Run) -> str | None:
+    """UTC offset the run's start time was given in (metadata started_at), None without a start time."""
+    return utc_offset_text((run.metadata_json or {}).get("started_at")) if run.started_at else None
+
+
+def worst_peak(r: m.SectionResultRow, channel: str) -> float | None:
+    """Largest |10 m versine| of the section (also for rows whose column held exceedance peaks only)."""
+    v = (r.max_abs_versine_mm or {}).get(channel)
+    return v if v is not None else getattr(r, f"worst_peak_{channel}_mm")
+
+
+def attachment(filename: str) -> dict[str, str]:
+    """``Content-Disposition`` header of a download named ``filename`` (any script): an ASCII fallback
+    plus the exact name as RFC 5987 ``filename*`` (a header must be Latin-1; non-Latin-1 names used to
+    make the response fail)."""
+    fallback = re.sub(r"[^A-Za-z0-9._-]+", "_", filename).strip("_") or "download"
+    return {"Content-Disposition": f"attachment; filename=\"{fallback}\"; filename*=UTF-8''{quote(filename, safe='')}"}
 
 
 # ---------------------------------------------------------------------------------------------- runs
@@ -53,7 +94,8 @@ def run_summary(run: m.Run) -> dict[str, Any]:
         "line": run.line_code, "direction": (an.direction if an is not None and an.direction else run.direction),
         "from_station": run.from_station, "to_station": run.to_station,
         "device": run.device.code if run.device else None, "train": run.train, "vehicle": run.vehicle,
-        "started_at": iso(run.started_at), "uploaded_at": iso(run.uploaded_at), "length_km": length_km,
+        "started_at": iso(run.started_at), "started_at_utc_offset": recorded_offset(run),
+        "uploaded_at": iso(run.uploaded_at), "length_km": length_km,
         "warnings": [str(w) for w in an.warnings or []] if an is not None else [], "error": run.error,
     }
 
@@ -111,6 +153,7 @@ def latest_by_section(db: Session, line_code: str) -> dict[str, list[tuple[m.Sec
 
 def _latest_summary(r: m.SectionResultRow, run: m.Run) -> dict[str, Any]:
     return {"run_id": run.id, "run_started_at": iso(run.started_at or run.uploaded_at),
+            "run_recorded_at": iso(run.started_at), "run_started_at_utc_offset": recorded_offset(run),
             "worst_level": r.worst_level, "sd_max_vertical_mm": r.sd_max_vertical_mm,
             "sd_max_lateral_mm": r.sd_max_lateral_mm, "fra_class": r.fra_class or {},
             "max_abs_versine_mm": r.max_abs_versine_mm or {}, "n_exceedances": r.n_exceedances}
@@ -138,8 +181,9 @@ def line_item(db: Session, line: m.Line, full: bool = False) -> dict[str, Any]:
 def section_history_item(r: m.SectionResultRow, run: m.Run) -> dict[str, Any]:
     """One entry of a section's history (one run's headline figures)."""
     return {"run_id": run.id, "run_started_at": iso(run.started_at or run.uploaded_at),
+            "run_recorded_at": iso(run.started_at), "run_started_at_utc_offset": recorded_offset(run),
             "sd_max_vertical_mm": r.sd_max_vertical_mm, "sd_max_lateral_mm": r.sd_max_lateral_mm,
-            "worst_peak_vertical_mm": r.worst_peak_vertical_mm, "worst_peak_lateral_mm": r.worst_peak_lateral_mm,
+            "worst_peak_vertical_mm": worst_peak(r, "vertical"), "worst_peak_lateral_mm": worst_peak(r, "lateral"),
             "worst_level": r.worst_level, "fra_class": r.fra_class or {}}
 
 
