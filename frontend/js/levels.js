@@ -13,6 +13,7 @@ export const COLORS = {
   maintenance: '#e65100',
   urgent: '#c62828',
   none: '#9aa3af',
+  unchecked: '#7f95b3', // analysed, but the line has no tolerance table
 };
 
 const SYNONYMS = {

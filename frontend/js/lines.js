@@ -16,7 +16,13 @@ function sectionHref(line, section, atM) {
   return atM === undefined ? base : `${base}#at=${atM.toFixed(1)}`;
 }
 
-function legend() {
+function legend(checked) {
+  if (!checked) {
+    return el('div', { class: 'legend-inline strip-legend' },
+      el('span', {}, 'Bar: sections'),
+      el('span', {}, el('span', { class: 'swatch', style: { background: COLORS.unchecked } }), 'analysed, not checked (no tolerance table)'),
+      el('span', {}, el('span', { class: 'swatch', style: { background: COLORS.none, opacity: 0.5 } }), 'no data'));
+  }
   return el('div', { class: 'legend-inline strip-legend' },
     el('span', {}, 'Bar: each section coloured by the worst level of its newest run:'),
     CONDITIONS.map((c) => el('span', {}, el('span', { class: 'swatch', style: { background: COLORS[c] } }), c === 'ok' ? 'ok (within all levels)' : c)),
@@ -43,11 +49,12 @@ function sectionsTable(line, order, checked) {
         el('div', { class: 'muted mono' }, s.code)),
       el('td', { class: 'num' }, `${chainage(s.start_m)} – ${chainage(s.end_m)}`),
       el('td', { class: 'num' }, length(s.end_m - s.start_m)),
-      el('td', {}, !L ? chip(null, { noData: true }) : checked ? chip(L.worst_level, { order }) : el('span', { class: 'chip', title: 'the line has no tolerance table' }, 'not checked')),
+      el('td', {}, !L ? chip(null, { noData: true }) : checked || L.n_exceedances ? chip(L.worst_level, { order })
+        : el('span', { class: 'chip', title: 'the line has no tolerance table' }, 'not checked')),
       el('td', { class: 'num' }, L ? `${num(L.sd_max_vertical_mm, 2)} / ${num(L.sd_max_lateral_mm, 2)}` : '–'),
       el('td', { class: 'num' }, L ? `${fra.vertical ?? '–'} / ${fra.lateral ?? '–'}` : '–'),
       el('td', { class: 'num' }, L ? `${num(mv.vertical, 1)} / ${num(mv.lateral, 1)}` : '–'),
-      el('td', { class: 'num' }, !L ? '–' : checked ? String(L.n_exceedances ?? '–') : 'not checked'),
+      el('td', { class: 'num' }, !L ? '–' : checked || L.n_exceedances ? String(L.n_exceedances ?? '–') : 'not checked'),
       el('td', {}, L ? el('a', { href: `/runs/${encodeURIComponent(L.run_id)}` }, `#${L.run_id} `,
         itemTimeEl(L)) : el('span', { class: 'muted' }, 'none yet'))));
   }
@@ -59,9 +66,9 @@ async function lineCard(line) {
   const card = el('section', { class: 'panel line-card', dataset: { line: line.code } },
     el('div', { class: 'panel-head' },
       el('h2', {}, line.name ? `${line.code} · ${line.name}` : line.code),
-      el('span', { class: 'muted' }, `${length(line.length_m)} · ${(line.sections || []).length} sections`),
+      el('span', { class: 'muted' }, `${length(line.length_m)} · ${(line.sections || []).length} section${(line.sections || []).length === 1 ? '' : 's'}`),
       el('div', { class: 'actions' }, el('a', { class: 'button', href: `/runs?line=${encodeURIComponent(line.code)}` }, 'Runs on this line'))),
-    strip.figure, legend(), el('div', { class: 'spacer-8' }));
+    strip.figure);
   let tol = parseTolerances(null);
   let exceedances = [];
   let detailOk = false;
@@ -83,12 +90,14 @@ async function lineCard(line) {
     card.appendChild(infoBox('No tolerance table for this line: sections are not checked against levels.', null,
       'An engineer can add a table to the line definition (docs/lines-references-curves.md).'));
   }
+  card.insertBefore(legend(checked), strip.figure.nextSibling);
+  card.insertBefore(el('div', { class: 'spacer-8' }), strip.figure.nextSibling.nextSibling);
   card.appendChild(sectionsTable(line, tol.order, checked));
   return { card, draw: () => renderStrip(strip.plot, line, exceedances, tol.order, (e) => {
     const s = (line.sections || []).find((x) => x.code === e.section)
       || (line.sections || []).find((x) => e.peak_m >= x.start_m && e.peak_m <= x.end_m);
     if (s) location.assign(sectionHref(line, s, e.peak_m));
-  }) };
+  }, { checked }) };
 }
 
 startPage('lines', async (user, main) => {

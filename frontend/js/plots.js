@@ -12,7 +12,7 @@ import {
 } from './charts.js';
 import { chainage, chainageTicks, num } from './format.js';
 import { COLORS, CONDITIONS, color, condition, severity } from './levels.js';
-import { axisTime, itemTimeText, offsetLabel, parseOffset } from './times.js';
+import { axisTime, browserOffset, itemTimeText, offsetLabel, parseOffset } from './times.js';
 
 const P = () => window.Plotly;
 
@@ -491,8 +491,10 @@ export async function renderPsd(node, psd) {
 export async function renderHistory(node, history, order, onPick) {
   await loadPlotly();
   const rows = [...history].sort((a, b) => Date.parse(a.run_started_at) - Date.parse(b.run_started_at));
-  const newest = rows[rows.length - 1];
-  const axisOffset = newest ? parseOffset(newest.run_started_at_utc_offset) ?? 0 : 0;
+  // The axis is in the zone of the newest recording that gave one (runs without a recording time
+  // are placed at their upload); without any, in the browser's zone.
+  const zoned = [...rows].reverse().find((r) => parseOffset(r.run_started_at_utc_offset) !== null);
+  const axisOffset = zoned ? parseOffset(zoned.run_started_at_utc_offset) : browserOffset();
   const x = rows.map((r) => axisTime(r.run_started_at, axisOffset));
   const ids = rows.map((r) => r.run_id);
   const when = rows.map(itemTimeText);
@@ -568,7 +570,8 @@ export async function renderHistory(node, history, order, onPick) {
  * @param {string[]} order
  * @param {(exc:object)=>void} [onPick]
  */
-export async function renderStrip(node, line, exceedancesIn, order, onPick) {
+export async function renderStrip(node, line, exceedancesIn, order, onPick, opts = {}) {
+  const checked = opts.checked !== false; // false: the line has no tolerance table, nothing was checked
   await loadPlotly();
   // Most severe drawn last (on top) and a little higher, so an urgent defect is not hidden by targets.
   const exceedances = [...exceedancesIn].sort((a, b) => severity(a.level, order) - severity(b.level, order));
@@ -579,7 +582,8 @@ export async function renderStrip(node, line, exceedancesIn, order, onPick) {
   const hi = sections.length ? Math.max(...sections.map((s) => s.end_m)) : (line.length_m || 1000);
   const shapes = sections.map((s) => ({
     type: 'rect', xref: 'x', yref: 'y', x0: s.start_m, x1: s.end_m, y0: 0, y1: 1,
-    fillcolor: s.latest ? color(s.latest.worst_level, order) : COLORS.none,
+    // Without a table a section is "not checked", unless its result holds exceedances (judged then).
+    fillcolor: !s.latest ? COLORS.none : checked || s.latest.n_exceedances ? color(s.latest.worst_level, order) : COLORS.unchecked,
     opacity: s.latest ? 0.85 : 0.35, line: { color: '#ffffff', width: 2 },
   }));
   const stationX = [];
@@ -594,7 +598,7 @@ export async function renderStrip(node, line, exceedancesIn, order, onPick) {
       x: sections.map((s) => (s.start_m + s.end_m) / 2), y: sections.map(() => 0.5), type: 'scatter', mode: 'markers',
       marker: { size: 1, opacity: 0 }, name: 'sections', showlegend: false,
       text: sections.map((s) => `${plotText(stationName(s.from_station))} → ${plotText(stationName(s.to_station))} (${plotText(s.code)}): ${chainage(s.start_m)} – ${chainage(s.end_m)}<br>`
-        + (s.latest ? `worst level: ${plotText(s.latest.worst_level || 'ok')}` : 'no analysed run')),
+        + (!s.latest ? 'no analysed run' : checked || s.latest.n_exceedances ? `worst level: ${plotText(s.latest.worst_level || 'ok')}` : 'analysed; not checked (no tolerance table)')),
       hovertemplate: '%{text}<extra></extra>',
     },
     {
@@ -620,8 +624,9 @@ export async function renderStrip(node, line, exceedancesIn, order, onPick) {
     yaxis: { range: [-1.3, 2.0], visible: false, fixedrange: true },
     shapes,
   });
-  const counts = CONDITIONS.map((c) => [c, sections.filter((s) => s.latest && condition(s.latest.worst_level, order) === c).length])
-    .filter(([, n]) => n).map(([c, n]) => `${n} ${c}`);
+  const counts = !checked ? [`${sections.filter((s) => s.latest).length} analysed, not checked against levels`]
+    : CONDITIONS.map((c) => [c, sections.filter((s) => s.latest && condition(s.latest.worst_level, order) === c).length])
+      .filter(([, n]) => n).map(([c, n]) => `${n} ${c}`);
   const noData = sections.filter((s) => !s.latest).length;
   setCaption(node, `Chainage strip of line ${line.code} from ${chainage(lo)} to ${chainage(hi)}: ${sections.length} sections`
     + `${counts.length ? ` (${counts.join(', ')}${noData ? `, ${noData} without data` : ''})` : noData ? ', none analysed yet' : ''}; `

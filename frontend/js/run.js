@@ -148,7 +148,7 @@ startPage('runs', async (user, main) => {
       }
     }
     const tol = parseTolerances(line && line.tolerances);
-    const state = checkState(run, line ? tol : parseTolerances(null));
+    const state = checkState(run, line ? tol : parseTolerances(null), (exceedances || []).length);
     const placed = !!(run.analysis && run.analysis.referenced);
     const axisTitle = placed ? 'chainage (km+m)' : 'distance travelled (km+m)';
     const versine = chartFigure({ id: 'versine-plot', cls: 'plot plot-versine', label: '10 m chord versine of the whole run' });

@@ -71,7 +71,7 @@ startPage('lines', async (user, main) => {
   const sec = data.section;
   const tol = parseTolerances(line && line.tolerances);
   const order = tol.order;
-  const state = checkState({ line: lineCode }, tol);
+  const tableState = checkState({ line: lineCode }, tol);
   const history = data.history || [];
   const stationName = stationNamer(line && line.stations);
   const title = `${stationName(sec.from_station)} → ${stationName(sec.to_station)}`;
@@ -130,6 +130,7 @@ startPage('lines', async (user, main) => {
       if (!result) throw new Error(`run ${runId} has no result for section ${sec.code}`);
     }
     const exceedances = result.exceedances || [];
+    const state = checkState({ line: lineCode }, tol, exceedances.length);
     const fetchRun = (kind, params) => api(`/api/v1/runs/${encodeURIComponent(runId)}/profile`, { params: { ...params, kind } });
     const extent = [sec.start_m, sec.end_m];
 

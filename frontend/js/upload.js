@@ -115,7 +115,7 @@ startPage('upload', async (user, main) => {
   const toSel = el('select', {});
   const startedAt = el('input', { type: 'datetime-local', step: '1' });
   const zoneName = browserZoneName();
-  const zoneSel = el('select', {}, el('option', { value: 'browser' }, `this browser's (${offsetLabel(browserOffset())})`), options(offsetOptions(), ''));
+  const zoneSel = el('select', {}, el('option', { value: 'browser' }, `browser: ${offsetLabel(browserOffset())}`), options(offsetOptions(), ''));
   const device = el('input', { type: 'text', placeholder: 'e.g. phone-07' });
   const train = el('input', { type: 'text', placeholder: 'e.g. EMU-1203' });
   const fillStations = () => {

@@ -15,9 +15,12 @@ export function facts(pairs, id) {
  * Whether a run's results were checked against tolerance levels, and why not.
  * @param {object} run RunSummary
  * @param {object} tol parsed tolerance table of the run's line (levels.parseTolerances)
+ * @param {number} [nExceedances] exceedances stored with the result (then it was checked)
  * @returns {{checked: boolean, reason: string}}
  */
-export function checkState(run, tol) {
+export function checkState(run, tol, nExceedances = 0) {
+  // Exceedances were judged against the levels the line had when the run was analysed.
+  if (nExceedances > 0) return { checked: true, short: '', reason: '' };
   if (!run.line) {
     return { checked: false, short: 'the run is not on a line',
       reason: 'Not checked: this run is not on a line, so no tolerance levels apply. Upload it with its line to check it.' };
@@ -146,7 +149,7 @@ export function runSectionsTable(sections, lineCode, order, stationName = (c) =>
     const mv = s.max_abs_versine_mm || {};
     const name = `${stationName(s.from_station)} → ${stationName(s.to_station)}`;
     t.tbody.appendChild(el('tr', {},
-      el('td', {}, lineCode ? el('a', { href: `/lines/${encodeURIComponent(lineCode)}/sections/${encodeURIComponent(s.code)}` }, name) : name),
+      el('td', { class: 'nowrap' }, lineCode ? el('a', { href: `/lines/${encodeURIComponent(lineCode)}/sections/${encodeURIComponent(s.code)}` }, name) : name),
       el('td', { class: 'num' }, `${chainage(s.start_m)} – ${chainage(s.end_m)}`),
       el('td', {}, chip(s.worst_level, { order })),
       el('td', { class: 'num' }, `${num(sd.vertical, 2)} / ${num(sd.lateral, 2)}`),

@@ -468,6 +468,33 @@ def test_lines_overview_strip_marks_the_defect(page, server, uploaded_run):
     screenshot(page, "lines")
 
 
+def test_line_without_tolerance_table_says_not_checked(page, server, uploaded_run):
+    """A line whose definition has no tolerance table: nothing is shown as "ok", everything as not checked."""
+    login(page, server.base_url, ENGINEER)
+
+    def no_table(route, request):
+        resp = route.fetch()
+        body = resp.json()
+        body["tolerances"] = None
+        return route.fulfill(response=resp, json=body)
+
+    page.route(re.compile(rf"/api/v1/lines/{LINE_CODE}$"), no_table)
+    ready(page, "/", server.base_url)
+    page.wait_for_selector(f"#strip-{LINE_CODE} .main-svg")
+    card = page.inner_text(f"section[data-line='{LINE_CODE}']")
+    assert "No tolerance table for this line" in card and "analysed, not checked" in card
+    # S2-S3 has no exceedance: without a table it is "not checked", not "ok". S1-S2's exceedances were
+    # judged against the levels the line had when the run was analysed: they stay shown.
+    chips = page.eval_on_selector_all(f"#sections-{LINE_CODE} .chip", "cs => cs.map((c) => c.textContent)")
+    assert chips == ["urgent", "not checked"], chips
+    fills = page.evaluate(f"document.getElementById('strip-{LINE_CODE}').layout.shapes.map((s) => s.fillcolor)")
+    assert fills[1] == "#7f95b3" and fills[0] != "#7f95b3", fills  # S2-S3 neither green nor red
+    ready(page, f"/lines/{LINE_CODE}/sections/S2-S3", server.base_url)
+    assert page.inner_text("#exceedance-count") == "not checked"
+    assert f"line {LINE_CODE} has no tolerance table" in page.inner_text("#exceedance-table")
+    assert "No exceedance" not in page.inner_text("main")
+
+
 def test_section_with_exceedances(page, server, line, uploaded_run):
     login(page, server.base_url, ENGINEER)
     ready(page, f"/lines/{LINE_CODE}/sections/S1-S2", server.base_url)
