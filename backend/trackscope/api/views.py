@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
+import re
 from typing import Any
+from urllib.parse import quote
 
 from fastapi import HTTPException
 from sqlalchemy import func, select
@@ -50,6 +52,14 @@ def worst_peak(r: m.SectionResultRow, channel: str) -> float | None:
     """Largest |10 m versine| of the section (also for rows whose column held exceedance peaks only)."""
     v = (r.max_abs_versine_mm or {}).get(channel)
     return v if v is not None else getattr(r, f"worst_peak_{channel}_mm")
+
+
+def attachment(filename: str) -> dict[str, str]:
+    """``Content-Disposition`` header of a download named ``filename`` (any script): an ASCII fallback
+    plus the exact name as RFC 5987 ``filename*`` (a header must be Latin-1; non-Latin-1 names used to
+    make the response fail)."""
+    fallback = re.sub(r"[^A-Za-z0-9._-]+", "_", filename).strip("_") or "download"
+    return {"Content-Disposition": f"attachment; filename=\"{fallback}\"; filename*=UTF-8''{quote(filename, safe='')}"}
 
 
 # ---------------------------------------------------------------------------------------------- runs

@@ -9,9 +9,10 @@ from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 from sqlalchemy import func, select
+from sqlalchemy.orm import selectinload
 
 from trackscope.api import views
-from trackscope.api.deps import AdminKey, DbSession, EngineerKey, ViewerKey
+from trackscope.api.deps import AdminKey, DbSession, EngineerKey, Offset, RunId, ViewerKey
 from trackscope.api.schemas import (
     ERRORS,
     RunCreated,
@@ -23,7 +24,7 @@ from trackscope.api.schemas import (
     err,
     multipart_body,
 )
-from trackscope.api.upload import read_small_body, receive_multipart
+from trackscope.api.upload import client_gone, inspect, read_small_body, receive_multipart, validation_slot
 from trackscope.config import get_settings
 from trackscope.db import models as m
 from trackscope.db import blobstore, repo
@@ -33,12 +34,14 @@ from trackscope.ingest.validation import load_and_validate
 from trackscope.worker import jobs, queue
 
 router = APIRouter(prefix="/runs", tags=["runs"])
+#: Status logged for an upload whose client disconnected (nginx's "client closed request"; never received).
+CLIENT_CLOSED = 499
 log = logging.getLogger("trackscope.api")
 
 
 def _duplicate_body(run: m.Run, sent: dict[str, Any] | None) -> dict[str, Any]:
     differs = sent is not None and repo.jsonable(sent) != (run.metadata_json or {})
-    message = f"this file was uploaded before as run {run.id}; nothing was stored"
+    message = f"this file (or the same recording) was uploaded before as run {run.id}; nothing was stored"
     if differs:
         message += (" and its metadata was NOT changed (it differs from what you sent): "
                     f"PATCH /api/v1/runs/{run.id} to correct it")
@@ -55,7 +58,10 @@ async def upload_run(request: Request, p: EngineerKey, db: DbSession):
     """Upload a log (multipart ``file`` + optional ``metadata`` JSON).
 
     Metadata and log are validated before anything is stored: 422 with one message otherwise (unknown line,
-    vehicle or station, bad direction or ``started_at``, ... or the log validator's verdict).
+    vehicle or station, bad direction or ``started_at``, ... or the log validator's verdict); 413 when the
+    file passes the upload, inflated-size or line caps. The same file, or the same recording in another
+    compression or line-end convention, answers 200 with the run stored before. Nothing is stored when
+    the client has disconnected before validation finished.
     """
     s = get_settings()
     rec = await receive_multipart(request, s.tmp_dir, s.max_upload_bytes)
@@ -65,30 +71,46 @@ async def upload_run(request: Request, p: EngineerKey, db: DbSession):
         metadata = dict(sent or {})
         if p.device_code and not metadata.get("device"):
             metadata["device"] = p.device_code
-        repo.check_run_metadata(db, metadata)
-        existing = db.scalar(select(m.Run).where(m.Run.sha256 == rec.sha256))
-        if existing is not None:
-            return JSONResponse(RunCreated(**_duplicate_body(existing, None if sent is None else metadata))
-                                .model_dump(), status_code=200)
-        await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename, limits=s.log_limits())
+        async with validation_slot(request):
+            if await client_gone(request, rec):
+                return Response(status_code=CLIENT_CLOSED)
+            content = await run_in_threadpool(inspect, rec, s.log_limits())
+            existing = await run_in_threadpool(_check_and_find, db, metadata, rec.sha256, content.sha256)
+            if existing is not None:
+                return JSONResponse(RunCreated(**_duplicate_body(existing, None if sent is None else metadata))
+                                    .model_dump(), status_code=200)
+            await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename,
+                                    limits=s.log_limits())
+        if await client_gone(request, rec):
+            return Response(status_code=CLIENT_CLOSED)
         run, duplicate = await run_in_threadpool(
             repo.add_run, db, tmp_path=rec.path, sha256=rec.sha256, size_bytes=rec.size_bytes,
-            filename=rec.filename, metadata=metadata, uploaded_by=p.name)
+            filename=rec.filename, metadata=metadata, uploaded_by=p.name, content_sha256=content.sha256)
     except LogError as exc:  # MetadataError included
         raise HTTPException(422, str(exc)) from None
     finally:
         rec.cleanup()
     if duplicate:  # stored by a concurrent upload of the same file a moment ago
         return JSONResponse(RunCreated(**_duplicate_body(run, metadata)).model_dump(), status_code=200)
-    queue.enqueue(run.id)
+    await run_in_threadpool(queue.enqueue, run.id)
     body = RunCreated(id=run.id, status=run.status, status_url=f"/api/v1/runs/{run.id}", duplicate=False,
                       sha256=run.sha256)
     return JSONResponse(body.model_dump(), status_code=201)
 
 
+def _check_and_find(db, metadata: dict[str, Any], sha256: str, content_sha256: str | None) -> m.Run | None:
+    """Check the metadata against the database and find a run with the same bytes or content; ends the
+    transaction, so no connection is held during the validation that follows."""
+    try:
+        repo.check_run_metadata(db, metadata)
+        return repo.find_run_by_content(db, sha256, content_sha256)
+    finally:
+        db.rollback()
+
+
 @router.get("", response_model=RunList, responses=ERRORS)
 def list_runs(p: ViewerKey, db: DbSession, line: str | None = None, status: RunStatus | None = None,
-              limit: int = Query(50, ge=1, le=1000), offset: int = Query(0, ge=0)):
+              limit: int = Query(50, ge=1, le=1000), offset: Offset = 0):
     """Runs, newest (started_at, else uploaded_at) first; filter by line code and status."""
     q = select(m.Run)
     if line:
@@ -97,19 +119,20 @@ def list_runs(p: ViewerKey, db: DbSession, line: str | None = None, status: RunS
         q = q.where(m.Run.status == status)
     total = db.scalar(select(func.count()).select_from(q.subquery()))
     order = func.coalesce(m.Run.started_at, m.Run.uploaded_at).desc()
-    rows = db.scalars(q.order_by(order, m.Run.id.desc()).limit(limit).offset(offset))
+    rows = db.scalars(q.order_by(order, m.Run.id.desc()).limit(limit).offset(offset)
+                      .options(selectinload(m.Run.current_analysis), selectinload(m.Run.device)))
     return {"items": [views.run_summary(r) for r in rows], "total": int(total or 0)}
 
 
 @router.get("/{run_id}", response_model=RunDetail, responses={404: err("unknown run"), **ERRORS})
-def get_run(run_id: int, p: ViewerKey, db: DbSession):
+def get_run(run_id: RunId, p: ViewerKey, db: DbSession):
     """One run: status, progress, metadata, the current analysis and its section codes."""
     return views.run_detail(views.get_run(db, run_id))
 
 
 @router.post("/{run_id}/reanalyze", status_code=202, response_model=RunQueued,
              responses={404: err("unknown run"), 409: err("already queued or running"), **ERRORS})
-def reanalyze_run(run_id: int, p: EngineerKey, db: DbSession):
+def reanalyze_run(run_id: RunId, p: EngineerKey, db: DbSession):
     """Queue the run for analysis again (the current results stay served until the new ones are written)."""
     views.get_run(db, run_id)
     if not jobs.request_reanalysis(db, run_id):
@@ -126,7 +149,7 @@ def reanalyze_run(run_id: int, p: EngineerKey, db: DbSession):
                                  "(JSON merge patch of the top level)"}}}}},
               responses={404: err("unknown run"), 409: err("the run is being analysed"),
                          413: err("body too large"), **ERRORS})
-async def patch_run(run_id: int, request: Request, p: EngineerKey, db: DbSession):
+async def patch_run(run_id: RunId, request: Request, p: EngineerKey, db: DbSession):
     """Correct a run's metadata: the merged metadata is validated like an upload's (and the stored log with
     it), stored, and the run is queued for analysis again. The previous results stay served until then."""
     run = views.get_run(db, run_id)
@@ -152,7 +175,7 @@ async def patch_run(run_id: int, request: Request, p: EngineerKey, db: DbSession
 
 @router.delete("/{run_id}", status_code=204, response_class=Response,
                responses={404: err("unknown run"), **ERRORS})
-def delete_run(run_id: int, p: AdminKey, db: DbSession):
+def delete_run(run_id: RunId, p: AdminKey, db: DbSession):
     """Delete a run with its stored raw file, analyses and results (admin). An analysis still running for it
     is discarded (its claim is gone)."""
     views.get_run(db, run_id)
