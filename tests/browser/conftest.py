@@ -239,7 +239,14 @@ def axe_source() -> str:
 def axe_violations(page, axe_js: str, impacts=("serious", "critical")) -> list[dict]:
     """Run axe-core on the page as it is now; the violations of the given impacts (id, impact, help, targets)."""
     if not page.evaluate("!!window.axe"):
-        page.add_script_tag(content=axe_js)
+        # Served from the page's own origin by the test (an inline script would break the pages'
+        # Content-Security-Policy, which stays in force).
+        if not getattr(page, "_axe_routed", False):
+            page.route("**/__tests__/axe.min.js",
+                       lambda route: route.fulfill(body=axe_js, content_type="application/javascript"))
+            page._axe_routed = True
+        origin = page.evaluate("location.origin")
+        page.add_script_tag(url=f"{origin}/__tests__/axe.min.js")
     result = page.evaluate("""async () => { const r = await axe.run(document, {resultTypes: ['violations']});
         return r.violations.map((v) => ({id: v.id, impact: v.impact, help: v.help,
           targets: v.nodes.slice(0, 5).map((n) => n.target.join(' '))})); }""")
