@@ -98,7 +98,8 @@ def wipe(url: str) -> None:
 
     with get_engine(url).begin() as c:
         c.execute(text("UPDATE runs SET current_analysis_id = NULL"))
-        for t in ("sessions", "api_keys", "users", "exceedances", "section_results", "profile_arrays", "analyses",
+        for t in ("alert_records", "alert_configs", "reports", "analysis_measures", "sessions", "api_keys", "users",
+                  "exceedances", "section_results", "profile_arrays", "analyses",
                   "runs", "reference_recordings", "stations", "sections", "lines", "devices",
                   "vehicles", "jobs"):
             c.execute(text(f"DELETE FROM {t}"))

@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import json
-import socket
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
-from aiosmtpd.controller import Controller
+from alert_receivers import WebhookReceiver, local_smtp
 
 from trackscope.alerts import (
     AlertConfig,
@@ -24,67 +21,17 @@ from trackscope.bench.report import synthetic_condition
 from trackscope.reports import report_from_profile
 
 
-class _Receiver:
-    """Local webhook receiver; the first ``fail_first`` requests get HTTP 500."""
-
-    def __init__(self, fail_first: int = 0):
-        self.bodies: list[dict] = []
-        self.times: list[float] = []
-        self.fail_left = fail_first
-        owner = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self):  # noqa: N802 - http.server API
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                if owner.fail_left > 0:
-                    owner.fail_left -= 1
-                    self.send_response(500)
-                    self.end_headers()
-                    return
-                owner.bodies.append(body)
-                owner.times.append(time.monotonic())
-                self.send_response(200)
-                self.end_headers()
-                self.wfile.write(b"ok")
-
-            def log_message(self, *args):
-                pass
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/hook"
-        threading.Thread(target=self.server.serve_forever, daemon=True).start()
-
-    def close(self):
-        self.server.shutdown()
-        self.server.server_close()
-
-
-class _Mailbox:
-    def __init__(self):
-        self.messages = []
-
-    async def handle_DATA(self, server, session, envelope):  # noqa: N802 - aiosmtpd API
-        self.messages.append((envelope.rcpt_tos, envelope.content.decode("utf-8", "replace")))
-        return "250 OK"
-
-
 @pytest.fixture()
 def receiver():
-    r = _Receiver()
+    r = WebhookReceiver()
     yield r
     r.close()
 
 
 @pytest.fixture(scope="module")
 def smtp_server():
-    box = _Mailbox()
-    with socket.socket() as s:  # a free port: aiosmtpd's start-up check cannot use port 0
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    ctl = Controller(box, hostname="127.0.0.1", port=port)
-    ctl.start()
-    yield box, SmtpSettings(host="127.0.0.1", port=port, sender="ts@example.org")
-    ctl.stop()
+    with local_smtp() as (box, port):
+        yield box, SmtpSettings(host="127.0.0.1", port=port, sender="ts@example.org")
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +88,7 @@ def test_deduplicated_per_location_and_level(report, receiver, tmp_path):
 
 
 def test_retried_with_backoff_then_recorded(report):
-    flaky = _Receiver(fail_first=2)
+    flaky = WebhookReceiver(fail_first=2)
     try:
         waits = []
         cfg = AlertConfig(webhook_urls=[flaky.url], max_attempts=4, backoff_s=0.5)

@@ -21,6 +21,13 @@ variable                           meaning                                      
 ``TRACKSCOPE_ANALYSIS_PROCESSES``  embedded worker: analyses run in this many child processes   1
 ``TRACKSCOPE_SESSION_HOURS``       lifetime of a login session, h                               12
 ``TRACKSCOPE_SAMPLE_RUNS_DIR``     demo data loaded on first ``serve``                          ``<repo>/sample_runs``
+``TRACKSCOPE_SMTP_HOST``           outgoing mail server of alert e-mails (none: no e-mail)      unset
+``TRACKSCOPE_SMTP_PORT``,          its port, sender address, STARTTLS, optional login           25, trackscope@localhost,
+``_SENDER``, ``_STARTTLS``,                                                                     false, unset
+``_USERNAME``, ``_PASSWORD``
+``TRACKSCOPE_PUBLIC_URL``          base URL of the dashboard, for links in alerts               unset
+``TRACKSCOPE_MAP_TILE_URL``        optional ``{z}/{x}/{y}`` tile URL under the line map         unset (no tiles)
+``TRACKSCOPE_MAP_TILE_ATTRIBUTION`` attribution text shown with the tiles                       empty
 =================================  ==========================================================  ======================
 """
 
@@ -57,6 +64,16 @@ class Settings(BaseSettings):
     sample_runs_dir: Path = REPO_ROOT / "sample_runs"
     frontend_dir: Path = REPO_ROOT / "frontend"
     cookie_secure: bool = False
+    # -- alerts and the map (issue 12; docs/reports.md) --------------------------------------------
+    smtp_host: str | None = None
+    smtp_port: int = 25
+    smtp_sender: str = "trackscope@localhost"
+    smtp_starttls: bool = False
+    smtp_username: str | None = None
+    smtp_password: str | None = None
+    public_url: str | None = None
+    map_tile_url: str | None = None
+    map_tile_attribution: str = ""
 
     # -- derived -------------------------------------------------------------------------------------
     @property

@@ -12,7 +12,7 @@ from fastapi import HTTPException
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from trackscope.db import arrays
+from trackscope.db import arrays, reporting
 from trackscope.db import models as m
 from trackscope.pipeline import PROFILE_COLUMNS
 
@@ -128,17 +128,7 @@ def reference_profile(db: Session, ref: m.ReferenceRecording, from_m: float | No
 def profile_frame(db: Session, an: m.Analysis, from_m: float | None = None, to_m: float | None = None
                   ) -> pd.DataFrame:
     """The analysis' profile as a frame with the spec section-3 columns (optionally a chainage range)."""
-    rows = dict(db.execute(select(A.name, A.data).where(A.analysis_id == an.id,
-                                                        A.name.in_(PROFILE_COLUMNS))).all())
-    if "distance_m" in rows:
-        dist = arrays.decode(rows["distance_m"], "<f8")
-    else:
-        dist = (an.grid_start_m or 0.0) + (an.grid_m or 0.25) * np.arange(an.n_points, dtype=float)
-    data = {"distance_m": dist}
-    for c in PROFILE_COLUMNS:
-        if c != "distance_m":
-            data[c] = arrays.decode(rows[c]).astype(float) if c in rows else np.full(dist.size, np.nan)
-    frame = pd.DataFrame(data)
+    frame = reporting.analysis_frame(db, an, [c for c in PROFILE_COLUMNS if c != "distance_m"])
     if from_m is not None or to_m is not None:
         pos = frame["distance_m"]
         keep = (pos >= (-math.inf if from_m is None else from_m)) & (pos <= (math.inf if to_m is None else to_m))

@@ -348,3 +348,87 @@ class JobRecord(Base):
     parallelism: Mapped[int] = mapped_column(Integer, default=1)
     runs_per_min: Mapped[float | None] = mapped_column(Float, nullable=True)
     details: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+
+
+# ---------------------------------------------------------------------------------------------- reports / alerts
+class AnalysisMeasures(Base):
+    """The measure set's summary of one analysis (issue 12): resolution statement, EN 13848-6 200 m SDs,
+    notes, ride-quality thresholds and exceedances. The channels themselves (EN D1/D2, FRA MCOs, ride
+    quality) are :class:`ProfileArray` rows of the analysis named after their columns."""
+
+    __tablename__ = "analysis_measures"
+    analysis_id: Mapped[int] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"), primary_key=True)
+    measure_set: Mapped[str] = mapped_column(String(20))
+    #: ``AnalysisResult.measures`` (JSON) plus ``columns``: the stored channel columns.
+    data: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
+class ReportRow(Base):
+    """A generated exception report (PDF + CSV in the blob store) of a run or of a line over a period.
+
+    ``key`` identifies it (``run:<id>``, ``line:<code>:<from>:<to>``); a newer generation replaces the row's
+    files. ``inputs_digest`` says what it was built from, so a stale one is rebuilt on request.
+    """
+
+    __tablename__ = "reports"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    key: Mapped[str] = mapped_column(String(255), unique=True)
+    kind: Mapped[str] = mapped_column(String(10))
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True, nullable=True)
+    analysis_id: Mapped[int | None] = mapped_column(ForeignKey("analyses.id", ondelete="SET NULL"), nullable=True)
+    line_code: Mapped[str | None] = mapped_column(String(50), index=True, nullable=True)
+    period_from: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    period_to: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    inputs_digest: Mapped[str] = mapped_column(String(64))
+    report_version: Mapped[str] = mapped_column(String(16))
+    trigger: Mapped[str] = mapped_column(String(20), default="request")
+    pdf_sha256: Mapped[str] = mapped_column(String(64))
+    csv_sha256: Mapped[str] = mapped_column(String(64))
+    pdf_bytes: Mapped[int] = mapped_column(Integer, default=0)
+    n_pages: Mapped[int] = mapped_column(Integer, default=0)
+    n_exceptions: Mapped[int] = mapped_column(Integer, default=0)
+    n_urgent: Mapped[int] = mapped_column(Integer, default=0)
+    #: title, measure set, illustrative, sources (runs per section), notes
+    summary: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    timings_s: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_at: Mapped[dt.datetime] = mapped_column(TS, default=utcnow)
+
+
+class AlertConfigRow(Base):
+    """A line's alert configuration (``trackscope.alerts.AlertConfig`` as JSON), set by an admin."""
+
+    __tablename__ = "alert_configs"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    line_id: Mapped[int] = mapped_column(ForeignKey("lines.id", ondelete="CASCADE"), unique=True)
+    config: Mapped[dict[str, Any]] = mapped_column(JSON)
+    updated_at: Mapped[dt.datetime] = mapped_column(TS, default=utcnow)
+    updated_by: Mapped[str | None] = mapped_column(String(100), nullable=True)
+
+
+class AlertRecordRow(Base):
+    """One alert sent (or not) to one target: the event, the outcome, attempts, latency.
+
+    Deduplication reads the ``sent`` rows of the same line, kind, channel, measure and level near the
+    event's location; rows outlive the run they came from (``run_id`` set NULL on delete).
+    """
+
+    __tablename__ = "alert_records"
+    __table_args__ = (Index("ix_alert_records_dedup", "line_code", "kind", "channel", "measure", "level"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    line_code: Mapped[str] = mapped_column(String(50))
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"), index=True, nullable=True)
+    analysis_id: Mapped[int | None] = mapped_column(ForeignKey("analyses.id", ondelete="SET NULL"), nullable=True)
+    kind: Mapped[str] = mapped_column(String(30))
+    channel: Mapped[str] = mapped_column(String(20))
+    measure: Mapped[str] = mapped_column(String(50))
+    level: Mapped[str] = mapped_column(String(50))
+    location_m: Mapped[float] = mapped_column(Float)
+    text: Mapped[str] = mapped_column(Text)
+    fields: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    target: Mapped[str] = mapped_column(String(500))
+    #: sent | failed
+    status: Mapped[str] = mapped_column(String(20))
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    created_at: Mapped[dt.datetime] = mapped_column(TS, default=utcnow)
+    latency_s: Mapped[float | None] = mapped_column(Float, nullable=True)

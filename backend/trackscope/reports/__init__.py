@@ -4,10 +4,11 @@
 :mod:`.pdf` (ReportLab rendering), :mod:`.csv_export`. No database: the service stores the bytes.
 """
 
-from .build import exceptions_from, report_from_analysis, report_from_profile
+from .build import RunPart, exceptions_from, report_from_analysis, report_from_profile, report_from_runs
 from .csv_export import render_csv
 from .data import ReportChannel, ReportData, ReportError, ReportException, format_km
 from .pdf import render_pdf
 
-__all__ = ["ReportChannel", "ReportData", "ReportError", "ReportException", "exceptions_from", "format_km",
-           "render_csv", "render_pdf", "report_from_analysis", "report_from_profile"]
+__all__ = ["RunPart", "ReportChannel", "ReportData", "ReportError", "ReportException", "exceptions_from", "format_km",
+           "render_csv", "render_pdf", "report_from_analysis", "report_from_profile",
+           "report_from_runs"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass, field
 from typing import Any, Iterable
 
 import numpy as np
@@ -21,7 +22,7 @@ from trackscope.track.ride import RIDE_KIND, RideExceedance, ride_thresholds
 
 from .data import ReportChannel, ReportData, ReportException
 
-__all__ = ["exceptions_from", "report_from_analysis", "report_from_profile"]
+__all__ = ["RunPart", "channel_meta", "exceptions_from", "report_from_analysis", "report_from_profile", "report_from_runs"]
 
 #: Tolerance kind -> measure of the resolution statement.
 _KIND_MEASURE = {"versine_10m": "versine_10m", "mco_31ft": "mco_31ft", "mco_62ft": "mco_62ft",
@@ -137,23 +138,48 @@ def exceptions_from(exceedances: Iterable[Any], *, line=None, referenced=True, t
     return out
 
 
+def channel_meta(measure_set: str, table, ride, resolution: list[dict]) -> list[dict[str, Any]]:
+    """What each plotted channel of a measure set is: label, unit, limits, resolution note.
+
+    Parameters
+    ----------
+    measure_set : str
+    table : ToleranceTable or None
+        The line's limits.
+    ride : RideThresholds
+    resolution : list of dict
+        The resolution statement (``AnalysisResult.measures["resolution"]``).
+
+    Returns
+    -------
+    list of dict
+        ``column, label, unit, channel, kind, limits, note``: the measure set's channels, then the two
+        ride-quality channels; ``limits`` = ``{"level", "value", "rank"}`` (lines at +-value).
+    """
+    notes = {r["column"]: r["note"] for r in resolution}
+    out = [{"column": spec.column, "label": spec.label, "unit": spec.unit, "channel": spec.channel,
+            "kind": spec.kind, "limits": _limits(table, spec.channel, spec.kind), "note": notes.get(spec.column, "")}
+           for spec in MEASURE_SETS[measure_set]]
+    for channel, column in RIDE_COLUMNS.items():
+        lim = [{"level": lv["name"], "value": float(lv["limit_mps2"]), "rank": ride.level_order.index(lv["name"])}
+               for lv in ride.levels if lv["channel"] == channel]
+        out.append({"column": column, "label": f"ride {channel} 0.4-10 Hz", "unit": "m/s^2", "channel": channel,
+                    "kind": RIDE_KIND, "limits": lim,
+                    "note": "car-body acceleration, model-free" + ("" if ride.confirmed else "; thresholds UNCONFIRMED")})
+    return out
+
+
 def _channels(frame: pd.DataFrame, measure_set: str, table, ride, resolution: list[dict]) -> list[ReportChannel]:
     dist = frame["distance_m"].to_numpy(float)
-    notes = {r["column"]: r["note"] for r in resolution}
     out = []
-    for spec in MEASURE_SETS[measure_set]:
-        if spec.column in frame:
-            out.append(ReportChannel(spec.column, spec.label, spec.unit, spec.channel, dist,
-                                     frame[spec.column].to_numpy(float), _limits(table, spec.channel, spec.kind),
-                                     notes.get(spec.column, ""), kind=spec.kind))
-    for channel, column in RIDE_COLUMNS.items():
-        if column in frame and np.isfinite(frame[column].to_numpy(float)).any():
-            lim = [{"level": lv["name"], "value": float(lv["limit_mps2"]), "rank": ride.level_order.index(lv["name"])}
-                   for lv in ride.levels if lv["channel"] == channel]
-            out.append(ReportChannel(column, f"ride {channel} 0.4-10 Hz", "m/s^2", channel, dist,
-                                     frame[column].to_numpy(float), lim,
-                                     "car-body acceleration, model-free" +
-                                     ("" if ride.confirmed else "; thresholds UNCONFIRMED"), kind=RIDE_KIND))
+    for c in channel_meta(measure_set, table, ride, resolution):
+        if c["column"] not in frame:
+            continue
+        values = frame[c["column"]].to_numpy(float)
+        if c["kind"] == RIDE_KIND and not np.isfinite(values).any():
+            continue
+        out.append(ReportChannel(c["column"], c["label"], c["unit"], c["channel"], dist, values, c["limits"],
+                                 c["note"], kind=c["kind"]))
     return out
 
 
@@ -265,6 +291,117 @@ def report_from_profile(profile: pd.DataFrame, *, line, period: str = "", title:
                       ride_thresholds=ride.to_dict(), exceptions=exc,
                       channels=_channels(frame, m.measure_set, table, ride, m.resolution),
                       stations=_stations(line), notes=notes, meta={"band_m": list(band_m), "referenced": True})
+
+
+@dataclass
+class RunPart:
+    """The stretch of a line that a line report takes from one analysed run (e.g. the newest run of a
+    section).
+
+    Attributes
+    ----------
+    start_m, end_m : float
+        Chainage range taken from this run, m.
+    source : str
+        Printed in the exception rows' ``source`` column (e.g. ``"run 12 2026-12-01"``).
+    frame : pandas.DataFrame
+        The run's channels on its grid: ``distance_m`` (chainage), ``speed_kmh``, the measure set's
+        columns (mm) and the ride columns (m/s^2) -- as the analysis stored them.
+    measure_set : str
+        The set the run was analysed with.
+    exceedances : list
+        The run's stored exceedances (``Exceedance`` or its ``to_dict()``), in its measure set.
+    ride_exceedances : list
+        Its ride exceedances (``RideExceedance`` or ``to_dict()``).
+    resolution : list of dict
+        Its resolution statement (``AnalysisResult.measures["resolution"]``).
+    """
+
+    start_m: float
+    end_m: float
+    source: str
+    frame: pd.DataFrame
+    measure_set: str
+    exceedances: list = field(default_factory=list)
+    ride_exceedances: list = field(default_factory=list)
+    resolution: list = field(default_factory=list)
+
+
+def report_from_runs(parts: Iterable[RunPart], *, line, period: str = "", title: str | None = None,
+                     band_m=(6.0, 60.0), grid_m: float = 0.25, notes: Iterable[str] = ()) -> ReportData:
+    """Exception report of a line assembled from several runs, each over its own stretch.
+
+    Nothing is filtered again: each stretch shows the channels and exceedances its run's analysis
+    computed on the run's continuous profile, so the joins between runs create no artefacts (a
+    band-pass or chord over a stitched profile would turn the step at a join into a false defect).
+    A part analysed with another measure set than the line's current one contributes only its ride
+    channels, and a note says so.
+
+    Parameters
+    ----------
+    parts : iterable of RunPart
+        Non-overlapping stretches.
+    line : Line
+    period : str
+        ``"2026-09-01 .. 2026-12-01"``.
+    title : str, optional
+    band_m : (float, float)
+        The estimates' band, m.
+    grid_m : float
+        Grid of the assembled channels, m.
+    notes : iterable of str
+        Printed under the header (e.g. which run each section comes from).
+
+    Returns
+    -------
+    ReportData
+    """
+    parts = sorted(parts, key=lambda p: p.start_m)
+    measure_set = line.measure_set()
+    table = line.tolerance_table()
+    ride = ride_thresholds((line.measures or {}).get("ride_thresholds"))
+    grid = np.arange(float(line.start_m), float(line.end_m) + grid_m / 2, grid_m)
+    set_columns = [spec.column for spec in MEASURE_SETS[measure_set]]
+    columns = ["speed_kmh", *set_columns, *RIDE_COLUMNS.values()]
+    frame = pd.DataFrame({"distance_m": grid, **{c: np.full(grid.shape, np.nan) for c in columns}})
+    exc: list[ReportException] = []
+    out_notes = list(notes)
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        inside = (grid >= part.start_m) & ((grid <= part.end_m) if last else (grid < part.end_m))
+        src = part.frame["distance_m"].to_numpy(float)
+        same_set = part.measure_set == measure_set
+        if not same_set:
+            out_notes.append(f"{part.source} was analysed with the {part.measure_set} measure set: its "
+                             f"{measure_set} channels are missing until it is re-analysed")
+        for c in columns:
+            if c in part.frame and (same_set or c not in set_columns) and src.size:
+                frame.loc[inside, c] = np.interp(grid[inside], src, part.frame[c].to_numpy(float),
+                                                 left=np.nan, right=np.nan)
+
+        def _within(rows):
+            out = []
+            for r in rows:
+                peak = float(r["peak_m"] if isinstance(r, dict) else r.peak_m)
+                if part.start_m <= peak and (peak <= part.end_m if last else peak < part.end_m):
+                    out.append(r)
+            return out
+
+        rows = (_within(part.exceedances) if same_set else []) + _within(part.ride_exceedances)
+        exc += exceptions_from(rows, line=line, referenced=True, table=table, ride=ride, profile=part.frame,
+                               band_m=band_m, source=part.source)
+        for r in part.resolution:
+            if r.get("note") and r["note"] not in out_notes and same_set:
+                out_notes.append(r["note"])
+    exc.sort(key=lambda e: (e.peak_m, e.channel, e.measure))
+    resolution = next((p.resolution for p in parts if p.measure_set == measure_set), [])
+    return ReportData(kind="line", title=title or f"Line condition report - {line.code}", line_code=line.code,
+                      line_name=line.name, direction="both (up frame)", date=period, vehicle="",
+                      measure_set=measure_set, tolerance=None if table is None else table.to_dict(),
+                      ride_thresholds=ride.to_dict(), exceptions=exc,
+                      channels=_channels(frame, measure_set, table, ride, resolution),
+                      stations=_stations(line), notes=out_notes,
+                      meta={"band_m": list(band_m), "referenced": True, "n_runs": len({p.source for p in parts})})
 
 
 def ride_rows_to_exceedances(rows: Iterable[dict]) -> list[RideExceedance]:

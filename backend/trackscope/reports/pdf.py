@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import io
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -30,7 +31,7 @@ from reportlab.platypus import (
 
 from .data import ReportChannel, ReportData, format_km
 
-__all__ = ["render_pdf"]
+__all__ = ["pdf_page_count", "render_pdf"]
 
 PAGE = landscape(A4)
 MARGIN = 12 * mm
@@ -272,3 +273,25 @@ def render_pdf(data: ReportData, *, km_per_page: float = 2.0) -> bytes:
     story = _header(data) + _exception_table(data) + _plot_pages(data, km_per_page)
     doc.build(story, onFirstPage=footer, onLaterPages=footer)
     return buf.getvalue()
+
+
+_PAGES_COUNT = re.compile(rb"/Count (\d+)[^>]*/Type /Pages|/Type /Pages[^>]*/Count (\d+)")
+
+
+def pdf_page_count(pdf: bytes) -> int:
+    """Number of pages of a PDF written by :func:`render_pdf` (from its uncompressed page tree).
+
+    ReportLab writes one flat ``/Type /Pages`` dictionary whose ``/Count`` is the page count; this reads
+    it without a PDF parser (the service stores the count with the report).
+
+    Parameters
+    ----------
+    pdf : bytes
+
+    Returns
+    -------
+    int
+        0 when no page tree is found.
+    """
+    counts = [int(a or b) for a, b in _PAGES_COUNT.findall(pdf)]
+    return max(counts, default=0)

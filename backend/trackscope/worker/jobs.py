@@ -30,12 +30,13 @@ from sqlalchemy import delete, or_, select, update
 
 from trackscope import ALGORITHM_VERSION
 from trackscope.config import get_settings, reset_settings
-from trackscope.db import arrays, blobstore, repo
+from trackscope.db import arrays, blobstore, repo, reporting
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
 from trackscope.estimation.params import PRESETS, load_vehicle
 from trackscope.ingest.reader import LogError
 from trackscope.pipeline import PROFILE_COLUMNS, AnalysisOptions, analyze_run
+from trackscope.worker.reporting import after_analysis
 
 log = logging.getLogger("trackscope.worker")
 STAGES = ("parse", "orient", "distance", "filter", "sections")
@@ -234,8 +235,13 @@ def write_results(run_id: int, token: str, result: Any, *, inputs_hash: str, opt
                 # 4 m envelope level: long-range requests read 16x less and keep the spikes.
                 for stat, level in zip(("mean", "min", "max"), arrays.envelope_level(values)):
                     an.arrays.append(m.ProfileArray(name=f"{col}:{stat}{arrays.LEVEL}", data=arrays.encode(level)))
+        extra_arrays, measures = reporting.analysis_extras(result, grid is not None)  # issue 12 channels
+        an.arrays.extend(extra_arrays)
         db.add(an)
         db.flush()
+        if measures is not None:
+            measures.analysis_id = an.id
+            db.add(measures)
         for sec in result.sections:
             an.sections.append(_section_row(run, sec, run.line_code if result.referenced else None))
         for e in result.exceedances:
@@ -261,7 +267,7 @@ def _supersede(db, run_id: int, keep_id: int | None) -> None:
     ids = list(db.scalars(others))
     if not ids:
         return
-    for table in (m.SectionResultRow, m.ExceedanceRow, m.ProfileArray):
+    for table in (m.SectionResultRow, m.ExceedanceRow, m.ProfileArray, m.AnalysisMeasures):
         db.execute(delete(table).where(table.analysis_id.in_(ids)).execution_options(synchronize_session=False))
     db.execute(update(m.Analysis).where(m.Analysis.id.in_(ids), m.Analysis.status == m.DONE)
                .values(status="superseded").execution_options(synchronize_session=False))
@@ -311,8 +317,9 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
         with _Reporter(run_id, token, url) as rep:
             result = analyze_run(raw_path, metadata, line=line_obj, reference=ref_obj, options=options,
                                  progress=rep.progress)
-        write_results(run_id, token, result, inputs_hash=inputs_hash, options=options, reference_id=ref_id,
-                      started_at=started, trigger=trigger, url=url)
+        analysis_id = write_results(run_id, token, result, inputs_hash=inputs_hash, options=options,
+                                    reference_id=ref_id, started_at=started, trigger=trigger, url=url)
+        after_analysis(run_id, analysis_id, trigger=trigger, url=url, t_ready=time.monotonic())  # report, alerts
         return m.DONE
     except LostClaim as exc:
         log.warning("%s", exc)

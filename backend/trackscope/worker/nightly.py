@@ -21,7 +21,7 @@ from sqlalchemy.exc import IntegrityError
 from trackscope import ALGORITHM_VERSION
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
-from trackscope.worker import jobs
+from trackscope.worker import jobs, reporting
 
 log = logging.getLogger("trackscope.nightly")
 
@@ -103,5 +103,8 @@ def nightly(url: str | None = None, now: dt.datetime | None = None) -> dict[str,
 
     now = now or dt.datetime.now()
     slot = f"nightly-{now:%Y-%m-%d}"
-    return reanalyze(stale_runs(url), parallelism=get_settings().nightly_parallelism, kind="nightly", slot=slot,
-                     url=url)
+    job = reanalyze(stale_runs(url), parallelism=get_settings().nightly_parallelism, kind="nightly", slot=slot,
+                    url=url)
+    if job is not None:  # re-analysed runs got their reports from the worker hook; the rest are refreshed here
+        job["reports"] = reporting.refresh_reports(url)
+    return job
