@@ -7,6 +7,7 @@ import { chainage, length, num, date, stationNamer } from './format.js';
 import { chip, parseTolerances, COLORS, CONDITIONS } from './levels.js';
 import { startPage } from './layout.js';
 import { renderStrip } from './plots.js';
+import { reportLinks } from './reports.js';
 
 function sectionHref(line, section, atM) {
   const base = `/lines/${encodeURIComponent(line.code)}/sections/${encodeURIComponent(section.code)}`;
@@ -55,7 +56,9 @@ async function lineCard(line) {
     el('div', { class: 'panel-head' },
       el('h2', {}, line.name ? `${line.code} · ${line.name}` : line.code),
       el('span', { class: 'muted' }, `${length(line.length_m)} · ${(line.sections || []).length} sections`),
-      el('div', { class: 'actions' }, el('a', { class: 'button', href: `/runs?line=${encodeURIComponent(line.code)}` }, 'Runs on this line'))),
+      el('div', { class: 'actions' }, el('a', { class: 'button', href: `/runs?line=${encodeURIComponent(line.code)}` }, 'Runs on this line'),
+        el('a', { class: 'button', id: `map-link-${line.code}`, href: `/lines/${encodeURIComponent(line.code)}/map` }, 'Map'),
+        reportLinks({ line: line.code }, `line-report-${line.code}`))),
     strip, legend(), el('div', { style: { height: '8px' } }));
   let order = [];
   let exceedances = [];

@@ -9,6 +9,7 @@ import { parseTolerances, statusChip } from './levels.js';
 import { startPage } from './layout.js';
 import { ChainageViewer, renderPsd } from './plots.js';
 import { exceedanceTable, exportLinks, facts, runProgress, runSectionsTable, toleranceNote } from './widgets.js';
+import { measureChannelsPanel, reportLinks } from './reports.js';
 
 const POLL_MS = 1000;
 
@@ -73,7 +74,8 @@ startPage('runs', async (user, main) => {
         el('div', { class: 'muted' }, el('a', { href: '/runs' }, 'Runs'), ' / ', `#${run.id}`),
         el('h1', {}, `Run #${run.id} `, statusChip(run.status, run.stage)),
         el('div', { class: 'mono', id: 'run-filename' }, run.filename || '')),
-      el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id) : null, reanalyze));
+      el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id) : null,
+        run.status === 'done' ? reportLinks({ runId: run.id }) : null, reanalyze));
     const warnings = run.warnings || [];
     replace(progressBox,
       el('section', { class: 'panel' }, metaFacts(run)),
@@ -121,6 +123,7 @@ startPage('runs', async (user, main) => {
     const psdEl = el('div', { class: 'plot plot-psd', id: 'psd-plot' });
     const status = el('div', { class: 'plot-note', id: 'window-status' });
     const summary = summaryFacts(run.summary);
+    const channels = measureChannelsPanel(id, null);
     replace(body,
       summary ? el('section', { class: 'panel' }, el('h2', {}, 'Run summary'), summary) : null,
       el('section', { class: 'panel' }, el('h2', {}, 'Sections'), runSectionsTable(sections || [], run.line, order, stationName)),
@@ -135,6 +138,7 @@ startPage('runs', async (user, main) => {
           .then(() => versineEl.scrollIntoView({ behavior: 'smooth', block: 'center' }));
       }, { showSection: true })),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Estimated profile and speed')), profileEl),
+      channels.panel,
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Power spectral density (whole run)')), psdEl));
     const viewer = new ChainageViewer({
       versineEl, profileEl, statusEl: status, extent: null, tolerances: flatTol, order, exceedances: exceedances || [],
@@ -144,7 +148,7 @@ startPage('runs', async (user, main) => {
         : null,
     });
     await viewer.load();
-    await renderPsd(psdEl, psd);
+    await Promise.all([renderPsd(psdEl, psd), channels.draw()]);
     const m = location.hash.match(/at=(-?[\d.]+)/);
     if (m) {
       const at = Number(m[1]);

@@ -9,6 +9,7 @@ import { parseTolerances } from './levels.js';
 import { startPage } from './layout.js';
 import { ChainageViewer, renderPsd, renderHistory, REF_COLOR } from './plots.js';
 import { exceedanceTable, scoresTable, sectionFacts, sectionExports, toleranceNote } from './widgets.js';
+import { measureChannelsPanel, reportLinks } from './reports.js';
 
 function parsePath() {
   const m = location.pathname.match(/^\/lines\/([^/]+)\/sections\/([^/]+)\/?$/);
@@ -86,13 +87,14 @@ startPage('lines', async (user, main) => {
     const status = el('div', { class: 'plot-note', id: 'window-status' });
     // Scores belong to the run shown (the API's reference.scores are the newest run's).
     const scores = result.scores || null;
+    const channels = measureChannelsPanel(runId, extent);
 
     replace(body,
       el('section', { class: 'panel' },
         el('div', { class: 'panel-head' }, el('h2', {}, 'Condition'),
           el('span', { class: 'muted' }, 'run ', el('a', { href: `/runs/${encodeURIComponent(runId)}` }, `#${runId}`),
             run.started_at ? ` · recorded ${dateTime(run.started_at)}` : ` · uploaded ${dateTime(run.uploaded_at)}`, run.vehicle ? ` · ${run.vehicle}` : '', run.direction ? ` · ${run.direction}` : ''),
-          sectionExports(runId, sec, exceedances, fetchRun)),
+          sectionExports(runId, sec, exceedances, fetchRun), reportLinks({ runId })),
         sectionFacts(result, order)),
       el('section', { class: 'panel' },
         el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine'),
@@ -105,6 +107,7 @@ startPage('lines', async (user, main) => {
       exceedanceTable(exceedances, order, (e) => zoomAround(viewer, e.peak_m, extent).then(() => versineEl.scrollIntoView({ behavior: 'smooth', block: 'center' })))),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Estimated profile and speed'),
         el('span', { class: 'plot-note' }, 'band-limited 6–60 m; zoom is linked with the versine chart')), profileEl),
+      channels.panel,
       el('div', { class: 'grid-2' },
         el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Reference (track recording car)')),
           scores ? scoresTable(scores)
@@ -123,6 +126,7 @@ startPage('lines', async (user, main) => {
     });
     await viewer.load();
     await Promise.all([
+      channels.draw(),
       renderPsd(psdEl, result.psd),
       renderHistory(histEl, history, order, (id) => { runSel.value = String(id); runSel.dispatchEvent(new Event('change')); }),
     ]);

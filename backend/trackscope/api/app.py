@@ -27,6 +27,7 @@ PAGES = {
     "/upload": "upload.html",
     "/runs/{run_id}": "run.html",
     "/lines/{code}/sections/{section}": "section.html",
+    "/lines/{code}/map": "map.html",
 }
 OPENAPI_URL = "/api/v1/openapi.json"
 #: Swagger UI / ReDoc files, served from the installed ``fastapi_offline`` package (no CDN).

@@ -49,7 +49,8 @@ class ChannelColumn(Closed):
     value: list[float | None]
     min: list[float | None] | None
     max: list[float | None] | None
-    limits: list[dict[str, Any]] = Field(description="{level, value}: +-value lines of the line's table")
+    limits: list[dict[str, Any]] = Field(description="{level, value, rank}: +-value lines of the line's table "
+                                                     "(rank 0 = least severe)")
     note: str = Field(description="what the car-body sensor resolves of this measure at the run's speed")
 
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
 
 from trackscope.alerts import AlertEvent, SmtpSettings, dispatch, events_from_report
 from trackscope.config import get_settings
@@ -34,6 +35,8 @@ log = logging.getLogger("trackscope.reports")
 #: Longest wait for the alert thread at the end of :func:`after_analysis`, s (its retries are bounded
 #: by the line's configuration; this only stops a hung SMTP server from holding the worker forever).
 ALERT_JOIN_S = 120.0
+#: A request for a run's report within this time after the analysis finished waits for the worker's, s.
+HOOK_WINDOW_S = 60.0
 
 
 @dataclass
@@ -83,18 +86,49 @@ def _store(db, key: str, data: ReportData, rendered, *, digest: str, trigger: st
            **fields: Any) -> m.ReportRow:
     """Save the rendered report and commit; then remove the files it replaced (unless used elsewhere)."""
     pdf, csv_text, n_pages, timings = rendered
-    row, unused = reporting.save_report(db, key, pdf=pdf, csv_text=csv_text, n_pages=n_pages, data=data,
-                                        digest=digest, trigger=trigger,
-                                        timings_s={"build": round(t_build, 3), **timings}, **fields)
-    db.commit()
+    for attempt in (1, 2):
+        try:
+            row, unused = reporting.save_report(db, key, pdf=pdf, csv_text=csv_text, n_pages=n_pages, data=data,
+                                                digest=digest, trigger=trigger,
+                                                timings_s={"build": round(t_build, 3), **timings}, **fields)
+            db.commit()
+            break
+        except IntegrityError:  # the same report was stored meanwhile (worker and a request): update that row
+            db.rollback()
+            if attempt == 2:
+                raise
     reporting.discard_unused(db, unused)
+    db.commit()
     return row
 
 
-def run_report(db, run: m.Run, *, trigger: str = "request") -> StoredReport | None:
+def _finished_ago_s(an: m.Analysis) -> float:
+    t = an.finished_at
+    if t is None:
+        return float("inf")
+    if t.tzinfo is None:  # SQLite returns naive datetimes (stored as UTC)
+        t = t.replace(tzinfo=dt.timezone.utc)
+    return (m.utcnow() - t).total_seconds()
+
+
+def run_report(db, run: m.Run, *, trigger: str = "request", wait_s: float = 0.0) -> StoredReport | None:
     """The stored report of the run's current analysis, built (stored and committed) when missing or stale.
 
-    Returns None when the run has no results.
+    Parameters
+    ----------
+    db : Session
+    run : Run
+    trigger : str
+        Stored with a report built here.
+    wait_s : float
+        When the analysis finished less than :data:`HOOK_WINDOW_S` ago, wait up to this long for the
+        worker's report (it is rendered right after the results are committed) instead of building the
+        same report a second time.
+
+    Returns
+    -------
+    StoredReport or None
+        None when the run has no results.
     """
     an = run.current_analysis
     if an is None:
@@ -103,6 +137,12 @@ def run_report(db, run: m.Run, *, trigger: str = "request") -> StoredReport | No
     key = reporting.run_report_key(run.id)
     digest = reporting.run_report_digest(an, line_row)
     row = reporting.get_report(db, key)
+    deadline = time.monotonic() + (wait_s if _finished_ago_s(an) < HOOK_WINDOW_S else 0.0)
+    while (row is None or row.inputs_digest != digest) and time.monotonic() < deadline:
+        time.sleep(0.25)
+        db.commit()  # end the read transaction: SQLite would otherwise keep showing its snapshot
+        db.expire_all()
+        row = reporting.get_report(db, key)
     if row is not None and row.inputs_digest == digest:
         return StoredReport(row, built=False)
     t0 = time.perf_counter()

@@ -79,7 +79,7 @@ def run_channels(run_id: int, p: ViewerKey, db: DbSession, from_m: float | None 
         "measure_set": measure_set, "from_m": float(d[0]) if d.size else None, "to_m": float(d[-1]) if d.size else None,
         "grid_m": an.grid_m or 0.25, "downsampled": down, "n_points": int(n), "distance_m": arrays.to_json_list(d, 3),
         "columns": [{**{k: c[k] for k in ("column", "label", "unit", "channel", "kind", "note")},
-                     "limits": [{"level": lv["level"], "value": lv["value"]} for lv in c["limits"]],
+                     "limits": [{"level": lv["level"], "value": lv["value"], "rank": lv["rank"]} for lv in c["limits"]],
                      "value": arrays.to_json_list(ds[c["column"]][0], decimals.get(c["unit"], 3)),
                      "min": arrays.to_json_list(ds[c["column"]][1], decimals.get(c["unit"], 3)),
                      "max": arrays.to_json_list(ds[c["column"]][2], decimals.get(c["unit"], 3))} for c in meta],

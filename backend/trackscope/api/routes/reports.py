@@ -20,6 +20,8 @@ from trackscope.db import models as m
 from trackscope.worker import reporting
 
 router = APIRouter(tags=["reports"], responses=ERRORS)
+#: Right after an analysis a request waits this long for the worker's report before building it itself, s.
+REPORT_WAIT_S = 20.0
 
 PDF = {200: {"content": {"application/pdf": {}}, "description": "PDF exception report"}}
 CSV = {200: {"content": {"text/csv": {}}, "description": "CSV exception list"}}
@@ -51,7 +53,7 @@ def report_info(row: m.ReportRow) -> dict[str, Any]:
 
 def _run_report(db, run_id: int) -> reporting.StoredReport:
     run, _an = views.current_analysis(db, run_id)
-    rep = reporting.run_report(db, run)
+    rep = reporting.run_report(db, run, wait_s=REPORT_WAIT_S)
     if rep is None:  # pragma: no cover - current_analysis answered 409 already
         raise HTTPException(409, f"run {run_id} has no results yet")
     return rep
