@@ -306,3 +306,30 @@ def test_report_routes_refuse_unknown_and_unanalysed_runs(scenario, small_log):
     r = c.get(f"/api/v1/runs/{rid}/report.pdf", headers=keys["view"])
     assert r.status_code == 409 and "no results" in r.json()["detail"]
     assert c.get(f"/api/v1/runs/{scenario['run_id']}/report.pdf").status_code == 401
+
+
+def test_responses_match_the_documented_schema(scenario):
+    """Every JSON body of the issue-12 routes validates against the app's own OpenAPI schema."""
+    from test_service_contract import check
+
+    c, keys, run_id = scenario["client"], scenario["keys"], scenario["run_id"]
+    spec = c.get("/api/v1/openapi.json", headers=keys["view"]).json()
+    for method, path, template, who in [
+        ("GET", f"/api/v1/runs/{run_id}/report", "/api/v1/runs/{run_id}/report", "view"),
+        ("GET", f"/api/v1/runs/{run_id}/channels?max_points=50", "/api/v1/runs/{run_id}/channels", "view"),
+        ("GET", f"/api/v1/runs/{run_id}/channels?from_m=1190&to_m=1210", "/api/v1/runs/{run_id}/channels", "view"),
+        ("GET", f"/api/v1/lines/{LINE}/report", "/api/v1/lines/{code}/report", "view"),
+        ("GET", f"/api/v1/lines/{LINE}/report?from=2030-01-01", "/api/v1/lines/{code}/report", "view"),  # 409
+        ("GET", f"/api/v1/lines/{LINE}/measures", "/api/v1/lines/{code}/measures", "view"),
+        ("GET", f"/api/v1/lines/{LINE}/geometry", "/api/v1/lines/{code}/geometry", "view"),
+        ("GET", f"/api/v1/lines/{LINE}/alerts/config", "/api/v1/lines/{code}/alerts/config", "admin"),
+        ("GET", f"/api/v1/lines/{LINE}/alerts/config", "/api/v1/lines/{code}/alerts/config", "view"),  # 403
+        ("GET", f"/api/v1/alerts?line={LINE}", "/api/v1/alerts", "view"),
+        ("GET", "/api/v1/runs/424242/report", "/api/v1/runs/{run_id}/report", "view"),  # 404
+    ]:
+        check(spec, c.request(method, path, headers=keys[who]), method, template)
+    cfg = c.get(f"/api/v1/lines/{LINE}/alerts/config", headers=keys["admin"]).json()["config"]
+    check(spec, c.put(f"/api/v1/lines/{LINE}/alerts/config", json=cfg, headers=keys["admin"]), "PUT",
+          "/api/v1/lines/{code}/alerts/config")
+    check(spec, c.put(f"/api/v1/lines/{LINE}/measures", json={"reanalyze": False}, headers=keys["eng"]), "PUT",
+          "/api/v1/lines/{code}/measures")
