@@ -333,3 +333,29 @@ def test_responses_match_the_documented_schema(scenario):
           "/api/v1/lines/{code}/alerts/config")
     check(spec, c.put(f"/api/v1/lines/{LINE}/measures", json={"reanalyze": False}, headers=keys["eng"]), "PUT",
           "/api/v1/lines/{code}/measures")
+
+
+def test_cli_faces(scenario, tmp_path, capsys):
+    """`trackscope report stored|measures` and `trackscope alert config|records` on the service database."""
+    from trackscope.cli import main as cli_main
+
+    url, run_id = ["--database-url", scenario["url"]], scenario["run_id"]
+    assert cli_main(["report", "stored", "run", str(run_id), "--pdf", str(tmp_path / "r.pdf"),
+                     "--csv", str(tmp_path / "r.csv"), *url]) == 0
+    info = scenario["client"].get(f"/api/v1/runs/{run_id}/report", headers=scenario["keys"]["view"]).json()
+    assert _pdf((tmp_path / "r.pdf").read_bytes())[0] == info["n_pages"]
+    assert len(_csv_rows((tmp_path / "r.csv").read_text())) == info["n_exceptions"]
+    assert cli_main(["report", "stored", "line", LINE, "--from", "2026-12-01", "--csv", str(tmp_path / "l.csv"), *url]) == 0
+    assert cli_main(["report", "stored", "line", LINE, "--from", "2031-01-01", "--csv", str(tmp_path / "x.csv"), *url]) == 1
+    assert cli_main(["report", "stored", "run", "999999", "--pdf", str(tmp_path / "x.pdf"), *url]) == 1
+    capsys.readouterr()
+    assert cli_main(["report", "measures", LINE, *url]) == 0
+    assert "measure set" in capsys.readouterr().out
+    assert cli_main(["alert", "records", "--line", LINE, "--json", *url]) == 0
+    recs = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert recs and {r["status"] for r in recs} <= {"sent", "failed"}
+    (tmp_path / "bad.json").write_text(json.dumps({"webhook_urls": ["gopher://x"]}))
+    assert cli_main(["alert", "config", LINE, "--set", str(tmp_path / "bad.json"), *url]) == 2
+    assert "http" in capsys.readouterr().err
+    assert cli_main(["alert", "config", LINE, *url]) == 0
+    assert json.loads(capsys.readouterr().out)["webhook_urls"] == [scenario["hook"].url]

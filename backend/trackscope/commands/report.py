@@ -1,13 +1,23 @@
-"""``trackscope report run|line|render``: exception reports (PDF + CSV) from a log, a line condition or saved data."""
+"""``trackscope report run|line|render``: exception reports (PDF + CSV) from a log, a line condition or saved data;
+``trackscope report stored|refresh|measures``: the service's stored reports and a line's measure set."""
 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import sys
 from pathlib import Path
 
 import pandas as pd
+
+from trackscope.commands.service_options import add_location_options, open_service
+from trackscope.db import models as m
+from trackscope.db import repo
+from trackscope.db import reporting as db_reporting
+from trackscope.db.session import session_scope
+from trackscope.track.measures import MEASURE_SETS
+from trackscope.worker import jobs, queue, reporting
 
 
 def add_parser(subparsers) -> None:
@@ -38,7 +48,115 @@ def add_parser(subparsers) -> None:
     rd.add_argument("data", type=Path)
     _outputs(rd, json_out=False)
     rd.set_defaults(func=_render)
+
+    st = sub.add_parser("stored", help="write the service's report of a run or of a line (built if missing/stale)")
+    st.add_argument("what", choices=("run", "line"))
+    st.add_argument("id", help="run id, or line code")
+    st.add_argument("--from", dest="since", type=_date, help="line report: first day YYYY-MM-DD")
+    st.add_argument("--to", dest="until", type=_date, help="line report: last day YYYY-MM-DD (inclusive)")
+    st.add_argument("--pdf", type=Path, help="PDF to write")
+    st.add_argument("--csv", type=Path, help="exception list CSV to write")
+    add_location_options(st)
+    st.set_defaults(func=_stored)
+
+    rf = sub.add_parser("refresh", help="build every missing or stale stored report (what the nightly job does)")
+    add_location_options(rf)
+    rf.set_defaults(func=_refresh)
+
+    ms = sub.add_parser("measures", help="show or choose a line's measure set (jp-versine / en13848 / fra)")
+    ms.add_argument("line", help="line code")
+    g = ms.add_mutually_exclusive_group()
+    g.add_argument("--set", choices=sorted(MEASURE_SETS), help="judge the line by this set")
+    g.add_argument("--infer", action="store_true", help="infer the set from the tolerance table again")
+    ms.add_argument("--no-reanalyze", action="store_true",
+                    help="do not queue the line's runs now (the nightly job re-analyses them)")
+    add_location_options(ms)
+    ms.set_defaults(func=_measures)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _date(text: str) -> dt.date:
+    try:
+        return dt.date.fromisoformat(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a date YYYY-MM-DD: {text!r}") from None
+
+
+def _service_line(db, code: str):
+    row = db_reporting.line_row(db, code)
+    if row is None:
+        print(f"trackscope report: line {code!r} not found", file=sys.stderr)
+    return row
+
+
+def _stored(args: argparse.Namespace) -> int:
+    if not (args.pdf or args.csv):
+        print("error: give --pdf and/or --csv", file=sys.stderr)
+        return 2
+    if open_service(args) is None:
+        return 1
+    with session_scope() as db:
+        if args.what == "run":
+            run = db.get(m.Run, int(args.id)) if args.id.isdigit() else None
+            rep = reporting.run_report(db, run, trigger="cli") if run is not None else None
+            missing = f"run {args.id} not found or without results"
+        else:
+            line = _service_line(db, args.id)
+            if line is None:
+                return 1
+            rep = reporting.line_report(db, line, args.since, args.until, trigger="cli")
+            missing = f"no analysed run covers line {args.id} in the period"
+        if rep is None:
+            print(f"trackscope report stored: {missing}", file=sys.stderr)
+            return 1
+        if args.pdf:
+            args.pdf.write_bytes(rep.pdf())
+            print(f"wrote {args.pdf}")
+        if args.csv:
+            args.csv.write_bytes(rep.csv())
+            print(f"wrote {args.csv}")
+        row = rep.row
+        print(f"{row.n_exceptions} exceptions ({row.n_urgent} at the most severe level), {row.n_pages} pages, "
+              f"{row.pdf_bytes / 1e6:.2f} MB; {'built now' if rep.built else f'stored {row.created_at:%Y-%m-%d %H:%M}'}")
+    return 0
+
+
+def _refresh(args: argparse.Namespace) -> int:
+    settings = open_service(args)
+    if settings is None:
+        return 1
+    counts = reporting.refresh_reports(settings.db_url)
+    print(f"reports built: {counts['runs']} run(s), {counts['lines']} line(s); {counts['failed']} failed")
+    return 1 if counts["failed"] else 0
+
+
+def _measures(args: argparse.Namespace) -> int:
+    if open_service(args) is None:
+        return 1
+    with session_scope() as db:
+        line = _service_line(db, args.line)
+        if line is None:
+            return 1
+        if args.set or args.infer:
+            spec = {k: v for k, v in (line.definition.get("measures") or {}).items() if k != "set"}
+            if args.set:
+                spec["set"] = args.set
+            try:
+                line, changed = db_reporting.set_line_measures(db, line, spec)
+            except ValueError as exc:
+                print(f"trackscope report measures: {exc}", file=sys.stderr)
+                return 2
+            requeued = ([rid for rid in db_reporting.done_runs_of_line(db, line.code) if jobs.request_reanalysis(db, rid)]
+                        if changed and not args.no_reanalyze else [])
+            db.commit()
+            for rid in requeued:
+                queue.enqueue(rid, "manual")
+            if requeued:
+                print(f"{len(requeued)} run(s) queued for re-analysis")
+        obj = repo.line_object(line)
+        print(f"line {line.code}: measure set {obj.measure_set()}"
+              + ("" if "set" in (obj.measures or {}) else " (inferred from the tolerance table)"))
+    return 0
 
 
 def _outputs(p, json_out: bool = True) -> None:

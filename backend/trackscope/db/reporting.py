@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass
 from typing import Any, Callable
+from urllib.parse import urlsplit
 
 import numpy as np
 import pandas as pd
@@ -108,6 +109,11 @@ def stored_result(db: Session, an: m.Analysis) -> AnalysisResult:
 def measure_set_columns(measure_set: str) -> list[str]:
     """The channel columns of a measure set (in plotting order)."""
     return [s.column for s in MEASURE_SETS.get(measure_set, [])]
+
+
+def line_row(db: Session, code: str | None) -> m.Line | None:
+    """The stored line with this code, or None."""
+    return db.scalar(select(m.Line).where(m.Line.code == code)) if code else None
 
 
 # ---------------------------------------------------------------------------------------------- which run where
@@ -309,6 +315,34 @@ def discard_unused(db: Session, digests: list[str]) -> None:
             blobstore.discard(sha)
 
 
+# ---------------------------------------------------------------------------------------------- measure set
+def set_line_measures(db: Session, line: m.Line, spec: dict[str, Any]) -> tuple[m.Line, bool]:
+    """Replace the ``measures`` object of a stored line definition (``{}``: infer the set from the tolerance
+    table) through the line loader, which checks it.
+
+    Returns
+    -------
+    (row, changed) : (Line, bool)
+        ``changed``: the definition differs (its runs' analyses are then out of date).
+
+    Raises
+    ------
+    ValueError
+        The loader refuses the measures (one line).
+    """
+    definition = dict(line.definition or {})
+    if spec:
+        definition["measures"] = dict(spec)
+    else:
+        definition.pop("measures", None)
+    return repo.upsert_line(db, definition)
+
+
+def done_runs_of_line(db: Session, code: str) -> list[int]:
+    """Ids of the line's runs with results (what a changed line definition makes stale)."""
+    return list(db.scalars(select(m.Run.id).where(m.Run.line_code == code, m.Run.status == m.DONE).order_by(m.Run.id)))
+
+
 # ---------------------------------------------------------------------------------------------- alerts
 def alert_config(db: Session, line: m.Line) -> AlertConfig | None:
     """The line's alert configuration, or None when an admin has set none."""
@@ -352,3 +386,26 @@ class DbAlertStore:
                 text=ev["text"], fields=repo.jsonable(ev.get("fields") or {}), target=record.target[:500],
                 status=record.status, attempts=record.attempts, error=record.error or None,
                 latency_s=record.latency_s))
+
+
+def _iso(t: dt.datetime | None) -> str | None:
+    if t is None:
+        return None
+    return (t if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)).isoformat()
+
+
+def redact_target(target: str) -> str:
+    """``https://hooks.example.org/services/T0/B0/secret`` -> ``https://hooks.example.org/...`` (webhook paths
+    carry the credential); ``mailto:`` targets unchanged."""
+    if target.startswith("mailto:"):
+        return target
+    parts = urlsplit(target)
+    return f"{parts.scheme}://{parts.hostname or ''}{f':{parts.port}' if parts.port else ''}/..."
+
+
+def alert_record_dict(r: m.AlertRecordRow) -> dict[str, Any]:
+    """An alert record as the API and the CLI show it (target redacted)."""
+    return {"id": r.id, "line": r.line_code, "run_id": r.run_id, "kind": r.kind, "channel": r.channel,
+            "measure": r.measure, "level": r.level, "location_m": r.location_m, "text": r.text,
+            "fields": r.fields or {}, "target": redact_target(r.target), "status": r.status, "attempts": r.attempts,
+            "error": r.error, "created_at": _iso(r.created_at), "latency_s": r.latency_s}

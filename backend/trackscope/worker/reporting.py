@@ -62,10 +62,6 @@ def smtp_settings() -> SmtpSettings | None:
                         username=s.smtp_username, password=s.smtp_password)
 
 
-def _line_row(db, code: str | None) -> m.Line | None:
-    return db.scalar(select(m.Line).where(m.Line.code == code)) if code else None
-
-
 def run_report_data(db, run: m.Run, an: m.Analysis, line_row: m.Line | None) -> ReportData:
     """Report data of a run's analysis, from the stored results."""
     line_obj = repo.line_object(line_row) if line_row is not None else None
@@ -133,7 +129,7 @@ def run_report(db, run: m.Run, *, trigger: str = "request", wait_s: float = 0.0)
     an = run.current_analysis
     if an is None:
         return None
-    line_row = _line_row(db, run.line_code)
+    line_row = reporting.line_row(db, run.line_code)
     key = reporting.run_report_key(run.id)
     digest = reporting.run_report_digest(an, line_row)
     row = reporting.get_report(db, key)
@@ -248,7 +244,7 @@ def after_analysis(run_id: int, analysis_id: int, *, trigger: str = "upload", ur
             run, an = db.get(m.Run, run_id), db.get(m.Analysis, analysis_id)
             if run is None or an is None or run.current_analysis_id != analysis_id:
                 return out  # superseded (or deleted) meanwhile: the newer analysis reports itself
-            line_row = _line_row(db, run.line_code)
+            line_row = reporting.line_row(db, run.line_code)
             data = run_report_data(db, run, an, line_row)
             config = reporting.alert_config(db, line_row) if line_row is not None else None
             events = _alert_events(db, run, an, line_row, data, config) if config is not None and config.enabled else []
@@ -303,7 +299,7 @@ def refresh_reports(url: str | None = None) -> dict[str, int]:
     for code in line_codes:
         try:
             with session_scope(url) as db:
-                rep = line_report(db, _line_row(db, code), trigger="nightly")
+                rep = line_report(db, reporting.line_row(db, code), trigger="nightly")
                 counts["lines"] += int(bool(rep and rep.built))
         except Exception:
             log.exception("nightly report of line %s failed", code)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import time
 from typing import Any
-from urllib.parse import urlsplit
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from sqlalchemy import func, select
@@ -22,22 +21,6 @@ from trackscope.worker.reporting import smtp_settings
 
 router = APIRouter(tags=["alerts"], responses=ERRORS)
 R = m.AlertRecordRow
-
-
-def redact_target(target: str) -> str:
-    """``https://hooks.example.org/services/T0/B0/secret`` -> ``https://hooks.example.org/...`` (webhook paths
-    carry the credential); ``mailto:`` targets unchanged."""
-    if target.startswith("mailto:"):
-        return target
-    parts = urlsplit(target)
-    return f"{parts.scheme}://{parts.hostname or ''}{f':{parts.port}' if parts.port else ''}/..."
-
-
-def record_dict(r: m.AlertRecordRow) -> dict[str, Any]:
-    return {"id": r.id, "line": r.line_code, "run_id": r.run_id, "kind": r.kind, "channel": r.channel,
-            "measure": r.measure, "level": r.level, "location_m": r.location_m, "text": r.text,
-            "fields": r.fields or {}, "target": redact_target(r.target), "status": r.status, "attempts": r.attempts,
-            "error": r.error, "created_at": views.iso(r.created_at), "latency_s": r.latency_s}
 
 
 def _config_out(db, line: m.Line) -> dict[str, Any]:
@@ -95,7 +78,7 @@ def test_alert(code: str, request: Request, p: AdminKey, db: DbSession):
     records = dispatch([ev], cfg, _NoDedup(store), smtp=smtp_settings(), t_ready=t0)  # sync route: in a thread
     rows = db.scalars(select(R).where(R.line_code == line.code, R.kind == "test").order_by(R.id.desc())
                       .limit(len(records))).all()
-    return [record_dict(r) for r in reversed(rows)]
+    return [reporting.alert_record_dict(r) for r in reversed(rows)]
 
 
 class _NoDedup:
@@ -123,5 +106,5 @@ def list_alerts(p: ViewerKey, db: DbSession, line: str | None = None,
         q = q.where(R.status == status)
     total = db.scalar(select(func.count()).select_from(q.subquery()))
     rows = db.scalars(q.order_by(R.id.desc()).limit(limit).offset(offset)).all()
-    return {"items": [record_dict(r) for r in rows], "total": total}
+    return {"items": [reporting.alert_record_dict(r) for r in rows], "total": total}
 

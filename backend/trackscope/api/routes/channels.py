@@ -114,22 +114,14 @@ def set_line_measures(code: str, body: LineMeasuresIn, p: EngineerKey, db: DbSes
     line_row = views.get_line(db, code)
     spec = {k: v for k, v in (("set", body.set), ("ride_thresholds", body.ride_thresholds),
                               ("fra_class_spectrum", body.fra_class_spectrum)) if v is not None}
-    definition = dict(line_row.definition or {})
-    if spec:
-        definition["measures"] = spec
-    else:
-        definition.pop("measures", None)
     try:
-        line_row, changed = repo.upsert_line(db, definition)
+        line_row, changed = reporting.set_line_measures(db, line_row, spec)
         db.flush()
     except ValueError as exc:
         db.rollback()
         raise HTTPException(422, f"invalid measures: {exc}") from None
-    requeued: list[int] = []
-    if changed and body.reanalyze:
-        for run_id in db.scalars(select(m.Run.id).where(m.Run.line_code == code, m.Run.status == m.DONE)):
-            if jobs.request_reanalysis(db, run_id):
-                requeued.append(run_id)
+    requeued = ([rid for rid in reporting.done_runs_of_line(db, code) if jobs.request_reanalysis(db, rid)]
+                if changed and body.reanalyze else [])
     db.commit()
     for run_id in requeued:
         queue.enqueue(run_id, "manual")
