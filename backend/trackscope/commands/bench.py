@@ -44,8 +44,13 @@ def add_parser(subparsers) -> None:
     rep.add_argument("--repeats", type=int, default=3)
     rep.set_defaults(func=_report)
     al = sub.add_parser("alert", help="time from analysis finished to the alert at a local webhook receiver")
-    al.add_argument("--km", type=float, default=20.0)
+    al.add_argument("--km", type=float, default=None,
+                    help="condition length, km (default 20; with --service: the simulated run, default 3)")
     al.add_argument("--exceptions", type=int, default=50)
+    al.add_argument("--service", action="store_true",
+                    help="through the service: a simulated run with urgent dips stored and analysed by the worker "
+                         "(SQLite in a temporary directory), alerts from its report hook")
+    al.add_argument("--dips", type=int, default=3, help="with --service: urgent dips in the run (default 3)")
     al.set_defaults(func=_alert)
     r = sub.add_parser("robustness", add_help=False,
                        help="accuracy over speeds, sample rates, noise, parameter errors, mountings, curves "
@@ -69,8 +74,11 @@ def _report(args) -> int:
 
 
 def _alert(args) -> int:
+    if args.service:
+        return _service_alert(args)
     from trackscope.bench.report import run_alert_bench
 
+    args.km = 20.0 if args.km is None else args.km
     r = run_alert_bench(args.km, args.exceptions)
     print(f"Alert benchmark: {args.km:g} km condition, report data + PDF {r['report_s']:.2f} s, "
           f"{r['n_sent']}/{r['n_events']} alerts sent to a local webhook receiver.")
@@ -79,6 +87,25 @@ def _alert(args) -> int:
         return 1
     print(f"  first alert received {r['first_s']:.2f} s, last {r['last_s']:.2f} s after the analysis finished "
           f"(target < 10 s: {'met' if r['last_s'] < 10 else 'NOT met'})")
+    return 0
+
+
+def _service_alert(args) -> int:
+    from trackscope.bench.service_alert import run_service_alert_bench
+
+    r = run_service_alert_bench(3.0 if args.km is None else args.km, args.dips)
+    rep = r["report"] or {}
+    t = rep.get("timings_s", {})
+    print(f"Service alert benchmark: {r['length_km']:g} km simulated run with {r['n_dips']} urgent dips, analysed by "
+          f"the worker ({r['outcome']}) in {r['analysis_s']:.1f} s ({r['n_points']} points).")
+    print(f"  report hook: build {t.get('build', float('nan')):.2f} s + PDF {t.get('pdf', float('nan')):.2f} s; "
+          f"{rep.get('n_exceptions')} exceptions ({rep.get('n_urgent')} urgent), {rep.get('n_pages')} pages, "
+          f"{(rep.get('pdf_bytes') or 0) / 1e6:.2f} MB; hook done {r['hook_s']:.2f} s after the results were committed")
+    if r["first_s"] is None:
+        print("  nothing received at the webhook")
+        return 1
+    print(f"  {r['n_received']} webhook bodies ({', '.join(r['kinds'])}): first {r['first_s']:.2f} s, last "
+          f"{r['last_s']:.2f} s after the analysis finished (target < 10 s: {'met' if r['last_s'] < 10 else 'NOT met'})")
     return 0
 
 
