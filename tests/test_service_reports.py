@@ -359,3 +359,51 @@ def test_cli_faces(scenario, tmp_path, capsys):
     assert "http" in capsys.readouterr().err
     assert cli_main(["alert", "config", LINE, *url]) == 0
     assert json.loads(capsys.readouterr().out)["webhook_urls"] == [scenario["hook"].url]
+
+
+def test_nightly_refresh_builds_missing_and_stale_reports_only(scenario):
+    from trackscope.db import models as m
+    from trackscope.db import reporting as db_reporting
+    from trackscope.db.session import session_scope
+    from trackscope.worker import reporting
+
+    url, run_id = scenario["url"], scenario["run_id"]
+    reporting.refresh_reports(url)
+    assert reporting.refresh_reports(url) == {"runs": 0, "lines": 0, "failed": 0}  # everything is up to date
+    with session_scope(url) as db:
+        db.delete(db_reporting.get_report(db, db_reporting.run_report_key(run_id)))
+    counts = reporting.refresh_reports(url)
+    assert counts["runs"] == 1 and counts["failed"] == 0
+    with session_scope(url) as db:
+        row = db_reporting.get_report(db, db_reporting.run_report_key(run_id))
+        assert row.trigger == "nightly" and row.analysis_id == db.get(m.Run, run_id).current_analysis_id
+
+
+def test_a_fused_condition_provider_is_used_for_the_line_report(scenario):
+    """The hook the fusion feature plugs into: a registered provider's profile replaces the newest-run stitching."""
+    from trackscope.api.profiles import profile_frame
+    from trackscope.db import models as m
+    from trackscope.db import reporting as db_reporting
+
+    c, keys, run_id = scenario["client"], scenario["keys"], scenario["run_id"]
+
+    def provider(db, line, since, until):
+        an = db.get(m.Run, run_id).current_analysis
+        prof = profile_frame(db, an)[["distance_m", "vertical_mm", "lateral_mm"]]
+        return db_reporting.LineCondition(digest=f"fused-{an.id}-{since}", notes=["fused condition of 1 run"],
+                                          profile=prof, source_note="fused condition (test provider)")
+
+    db_reporting.LINE_CONDITION_PROVIDERS.append(provider)
+    try:
+        info = c.get(f"/api/v1/lines/{LINE}/report", params={"from": "2026-12-01"}, headers=keys["view"]).json()
+        _pages, text = _pdf(c.get(info["pdf_url"], headers=keys["view"]).content)
+        rows = _csv_rows(c.get(info["csv_url"], headers=keys["view"]).text)
+    finally:
+        db_reporting.LINE_CONDITION_PROVIDERS.remove(provider)
+    assert "fused condition (test provider)" in text and "newest run per section" not in text
+    # the measures were recomputed on the provided profile: the dip is there, without a run as source
+    dip = min(rows, key=lambda r: abs(float(r["peak_m"]) - DIP_AT_M))
+    assert abs(float(dip["peak_m"]) - DIP_AT_M) < 3.0 and dip["source"] == ""
+    # without the provider the same period is the newest run per section again (rebuilt: another digest)
+    again = c.get(f"/api/v1/lines/{LINE}/report.pdf", params={"from": "2026-12-01"}, headers=keys["view"])
+    assert "newest run per section" in _pdf(again.content)[1]
