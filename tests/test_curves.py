@@ -10,10 +10,13 @@ import pytest
 from trackscope.estimation.estimator import estimate_channel
 from trackscope.estimation.params import load_vehicle
 from trackscope.ingest.curves import detect_curves, remove_curving
-from trackscope.ingest.line import Curve, Line, Station, _integrate_shape, local_to_latlon, place_run
+from trackscope.ingest.placement import place_run
 from trackscope.ingest.prepare import prepare_run
-from trackscope.simulate.line_run import G_MPS2, CurvingVehicle, quasi_static_curving, simulate_line_run
+from trackscope.simulate.line_run import simulate_line_run
+from trackscope.track.curving import CurvingVehicle, quasi_static_curving
+from trackscope.track.earth import G0_MPS2, local_to_latlon
 from trackscope.track.filters import bandpass_distance, resample_to_grid
+from trackscope.track.line import Curve, Line, Station, integrate_shape
 from trackscope.track.stats import rmse
 
 
@@ -21,7 +24,7 @@ def _line():
     curves = [Curve(700, 1500, 500, 80, 80, 85), Curve(2200, 2900, -700, 70, 70, 60)]
     proto = Line("C", "Curves", [Station("A", "A", 0.0), Station("B", "B", 3600.0)], curves=curves, max_speed_kmh=85)
     cg = np.arange(0, 3601, 1.0)
-    e, n, _ = _integrate_shape(proto.curvature_at(cg), 1.0, heading0_rad=2.0)
+    e, n, _ = integrate_shape(proto.curvature_at(cg), 1.0, heading0_rad=2.0)
     lat, lon = local_to_latlon(e, n, 34.5, 135.5)
     return Line("C", "Curves", [Station("A", "A", 0.0, float(lat[0]), float(lon[0])),
                                 Station("B", "B", 3600.0, float(lat[-1]), float(lon[-1]))],
@@ -39,10 +42,10 @@ def test_quasi_static_model_in_the_circular_part():
                              roll_coefficient=s)
     i = np.searchsorted(c, 1000)
     phi_c = math.asin(0.1 / line.rail_centre_distance_m)
-    a_nc = 400 / 400 * math.cos(phi_c) - G_MPS2 * math.sin(phi_c)
-    phi = phi_c - s * a_nc / G_MPS2
+    a_nc = 400 / 400 * math.cos(phi_c) - G0_MPS2 * math.sin(phi_c)
+    phi = phi_c - s * a_nc / G0_MPS2
     assert q["yaw_rate_rps"][i] == pytest.approx(20 / 400 * math.cos(phi))
-    assert q["acc_lateral_mps2"][i] == pytest.approx(1.0 * math.cos(phi) - G_MPS2 * math.sin(phi))
+    assert q["acc_lateral_mps2"][i] == pytest.approx(1.0 * math.cos(phi) - G0_MPS2 * math.sin(phi))
     assert q["acc_lateral_mps2"][i] == pytest.approx((1 + s) * a_nc, rel=0.02)  # small-angle form
     assert q["pitch_rate_rps"][i] == pytest.approx(20 / 400 * math.sin(phi))
     assert q["roll_rate_rps"][i] == pytest.approx(0.0, abs=1e-9)
@@ -87,26 +90,30 @@ def test_removal_restores_the_straight_track_signals(runs):
                                     fs_hz=pc.fs_hz, t_s=pc.t_s, acc_vertical_mps2=pc.acc_mps2[:, 2],
                                     pitch_rate_rps=pc.gyro_rps[:, 1])
     assert info["mode"] == "design"
-    assert info["roll_coefficient"] == pytest.approx(0.3, abs=0.08)
+    assert info["roll_coefficient"] == pytest.approx(0.3, abs=0.02)  # measured 0.302
     assert info["max_quasi_static_lateral_mps2"] > 0.3
-    for corrected, raw, clean in ((lat, pc.acc_mps2[:, 0], p0.acc_mps2[:, 0]), (yaw, pc.gyro_rps[:, 2], p0.gyro_rps[:, 2]),
-                                  (info["acc_vertical_mps2"], pc.acc_mps2[:, 2], p0.acc_mps2[:, 2]),
-                                  (info["pitch_rate_rps"], pc.gyro_rps[:, 1], p0.gyro_rps[:, 1])):
+    # in-band error left / curving signal, and left / straight-track signal; measured 2026-12-17:
+    # lateral acc 0.101 / 0.0033, yaw 0.026 / 0.0019, vertical acc 0.051 / 8e-5, pitch 0.074 / 5.2e-4
+    for corrected, raw, clean, max_left, max_signal in (
+            (lat, pc.acc_mps2[:, 0], p0.acc_mps2[:, 0], 0.13, 0.005),
+            (yaw, pc.gyro_rps[:, 2], p0.gyro_rps[:, 2], 0.05, 0.003),
+            (info["acc_vertical_mps2"], pc.acc_mps2[:, 2], p0.acc_mps2[:, 2], 0.08, 0.0005),
+            (info["pitch_rate_rps"], pc.gyro_rps[:, 1], p0.gyro_rps[:, 1], 0.10, 0.001)):
         ref = _bandpassed(pc, clean)
         before = _bandpassed(pc, raw - clean)
         after = _bandpassed(pc, corrected - clean)
-        assert np.nanstd(after) < 0.3 * np.nanstd(before)
-        assert np.nanstd(after) < 0.02 * np.nanstd(ref)
+        assert np.nanstd(after) < max_left * np.nanstd(before)
+        assert np.nanstd(after) < max_signal * np.nanstd(ref)
     # without the line, the curves are recovered from the yaw rate itself
     lat_m, yaw_m, info_m = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], None, pc.speed_mps, vehicle=veh,
                                           fs_hz=pc.fs_hz, t_s=pc.t_s)
     assert info_m["mode"] == "measured" and info_m["n_curves"] == 2
     radii = sorted(abs(c["radius_m"]) for c in info_m["curves"])
-    assert radii == [pytest.approx(500, rel=0.05), pytest.approx(700, rel=0.05)]
+    assert radii == [pytest.approx(500, abs=3.0), pytest.approx(700, abs=3.0)]  # measured 500.6, 701.0 m
     # down run: the first curve met (chainage 2200-2900, R = -700, left-hand looking up) turns right
     assert info_m["curves"][0]["radius_m"] > 0
     before = np.nanstd(_bandpassed(pc, pc.gyro_rps[:, 2] - p0.gyro_rps[:, 2]))
-    assert np.nanstd(_bandpassed(pc, yaw_m - p0.gyro_rps[:, 2])) < 0.7 * before
+    assert np.nanstd(_bandpassed(pc, yaw_m - p0.gyro_rps[:, 2])) < 0.45 * before  # measured 0.41
 
 
 def test_lateral_estimates_in_curves_as_good_as_on_straight_track(runs):
@@ -132,8 +139,9 @@ def test_lateral_estimates_in_curves_as_good_as_on_straight_track(runs):
     lat, yaw, _ = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], None, pc.speed_mps, chainage_m=chain,
                                  line=line, direction="down", vehicle=veh, fs_hz=pc.fs_hz, t_s=pc.t_s)
     corrected = curve_rmse(lat, yaw, pc)
-    assert uncorrected > 1.5 * straight_track
-    assert corrected < 1.15 * straight_track
+    # measured 2026-12-17: straight 0.176 mm, uncorrected 0.561 mm (3.19x), corrected 0.175 mm (0.994x)
+    assert uncorrected > 2.9 * straight_track
+    assert corrected < 1.03 * straight_track
 
 
 def test_detect_curves_on_a_clean_record():
@@ -225,11 +233,14 @@ def test_removal_without_a_line_of_a_curve_cut_by_the_run_start_or_end(cut_runs,
     lat, yaw, info = remove_curving(pc.acc_mps2[:, 0], pc.gyro_rps[:, 2], pc.gyro_rps[:, 0], pc.speed_mps,
                                     vehicle=veh, fs_hz=pc.fs_hz, t_s=pc.t_s, sensor_x_m=0.0)
     assert info["mode"] == "measured" and info["n_curves"] == 1
-    assert info["curves"][0]["radius_m"] == pytest.approx(600.0, rel=0.03)
+    assert info["curves"][0]["radius_m"] == pytest.approx(600.0, rel=0.01)  # measured 598.2 / 601.5 m
     # No stop, no quiet stretch: the tilt comes from the whole-run mean, which includes the
-    # curve's lateral acceleration; the fit finds that offset instead of a cant.
-    assert info["lateral_offset_mps2"] == pytest.approx(-np.mean(extras["extra_lateral_acc_mps2"]), abs=0.02)
-    for corrected, clean, spike in ((lat, p0.acc_mps2[:, 0], 0.15), (yaw, p0.gyro_rps[:, 2], 0.005)):
+    # curve's lateral acceleration; the fit finds that offset instead of a cant (measured within
+    # 0.0007 / 0.0033 m/s^2 of it).
+    assert info["lateral_offset_mps2"] == pytest.approx(-np.mean(extras["extra_lateral_acc_mps2"]), abs=0.006)
+    # in-band error / signal and spike, measured (start / end): lateral acc 0.033 / 0.030 and
+    # 0.073 / 0.030 m/s^2; yaw 0.038 / 0.024 and 0.0029 / 0.0005 rad/s
+    for corrected, clean, spike in ((lat, p0.acc_mps2[:, 0], 0.09), (yaw, p0.gyro_rps[:, 2], 0.0035)):
         err = corrected - clean
-        assert np.nanstd(_bandpassed(pc, err)) < 0.07 * np.nanstd(_bandpassed(pc, clean))
+        assert np.nanstd(_bandpassed(pc, err)) < 0.05 * np.nanstd(_bandpassed(pc, clean))
         assert np.max(np.abs(err - np.median(err))) < spike

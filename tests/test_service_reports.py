@@ -45,7 +45,7 @@ def _csv_rows(text: str) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def log_file(tmp_path_factory):
-    from trackscope.ingest.line import Line
+    from trackscope.track.line import Line
     from trackscope.simulate.line_run import Defect, simulate_line_run
 
     tmp = tmp_path_factory.mktemp("svc_report")

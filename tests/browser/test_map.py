@@ -98,7 +98,7 @@ def e2e(database_url, tmp_path_factory):
     from alert_receivers import WebhookReceiver, local_smtp
     from conftest import wipe
 
-    from trackscope.ingest.line import Line
+    from trackscope.track.line import Line
     from trackscope.simulate.line_run import Defect, simulate_line_run
 
     wipe(database_url)

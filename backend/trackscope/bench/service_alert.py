@@ -24,7 +24,7 @@ from trackscope.config import reset_settings
 from trackscope.db import models as m
 from trackscope.db import repo, reporting
 from trackscope.db.session import dispose_engines, migrate, session_scope
-from trackscope.ingest.line import Line, Station
+from trackscope.track.line import Line, Station
 from trackscope.simulate.line_run import Defect, simulate_line_run
 from trackscope.track.tolerances import ILLUSTRATIVE
 from trackscope.worker import jobs

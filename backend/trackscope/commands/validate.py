@@ -13,10 +13,11 @@ from __future__ import annotations
 import json
 import sys
 
-from trackscope.ingest.line import load_line
+from trackscope.track.line import load_line
 from trackscope.ingest.metadata import MetadataError, check_metadata, check_on_line, read_metadata, sidecar_path
 from trackscope.ingest.prepare import prepare_run
-from trackscope.ingest.reader import LogError, load_and_validate
+from trackscope.ingest.reader import LogError
+from trackscope.ingest.validation import load_and_validate
 
 
 def add_parser(subparsers) -> None:

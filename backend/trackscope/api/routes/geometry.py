@@ -14,7 +14,7 @@ from trackscope.api.report_schemas import LineGeometry
 from trackscope.api.schemas import ERRORS, err
 from trackscope.config import get_settings
 from trackscope.db import arrays, repo
-from trackscope.ingest.line import Line, LineError
+from trackscope.track.line import Line, LineError
 
 router = APIRouter(tags=["map"], responses=ERRORS)
 
