@@ -91,7 +91,7 @@ def _alert(args) -> int:
 
 
 def _service_alert(args) -> int:
-    from trackscope.bench.service_alert import run_service_alert_bench
+    from trackscope.worker.alert_bench import run_service_alert_bench
 
     r = run_service_alert_bench(3.0 if args.km is None else args.km, args.dips)
     rep = r["report"] or {}
