@@ -28,7 +28,9 @@ import httpx
 import pytest
 from pypdf import PdfReader
 
-from .conftest import REPO, Server, _free_port, _trackscope, login, screenshot
+from trackscope.net import free_port
+
+from .conftest import REPO, Server, _trackscope, login, screenshot
 
 pytestmark = pytest.mark.browser
 
@@ -112,7 +114,7 @@ def e2e(database_url, tmp_path_factory):
                     "TRACKSCOPE_MAP_TILE_ATTRIBUTION": "local test tiles",
                     "TRACKSCOPE_SMTP_HOST": "127.0.0.1", "TRACKSCOPE_SMTP_PORT": str(smtp_port),
                     "PYTHONUNBUFFERED": "1"})
-        port = _free_port()
+        port = free_port()
         log_path = work / "server.log"
         with open(log_path, "w") as log:
             proc = subprocess.Popen([*_trackscope(), "serve", "--host", "127.0.0.1", "--port", str(port),
