@@ -407,3 +407,28 @@ def test_a_fused_condition_provider_is_used_for_the_line_report(scenario):
     # without the provider the same period is the newest run per section again (rebuilt: another digest)
     again = c.get(f"/api/v1/lines/{LINE}/report.pdf", params={"from": "2026-12-01"}, headers=keys["view"])
     assert "newest run per section" in _pdf(again.content)[1]
+
+
+def test_period_reports_of_a_line_are_bounded(scenario, monkeypatch):
+    """Requests for ever new periods cannot fill the disk: only the newest few are kept, with their files."""
+    from sqlalchemy import select
+
+    from trackscope.db import blobstore
+    from trackscope.db import models as m
+    from trackscope.db.session import session_scope
+    from trackscope.worker import reporting
+
+    monkeypatch.setattr(reporting, "MAX_PERIOD_REPORTS", 2)
+    c, keys = scenario["client"], scenario["keys"]
+    shas = {}
+    for day in ("2026-11-20", "2026-11-21", "2026-11-22"):
+        assert c.get(f"/api/v1/lines/{LINE}/report", params={"from": day}, headers=keys["view"]).status_code == 200
+        with session_scope(scenario["url"]) as db:
+            shas[day] = db.scalar(select(m.ReportRow.pdf_sha256).where(m.ReportRow.key == f"line:{LINE}:{day}:"))
+    with session_scope(scenario["url"]) as db:
+        period_keys = set(db.scalars(select(m.ReportRow.key).where(m.ReportRow.kind == "line",
+                                                                   m.ReportRow.key != f"line:{LINE}::")))
+    assert period_keys == {f"line:{LINE}:2026-11-21:", f"line:{LINE}:2026-11-22:"}
+    assert len(set(shas.values())) == 3  # the period is printed: three different files
+    assert not blobstore.path_for(shas["2026-11-20"]).exists()
+    assert blobstore.path_for(shas["2026-11-21"]).exists() and blobstore.path_for(shas["2026-11-22"]).exists()

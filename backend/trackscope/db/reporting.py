@@ -303,6 +303,22 @@ def save_report(db: Session, key: str, *, kind: str, pdf: bytes, csv_text: str, 
     return row, old
 
 
+def prune_line_reports(db: Session, line_code: str, keep: int) -> list[str]:
+    """Delete all but the ``keep`` newest stored period reports of a line (the all-runs report is always
+    kept), so that requests for ever new periods cannot fill the disk. Returns the digests of their files
+    (for :func:`discard_unused` after the flush)."""
+    rows = list(db.scalars(select(m.ReportRow).where(
+        m.ReportRow.kind == "line", m.ReportRow.line_code == line_code,
+        m.ReportRow.key != line_report_key(line_code, None, None)).order_by(m.ReportRow.created_at.desc(),
+                                                                             m.ReportRow.id.desc())))
+    out = []
+    for row in rows[keep:]:
+        out += [row.pdf_sha256, row.csv_sha256]
+        db.delete(row)
+    db.flush()
+    return out
+
+
 def discard_unused(db: Session, digests: list[str]) -> None:
     """Remove report files no report row, run or reference refers to any more."""
     for sha in digests:

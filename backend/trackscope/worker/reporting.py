@@ -37,6 +37,8 @@ log = logging.getLogger("trackscope.reports")
 ALERT_JOIN_S = 120.0
 #: A request for a run's report within this time after the analysis finished waits for the worker's, s.
 HOOK_WINDOW_S = 60.0
+#: Line reports of explicit periods kept per line (oldest removed first; the all-runs report is always kept).
+MAX_PERIOD_REPORTS = 20
 
 
 @dataclass
@@ -93,6 +95,8 @@ def _store(db, key: str, data: ReportData, rendered, *, digest: str, trigger: st
             db.rollback()
             if attempt == 2:
                 raise
+    if row.kind == "line":
+        unused += reporting.prune_line_reports(db, row.line_code, MAX_PERIOD_REPORTS)
     reporting.discard_unused(db, unused)
     db.commit()
     return row
