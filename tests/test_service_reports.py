@@ -249,7 +249,9 @@ def test_alert_configuration_is_for_admins_and_validated(scenario):
     assert cfg["configured"] and cfg["smtp_configured"] and cfg["config"]["webhook_urls"] == [scenario["hook"].url]
     for bad, word in (({"webhook_urls": ["ftp://x"]}, "http"), ({"email_to": ["a@b, c@d"]}, "one address"),
                       ({"max_attempts": 0}, "max_attempts"), ({"dedup_m": -1}, "dedup_m"),
-                      ({"nonsense": 1}, "nonsense"), ({"webhook_urls": "http://x"}, "webhook_urls")):
+                      ({"nonsense": 1}, "nonsense"), ({"webhook_urls": "http://x"}, "webhook_urls"),
+                      ({"webhook_urls": ["http://x/" + "a" * 600]}, "webhook_urls"),
+                      ({"section_levels": [""]}, "section_levels")):
         r = c.put(path, json=bad, headers=keys["admin"])
         assert r.status_code == 422 and word in r.json()["detail"], (bad, r.text)
     assert c.get(path, headers=keys["admin"]).json()["config"] == cfg["config"]  # nothing stored

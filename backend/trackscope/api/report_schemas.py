@@ -6,13 +6,16 @@ m/s^2, times ISO-8601 UTC, NaN as null.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field
 
 from trackscope.api.schemas import Closed, Open
 
 MeasureSetName = Literal["jp-versine", "en13848", "fra"]
+Url = Annotated[str, Field(max_length=500)]
+Address = Annotated[str, Field(max_length=254)]
+LevelName = Annotated[str, Field(min_length=1, max_length=50)]
 
 
 # ---------------------------------------------------------------------------------------------- reports
@@ -125,12 +128,14 @@ class AlertConfigBody(Closed):
     """A line's alerting (trackscope.alerts.AlertConfig)."""
 
     enabled: bool = True
-    webhook_urls: list[str] = Field(default_factory=list, max_length=20,
+    webhook_urls: list[Url] = Field(default_factory=list, max_length=20,
                                     description="incoming-webhook URLs (Slack/Mattermost/Teams compatible JSON)")
-    email_to: list[str] = Field(default_factory=list, max_length=50, description="recipients (needs TRACKSCOPE_SMTP_HOST)")
-    urgent_levels: list[str] | None = Field(None, description="levels that alert; null: each table's most severe")
-    section_levels: list[str] = Field(default_factory=list, description="a section whose condition rises to one of "
-                                                                        "these alerts")
+    email_to: list[Address] = Field(default_factory=list, max_length=50,
+                                    description="recipients (needs TRACKSCOPE_SMTP_HOST)")
+    urgent_levels: list[LevelName] | None = Field(None, max_length=50,
+                                                  description="levels that alert; null: each table's most severe")
+    section_levels: list[LevelName] = Field(default_factory=list, max_length=50,
+                                            description="a section whose condition rises to one of these alerts")
     dedup_m: float = Field(20.0, description="same line/channel/measure/level within this distance: not again, m")
     max_attempts: int = Field(4, description="tries per target")
     backoff_s: float = Field(1.0, description="wait before the 2nd try, doubled each time, s")
