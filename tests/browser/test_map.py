@@ -112,6 +112,8 @@ def e2e(database_url, tmp_path_factory):
                     "TRACKSCOPE_QUEUE_URL": f"sqlite:///{work / 'queue.db'}",
                     "TRACKSCOPE_MAP_TILE_URL": tiles.base + "/tiles/{z}/{x}/{y}.png",
                     "TRACKSCOPE_MAP_TILE_ATTRIBUTION": "local test tiles",
+                    # a Content-Security-Policy (branch hardening) must let the configured tile origin in
+                    "TRACKSCOPE_CSP_EXTRA": f"img-src {tiles.base}",
                     "TRACKSCOPE_SMTP_HOST": "127.0.0.1", "TRACKSCOPE_SMTP_PORT": str(smtp_port),
                     "PYTHONUNBUFFERED": "1"})
         port = free_port()
