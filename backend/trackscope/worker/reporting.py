@@ -198,7 +198,7 @@ def line_report(db, line_row: m.Line, since: dt.date | None = None, until: dt.da
 
 
 # ---------------------------------------------------------------------------------------------- alerts
-def _alert_events(db, run: m.Run, an: m.Analysis, line_row: m.Line, data: ReportData, config) -> list[AlertEvent]:
+def _alert_events(db, run: m.Run, an: m.Analysis, data: ReportData, config) -> list[AlertEvent]:
     """The line's alert events of this analysis: urgent exceedances in the sections whose condition it sets
     (an older run analysed again does not alert about track a newer run has seen since), and section
     conditions that rose."""
@@ -251,7 +251,7 @@ def after_analysis(run_id: int, analysis_id: int, *, trigger: str = "upload", ur
             line_row = reporting.line_row(db, run.line_code)
             data = run_report_data(db, run, an, line_row)
             config = reporting.alert_config(db, line_row) if line_row is not None else None
-            events = _alert_events(db, run, an, line_row, data, config) if config is not None and config.enabled else []
+            events = _alert_events(db, run, an, data, config) if config is not None and config.enabled else []
             digest = reporting.run_report_digest(an, line_row)
             line_code = run.line_code
         t_build = time.perf_counter() - t0
