@@ -8,6 +8,7 @@ renderer as a run's report (measures, exceptions, PDF, CSV).
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -119,6 +120,42 @@ def run_report_bench(length_km: float = 20.0, n_exceptions: int = 50, repeats: i
             "pdf_bytes": len(pdf), "pages": pages, "km_per_page": km_per_page}
 
 
+class LocalWebhook:
+    """A webhook receiver on 127.0.0.1 for the alert benchmarks (context manager).
+
+    Attributes
+    ----------
+    url : str
+    received : list of (float, float, dict)
+        ``time.monotonic()``, ``time.time()`` and the JSON body of every POST.
+    """
+
+    def __init__(self) -> None:
+        self.received: list[tuple[float, float, dict]] = []
+        owner = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self):  # noqa: N802 - http.server API
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])) or b"{}")
+                owner.received.append((time.monotonic(), time.time(), body))
+                self.send_response(200)
+                self.end_headers()
+
+            def log_message(self, *args):
+                pass
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/hook"
+
+    def __enter__(self) -> LocalWebhook:
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
 def run_alert_bench(length_km: float = 20.0, n_exceptions: int = 50, seed: int = 1) -> dict[str, Any]:
     """Time from 'analysis finished' to the alert's arrival at a local webhook receiver.
 
@@ -132,31 +169,14 @@ def run_alert_bench(length_km: float = 20.0, n_exceptions: int = 50, seed: int =
         ``n_events``, ``first_s``, ``last_s``, ``report_s``.
     """
     line, profile = synthetic_condition(length_km, n_exceptions, seed)
-    received: list[float] = []
-
-    class Handler(BaseHTTPRequestHandler):
-        def do_POST(self):  # noqa: N802 - http.server API
-            self.rfile.read(int(self.headers["Content-Length"]))
-            received.append(time.monotonic())
-            self.send_response(200)
-            self.end_headers()
-
-        def log_message(self, *args):
-            pass
-
-    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    try:
-        cfg = AlertConfig(webhook_urls=[f"http://127.0.0.1:{server.server_address[1]}/hook"],
-                          urgent_levels=["maintenance", "urgent"])
+    with LocalWebhook() as hook:
+        cfg = AlertConfig(webhook_urls=[hook.url], urgent_levels=["maintenance", "urgent"])
         t0 = time.monotonic()
         data = report_from_profile(profile, line=line, period="benchmark")
         render_pdf(data)
         t_report = time.monotonic() - t0
         records = dispatch(events_from_report(data, cfg), cfg, MemoryStore(), t_ready=t0)
-    finally:
-        server.shutdown()
-        server.server_close()
+    received = [t for t, _wall, _body in hook.received]
     ok = [r for r in records if r.status == "sent"]
     return {"n_events": len(records), "n_sent": len(ok), "report_s": t_report,
             "first_s": (min(received) - t0) if received else None, "last_s": (max(received) - t0) if received else None}

@@ -11,6 +11,7 @@ from pathlib import Path
 from sqlalchemy import select
 
 from trackscope.alerts import AlertConfig, JsonFileStore, SmtpSettings, dispatch, events_from_report
+from trackscope.commands.report import service_line
 from trackscope.commands.service_options import add_location_options, open_service
 from trackscope.db import models as m
 from trackscope.db import reporting
@@ -50,18 +51,11 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
-def _line_row(db, code: str):
-    row = reporting.line_row(db, code)
-    if row is None:
-        print(f"trackscope alert: line {code!r} not found", file=sys.stderr)
-    return row
-
-
 def _config(args: argparse.Namespace) -> int:
     if open_service(args) is None:
         return 1
     with session_scope() as db:
-        line = _line_row(db, args.line)
+        line = service_line(db, args.line, "alert")
         if line is None:
             return 1
         if args.set:

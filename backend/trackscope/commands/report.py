@@ -82,10 +82,11 @@ def _date(text: str) -> dt.date:
         raise argparse.ArgumentTypeError(f"not a date YYYY-MM-DD: {text!r}") from None
 
 
-def _service_line(db, code: str):
+def service_line(db, code: str, command: str = "report"):
+    """The stored line, or None after saying so on stderr (the service commands' look-up)."""
     row = db_reporting.line_row(db, code)
     if row is None:
-        print(f"trackscope report: line {code!r} not found", file=sys.stderr)
+        print(f"trackscope {command}: line {code!r} not found", file=sys.stderr)
     return row
 
 
@@ -101,7 +102,7 @@ def _stored(args: argparse.Namespace) -> int:
             rep = reporting.run_report(db, run, trigger="cli") if run is not None else None
             missing = f"run {args.id} not found or without results"
         else:
-            line = _service_line(db, args.id)
+            line = service_line(db, args.id)
             if line is None:
                 return 1
             rep = reporting.line_report(db, line, args.since, args.until, trigger="cli")
@@ -134,7 +135,7 @@ def _measures(args: argparse.Namespace) -> int:
     if open_service(args) is None:
         return 1
     with session_scope() as db:
-        line = _service_line(db, args.line)
+        line = service_line(db, args.line)
         if line is None:
             return 1
         if args.set or args.infer:

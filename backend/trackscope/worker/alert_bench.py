@@ -13,13 +13,12 @@ import hashlib
 import json
 import os
 import tempfile
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
 from trackscope.alerts import AlertConfig
+from trackscope.bench.report import LocalWebhook
 from trackscope.config import reset_settings
 from trackscope.db import models as m
 from trackscope.db import repo, reporting
@@ -57,30 +56,14 @@ def run_service_alert_bench(length_km: float = 3.0, n_dips: int = 3, seed: int =
         that), ``n_received``, ``hook_s`` (report and alerts after the commit), ``report`` (the stored row's
         counts and timings).
     """
-    received: list[tuple[float, dict]] = []
-
-    class Handler(BaseHTTPRequestHandler):
-        def do_POST(self):  # noqa: N802 - http.server API
-            body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-            received.append((time.time(), body))
-            self.send_response(200)
-            self.end_headers()
-
-        def log_message(self, *args):
-            pass
-
-    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
     saved = {k: os.environ.get(k) for k in ("TRACKSCOPE_DATA_DIR", "TRACKSCOPE_DATABASE_URL", "TRACKSCOPE_CONFIG")}
-    with tempfile.TemporaryDirectory(prefix="trackscope-bench-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="trackscope-bench-") as tmp, LocalWebhook() as hook:
         os.environ.update({"TRACKSCOPE_DATA_DIR": str(Path(tmp) / "data"), "TRACKSCOPE_CONFIG": "",
                            "TRACKSCOPE_DATABASE_URL": f"sqlite:///{Path(tmp) / 'bench.db'}"})
         reset_settings()
         try:
-            return _run(Path(tmp), length_km, n_dips, seed, server, received)
+            return _run(Path(tmp), length_km, n_dips, seed, hook)
         finally:
-            server.shutdown()
-            server.server_close()
             for k, v in saved.items():
                 if v is None:
                     os.environ.pop(k, None)
@@ -89,7 +72,7 @@ def run_service_alert_bench(length_km: float = 3.0, n_dips: int = 3, seed: int =
             reset_settings()
 
 
-def _run(tmp: Path, length_km, n_dips, seed, server, received) -> dict[str, Any]:
+def _run(tmp: Path, length_km, n_dips, seed, hook: LocalWebhook) -> dict[str, Any]:
     line = _line(length_km)
     spacing = 1000.0 * length_km / (n_dips + 1)
     dips = [Defect("dip", spacing * (i + 1) - 4.0, spacing * (i + 1) + 4.0, amplitude_mm=20.0) for i in range(n_dips)]
@@ -102,7 +85,7 @@ def _run(tmp: Path, length_km, n_dips, seed, server, received) -> dict[str, Any]
     with session_scope() as db:
         row, _ = repo.upsert_line(db, line.to_dict())
         reporting.set_alert_config(db, row, AlertConfig(
-            webhook_urls=[f"http://127.0.0.1:{server.server_address[1]}/hook"]), "bench")
+            webhook_urls=[hook.url]), "bench")
     tmp_copy = tmp / "upload.tmp"
     tmp_copy.write_bytes(data)
     with session_scope() as db:
@@ -122,6 +105,7 @@ def _run(tmp: Path, length_km, n_dips, seed, server, received) -> dict[str, Any]
                                            "timings_s": dict(rep.timings_s or {})}
         n_points = an.n_points
     dispose_engines()
+    received = [(wall, body) for _mono, wall, body in hook.received]
     times = [t for t, _ in received]
     return {"outcome": outcome, "length_km": length_km, "n_dips": n_dips, "analysis_s": finished - t0,
             "hook_s": t_end - finished, "n_received": len(received),
