@@ -103,7 +103,7 @@ def wipe(url: str) -> None:
         for t in ("alert_records", "alert_configs", "reports", "analysis_measures", "sessions", "api_keys", "users",
                   "exceedances", "section_results", "profile_arrays", "analyses",
                   "runs", "reference_recordings", "stations", "sections", "lines", "devices",
-                  "vehicles", "jobs"):
+                  "vehicles", "jobs", "login_throttle"):
             c.execute(text(f"DELETE FROM {t}"))
 
 

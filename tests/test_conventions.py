@@ -31,12 +31,13 @@ import pytest
 
 from accuracy import record
 from trackscope.estimation.params import load_vehicle
-from trackscope.pipeline import analyze_run, read_sidecar
+from trackscope.ingest.metadata import read_sidecar
+from trackscope.pipeline import analyze_run
 from trackscope.simulate.run import simulate_run
+from trackscope.track.earth import EARTH_RADIUS_M
 from trackscope.track.filters import bandpass_distance
 
 G0 = 9.80665  # m/s^2 per g (spec section 1)
-EARTH_R_M = 6_371_000.0
 DEFAULT_AXES = {"lateral": "+x", "longitudinal": "+y", "vertical": "+z"}
 
 
@@ -141,7 +142,7 @@ def _hand_built_log(
     # GNSS: 1 Hz fixes on a straight line heading north, exact ground speed.
     lat0, lon0 = 35.0, 135.0
     fix = (np.arange(t.size) % int(round(fs_hz))) == 0
-    lat_deg = np.where(fix, lat0 + np.degrees(s / EARTH_R_M), np.nan)
+    lat_deg = np.where(fix, lat0 + np.degrees(s / EARTH_RADIUS_M), np.nan)
     lon_deg = np.where(fix, lon0, np.nan)
     speed = np.where(fix, v, np.nan)
     frame = pd.DataFrame({
@@ -360,14 +361,15 @@ LINE_KINK = (1900.0, 1916.0, 10.0)  # + = right looking towards increasing chain
 @pytest.fixture(scope="module")
 def line_runs(tmp_path_factory):
     from trackscope.track.line import load_line
-    from trackscope.simulate.line_run import Defect, simulate_line_run
+    from trackscope.simulate.defects import Defect
+    from trackscope.simulate.line_run import simulate_line_run
 
     from pathlib import Path
 
     line_path = Path(__file__).resolve().parents[1] / "sample_runs" / "DEMO_line.json"
     line = load_line(line_path)
     d = tmp_path_factory.mktemp("line_conventions")
-    defects = [Defect("dip", LINE_DIP[0], LINE_DIP[1], LINE_DIP[2]), Defect("kink", LINE_KINK[0], LINE_KINK[1], LINE_KINK[2])]
+    defects = [Defect("dip", LINE_DIP[0], LINE_DIP[1], -LINE_DIP[2]), Defect("kink", LINE_KINK[0], LINE_KINK[1], LINE_KINK[2])]
     out = {}
     for direction, a, b in (("up", "S1", "S2"), ("down", "S2", "S1")):
         run = simulate_line_run(d / f"{direction}.csv.gz", line, direction=direction, from_station=a, to_station=b,

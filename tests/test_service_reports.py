@@ -434,3 +434,11 @@ def test_period_reports_of_a_line_are_bounded(scenario, monkeypatch):
     assert len(set(shas.values())) == 3  # the period is printed: three different files
     assert not blobstore.path_for(shas["2026-11-20"]).exists()
     assert blobstore.path_for(shas["2026-11-21"]).exists() and blobstore.path_for(shas["2026-11-22"]).exists()
+
+
+def test_tile_origin_in_the_pages_csp():
+    from trackscope.api.routes.geometry import tile_origins
+
+    assert tile_origins(None) == [] and tile_origins("file:///x/{z}.png") == []
+    assert tile_origins("http://127.0.0.1:8081/tiles/{z}/{x}/{y}.png") == ["http://127.0.0.1:8081"]
+    assert tile_origins("https://{s}.tile.example.org/{z}/{x}/{y}.png") == ["https://*.tile.example.org"]

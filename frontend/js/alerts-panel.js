@@ -2,8 +2,10 @@
 // configuration (webhooks, e-mail, levels, deduplication, retries) and a test message for admins.
 
 import { api, hasRole } from './api.js';
-import { el, table, emptyRow, replace, errorBox } from './dom.js';
-import { chainage, dateTime, num } from './format.js';
+import { el, table, emptyRow, replace } from './dom.js';
+import { chainage, num } from './format.js';
+import { errorBox } from './notices.js';
+import { timeText } from './times.js';
 import { chip } from './levels.js';
 
 const enc = encodeURIComponent;
@@ -20,7 +22,7 @@ function recordsTable(items, lineCode, order) {
         r.kind === 'exceedance' ? chainage(r.location_m) : section)
       : (r.kind === 'test' ? '–' : chainage(r.location_m));
     t.tbody.appendChild(el('tr', { dataset: { status: r.status, kind: r.kind } },
-      el('td', {}, dateTime(r.created_at)),
+      el('td', {}, timeText(r.created_at)),
       el('td', { title: r.text }, r.kind === 'exceedance' ? `${r.channel} ${r.measure}` : r.kind.replace('_', ' ')),
       el('td', {}, r.kind === 'test' ? '–' : chip(r.level, { order })),
       el('td', { class: 'num' }, where),

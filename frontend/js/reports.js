@@ -3,9 +3,10 @@
 // the measure-set choice of a line (engineers). Owned by the reports feature (docs/reports.md).
 
 import { api, hasRole } from './api.js';
-import { el, replace, errorBox } from './dom.js';
+import { el, replace } from './dom.js';
+import { errorBox } from './notices.js';
 import { COLORS, CONDITIONS } from './levels.js';
-import { PLOT_CONFIG, chainageAxis, plotText, relayoutRange } from './plots.js';
+import { PLOT_CONFIG, chainageAxis, chartFigure, loadPlotly, plotText, relayoutRange } from './charts.js';
 
 const P = () => window.Plotly;
 const enc = encodeURIComponent;
@@ -110,13 +111,14 @@ function channelTraces(body) {
  * @returns {{panel: HTMLElement, draw: () => Promise<void>}}
  */
 export function measureChannelsPanel(runId, extent) {
-  const plot = el('div', { class: 'plot plot-channels', id: 'channels-plot' });
+  const fig = chartFigure({ id: 'channels-plot', cls: 'plot plot-channels', label: 'measure-set channels and ride quality along chainage' });
+  const plot = fig.plot;
   const note = el('div', { class: 'plot-note', id: 'channels-note' });
   const head = el('h2', { id: 'channels-title' }, 'Measure set and ride quality');
   const panel = el('section', { class: 'panel', id: 'channels-panel' },
     el('div', { class: 'panel-head' }, head,
       el('span', { class: 'plot-note' }, 'the line\'s measure set from the same estimate; ride quality = car-body acceleration 0.4–10 Hz (model-free); limits dashed')),
-    plot, note);
+    fig.figure, note);
   let busy = false;
 
   async function fetchRange(lo, hi) {
@@ -145,6 +147,7 @@ export function measureChannelsPanel(runId, extent) {
 
   async function draw() {
     try {
+      await loadPlotly();
       const body = await fetchRange(extent ? extent[0] : null, extent ? extent[1] : null);
       if (!body.columns.length) {
         replace(plot, el('p', { class: 'muted' }, 'No measure-set channels stored for this analysis (re-analyse the run).'));

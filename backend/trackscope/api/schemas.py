@@ -40,8 +40,8 @@ class Health(Closed):
 
 
 class LoginIn(Closed):
-    username: str
-    password: str
+    username: str = Field(max_length=100)
+    password: str = Field(max_length=4096)
 
 
 class LoginOut(Closed):
@@ -96,6 +96,8 @@ class RunSummary(Closed):
     train: str | None
     vehicle: str | None
     started_at: str | None
+    started_at_utc_offset: str | None = Field(
+        description='UTC offset the metadata\'s started_at was written in ("+09:00"); started_at itself is UTC')
     uploaded_at: str | None
     length_km: float | None
     warnings: list[str]
@@ -223,6 +225,9 @@ class StationOut(Closed):
 class LatestSection(Closed):
     run_id: int
     run_started_at: str | None
+    run_recorded_at: str | None = Field(description="the recording's start (UTC); null when unknown: "
+                                        "run_started_at is then the upload time")
+    run_started_at_utc_offset: str | None = Field(description='UTC offset the recording gave ("+09:00")')
     worst_level: str | None
     sd_max_vertical_mm: float | None
     sd_max_lateral_mm: float | None
@@ -267,10 +272,13 @@ class SectionInfo(Closed):
 class SectionHistoryItem(Closed):
     run_id: int
     run_started_at: str | None
+    run_recorded_at: str | None = Field(description="the recording's start (UTC); null when unknown: "
+                                        "run_started_at is then the upload time")
+    run_started_at_utc_offset: str | None = Field(description='UTC offset the recording gave ("+09:00")')
     sd_max_vertical_mm: float | None
     sd_max_lateral_mm: float | None
-    worst_peak_vertical_mm: float | None
-    worst_peak_lateral_mm: float | None
+    worst_peak_vertical_mm: float | None = Field(description="largest |10 m versine| of the section, mm")
+    worst_peak_lateral_mm: float | None = Field(description="largest |10 m versine| of the section, mm")
     worst_level: str | None
     fra_class: dict[str, Any]
 

@@ -3,9 +3,13 @@ accuracy-robustness matrix."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import os
 import sys
+
+from trackscope.estimation.estimator import EstimatorOptions
 
 
 def add_parser(subparsers) -> None:
@@ -34,6 +38,7 @@ def add_parser(subparsers) -> None:
     q.add_argument("--slice-minutes", type=float, default=2.0,
                    help="slice on which the filterpy reference is timed against the fast path (default 2)")
     q.add_argument("--no-pipeline", action="store_true", help="skip timing trackscope.pipeline.analyze_run")
+    q.add_argument("--no-cli", action="store_true", help="skip timing 'trackscope analyze' cold and warm")
     q.add_argument("--seed", type=int, default=1)
     q.add_argument("--json", dest="json_path")
     q.set_defaults(func=_speed)
@@ -52,6 +57,24 @@ def add_parser(subparsers) -> None:
                          "(SQLite in a temporary directory), alerts from its report hook")
     al.add_argument("--dips", type=int, default=3, help="with --service: urgent dips in the run (default 3)")
     al.set_defaults(func=_alert)
+    ld = sub.add_parser("load", help="web service under load: throughput, shedding, health latency, uploads (issue 11)")
+    ld.add_argument("--database-url", help="a dedicated, empty database (default: SQLite in a temporary folder)")
+    ld.add_argument("--clients", type=int, default=200)
+    ld.add_argument("--seconds", type=float, default=30.0)
+    ld.add_argument("--peak-clients", type=int, default=8)
+    ld.add_argument("--uploads", type=int, default=20)
+    ld.add_argument("--ignore-retry-after", action="store_true", help="readers retry at once after 429/503")
+    ld.set_defaults(func=_load)
+    mem = sub.add_parser("memory", help="peak server RSS growth of single uploads incl. gzip bombs (issue 11)")
+    mem.add_argument("--bomb-mib", type=int, default=1000, help="inflated size of the bombs, MiB (default 1000)")
+    mem.add_argument("--log-minutes", type=float, default=30.0, help="length of the valid log, min (default 30)")
+    mem.set_defaults(func=_memory)
+    fz = sub.add_parser("fuzz", help="schemathesis against the OpenAPI of a real server: server errors (issue 11)")
+    fz.add_argument("--max-examples", type=int, default=20, help="test cases per operation and phase (default 20)")
+    fz.add_argument("--seed", type=int, default=1)
+    fz.add_argument("--phases", default="examples,coverage,fuzzing")
+    fz.add_argument("--max-time", type=float, default=None, help="time budget, s")
+    fz.set_defaults(func=_fuzz)
     r = sub.add_parser("robustness", add_help=False,
                        help="accuracy over speeds, sample rates, noise, parameter errors, mountings, curves "
                             "(options: trackscope bench robustness --help)")
@@ -59,8 +82,28 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
+def _load(args) -> int:
+    from trackscope.api.bench_load import load_bench, print_load
+
+    r = load_bench(args.database_url, args.seconds, args.clients, args.peak_clients, n_uploads=args.uploads,
+                   honour_retry_after=not args.ignore_retry_after)
+    return 0 if print_load(r) else 1
+
+
+def _memory(args) -> int:
+    from trackscope.api.bench_load import memory_bench, print_memory
+
+    return 0 if print_memory(memory_bench(args.bomb_mib, args.log_minutes)) else 1
+
+
+def _fuzz(args) -> int:
+    from trackscope.api.bench_fuzz import fuzz, print_fuzz
+
+    return 0 if print_fuzz(fuzz(args.max_examples, args.seed, args.phases, args.max_time)) else 1
+
+
 def _report(args) -> int:
-    from trackscope.bench.report import run_report_bench
+    from trackscope.bench.report import run_report_bench  # only the benchmark that runs is imported
 
     r = run_report_bench(args.km, args.exceptions, repeats=args.repeats, measure_set=args.measure_set)
     print(f"Report benchmark: {r['length_km']:g} km line, {r['n_exceptions']} exceptions found "
@@ -76,7 +119,7 @@ def _report(args) -> int:
 def _alert(args) -> int:
     if args.service:
         return _service_alert(args)
-    from trackscope.bench.report import run_alert_bench
+    from trackscope.bench.report import run_alert_bench  # only the benchmark that runs is imported
 
     args.km = 20.0 if args.km is None else args.km
     r = run_alert_bench(args.km, args.exceptions)
@@ -91,7 +134,7 @@ def _alert(args) -> int:
 
 
 def _service_alert(args) -> int:
-    from trackscope.worker.alert_bench import run_service_alert_bench
+    from trackscope.worker.alert_bench import run_service_alert_bench  # only the benchmark that runs is imported
 
     r = run_service_alert_bench(3.0 if args.km is None else args.km, args.dips)
     rep = r["report"] or {}
@@ -110,7 +153,7 @@ def _service_alert(args) -> int:
 
 
 def _robustness(args) -> int:
-    from trackscope.bench import robustness
+    from trackscope.bench import robustness  # only the benchmark that runs is imported
 
     return robustness.main(list(args.extra_args))
 
@@ -120,10 +163,6 @@ def _fmt(x, spec):
 
 
 def _parse_options(items):
-    import dataclasses
-
-    from trackscope.estimation.estimator import EstimatorOptions
-
     types = {f.name: f.type for f in dataclasses.fields(EstimatorOptions)}
     out = {}
     for item in items:
@@ -145,7 +184,7 @@ def _parse_options(items):
 
 
 def _seed(args) -> int:
-    from trackscope.bench import seed as sb
+    from trackscope.bench import seed as sb  # only the benchmark that runs is imported
 
     option_changes = _parse_options(args.option)
     rows = sb.ROWS
@@ -215,10 +254,10 @@ def _seed(args) -> int:
 
 
 def _speed(args) -> int:
-    from trackscope.bench.speed import run_speed_bench
+    from trackscope.bench.speed import run_speed_bench  # only the benchmark that runs is imported
 
     res = run_speed_bench(duration_min=args.minutes, slice_min=args.slice_minutes,
-                          pipeline=not args.no_pipeline, seed=args.seed, progress=print)
+                          pipeline=not args.no_pipeline, cli=not args.no_cli, seed=args.seed, progress=print)
     print()
     print(f"Speed benchmark: {args.minutes:g} min at 100 Hz ({res['n_samples']} samples), one process; "
           f"numba warm-up {res['warmup_s']:.2f} s (not counted). Slice timings: best of 2 (filterpy) / 5 (fast).")
@@ -236,12 +275,17 @@ def _speed(args) -> int:
               f"(of which {c['baseline_rss_mb']:.0f} MB interpreter + libraries after imports)")
     p = res.get("pipeline")
     if p:
-        if p.get("available") and not p.get("error"):
-            print(f"  pipeline analyze_run (child process): {p['wall_s']:.2f} s wall, peak RSS {p['maxrss_mb']:.0f} MB "
-                  f"({p.get('baseline_rss_mb', float('nan')):.0f} MB after imports), "
-                  f"stages {json.dumps({k: round(v, 2) for k, v in (p.get('timings_s') or {}).items()})}")
-        else:
-            print(f"  pipeline: {p.get('error') or 'not available'}")
+        print(f"  pipeline analyze_run (child process): {p['wall_s']:.2f} s wall, peak RSS {p['maxrss_mb']:.0f} MB "
+              f"({p['baseline_rss_mb']:.0f} MB after imports), "
+              f"stages {json.dumps({k: round(v, 2) for k, v in p['timings_s'].items()})}")
+    c = res.get("cli")
+    if c:
+        print(f"  trackscope analyze ({args.minutes:g}-min log, fresh process each; load average "
+              f"{c['load_average'][0]:.1f} -> {c['load_average'][1]:.1f} on {os.cpu_count()} cores):")
+        for key, label in (("cold", "cold (empty numba cache)"), ("warm", "warm (best of 2)"),
+                           ("imports", "start-up only (imports, warm)")):
+            print(f"    {label:31}: {c[key]['wall_s']:.2f} s wall, {c[key]['cpu_s']:.2f} s CPU")
+        print("    targets (issue 10): warm < 2 s, cold < 4 s wall on this machine")
     if args.json_path:
         with open(args.json_path, "w", encoding="utf-8") as fh:
             json.dump(res, fh, indent=1, default=str)

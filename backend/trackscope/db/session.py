@@ -2,6 +2,11 @@
 
 One engine per process and database URL. SQLite gets WAL mode, a busy timeout and enforced foreign
 keys; PostgreSQL gets ``pool_pre_ping`` so that a database restart costs one reconnect, not an error.
+
+The pool has :attr:`~trackscope.config.Settings.db_pool_size` connections and no overflow: the web
+process admits no more requests at once than that (:mod:`trackscope.api.admission`), so a request never
+waits long for a connection; if one does, it waits ``TRACKSCOPE_DB_POOL_TIMEOUT_S`` and gets a 503, not
+a 30 s stall and a 500.
 """
 
 from __future__ import annotations
@@ -19,8 +24,9 @@ from sqlalchemy import create_engine, event
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from trackscope.config import get_settings
+from trackscope.config import get_settings, secure_data_dir
 from trackscope.resources import migrations_dir
+
 APPLICATION_NAME = "trackscope"
 
 _lock = threading.Lock()
@@ -34,20 +40,25 @@ def is_sqlite(url: str) -> bool:
 
 def make_engine(url: str) -> Engine:
     """Create an engine configured for the service (see module docstring)."""
+    s = get_settings()
+    pool = {"pool_size": s.db_pool_size, "max_overflow": 0, "pool_timeout": s.db_pool_timeout_s}
     if is_sqlite(url):
-        engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False})
+        in_memory = ":memory:" in url or url.rstrip("/") in ("sqlite:", "sqlite+pysqlite:")
+        busy_s = s.sqlite_busy_timeout_s
+        engine = create_engine(url, connect_args={"timeout": busy_s, "check_same_thread": False},
+                               **({} if in_memory else pool))
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(dbapi_conn, _record):  # pragma: no cover - trivial
             cur = dbapi_conn.cursor()
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA foreign_keys=ON")
-            cur.execute("PRAGMA busy_timeout=30000")
+            cur.execute(f"PRAGMA busy_timeout={int(busy_s * 1000)}")
             cur.close()
 
         return engine
     connect_args = {"application_name": APPLICATION_NAME} if url.startswith("postgresql") else {}
-    return create_engine(url, pool_pre_ping=True, pool_size=5, max_overflow=10, connect_args=connect_args)
+    return create_engine(url, pool_pre_ping=True, connect_args=connect_args, **pool)
 
 
 def get_engine(url: str | None = None) -> Engine:
@@ -112,6 +123,7 @@ def alembic_config(url: str | None = None) -> Config:
 def migrate(url: str | None = None) -> None:
     """Bring the database to the newest schema (``alembic upgrade head``)."""
     url = url or get_settings().db_url
+    secure_data_dir()
     lock_fh = None
     if is_sqlite(url):
         path = url.split("///", 1)[-1].split("?", 1)[0]

@@ -4,6 +4,7 @@ definition: no tile server is needed (an optional tile URL is passed on when con
 from __future__ import annotations
 
 import math
+from urllib.parse import urlsplit
 
 import numpy as np
 from fastapi import APIRouter, Query
@@ -17,6 +18,18 @@ from trackscope.db import arrays, repo
 from trackscope.track.line import Line, LineError
 
 router = APIRouter(tags=["map"], responses=ERRORS)
+
+
+def tile_origins(tile_url: str | None) -> list[str]:
+    """CSP ``img-src`` sources for a ``{z}/{x}/{y}`` tile URL template: its ``scheme://host[:port]`` ({s}
+    sub-domains as a wildcard), or none."""
+    if not tile_url:
+        return []
+    parts = urlsplit(tile_url.replace("{s}", "a"))
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        return []
+    host = parts.hostname if "{s}" not in tile_url else "*." + parts.hostname.split(".", 1)[-1]
+    return [f"{parts.scheme}://{host}{f':{parts.port}' if parts.port else ''}"]
 
 
 def schematic(line: Line, chainage_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
