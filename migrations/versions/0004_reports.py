@@ -1,8 +1,8 @@
 """Reports and alerts (issue 12): generated reports, the measure-set summary of each analysis, alert
 configuration per line and alert records.
 
-Revision ID: 0003_reports
-Revises: 0002_service_profile_arrays
+Revision ID: 0004_reports
+Revises: 0003_hardening
 """
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from alembic import op
 import sqlalchemy as sa
 
 
-revision = '0003_reports'
-down_revision = '0002_service_profile_arrays'
+revision = '0004_reports'
+down_revision = '0003_hardening'
 branch_labels = None
 depends_on = None
 
