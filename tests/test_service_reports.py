@@ -51,7 +51,7 @@ def log_file(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("svc_report")
     log = tmp / "dip_run.csv.gz"
     out = simulate_line_run(log, Line.from_dict(_line_definition()), stops=False, seed=5, fra_class=6,
-                            defects=[Defect("dip", DIP_AT_M - 4.0, DIP_AT_M + 4.0, amplitude_mm=20.0)],
+                            defects=[Defect("dip", DIP_AT_M - 4.0, DIP_AT_M + 4.0, amplitude_mm=-20.0)],
                             metadata={"started_at": "2026-12-01T09:00:00+09:00", "device": "phone-9"})
     return log.read_bytes(), json.loads(out["metadata"].read_text())
 

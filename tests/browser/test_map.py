@@ -135,7 +135,7 @@ def e2e(database_url, tmp_path_factory):
                 assert status == 200, body
                 line = Line.from_dict(_line_definition())
                 sim = simulate_line_run(work / "run.csv", line, seed=5, fra_class=5, stops=False, cruise_kmh=85.0,
-                                        defects=[Defect("dip", DIP_AT_M - 5, DIP_AT_M + 5, amplitude_mm=25.0)],
+                                        defects=[Defect("dip", DIP_AT_M - 5, DIP_AT_M + 5, amplitude_mm=-25.0)],
                                         metadata={"started_at": "2026-12-10T08:15:00+09:00", "device": "phone-07"})
                 r = httpx.post(f"{srv.base_url}/api/v1/runs", headers={"X-API-Key": srv.api_key}, timeout=60,
                                files={"file": ("run.csv", sim["log"].read_bytes(), "text/csv")},

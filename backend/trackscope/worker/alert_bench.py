@@ -75,7 +75,7 @@ def run_service_alert_bench(length_km: float = 3.0, n_dips: int = 3, seed: int =
 def _run(tmp: Path, length_km, n_dips, seed, hook: LocalWebhook) -> dict[str, Any]:
     line = _line(length_km)
     spacing = 1000.0 * length_km / (n_dips + 1)
-    dips = [Defect("dip", spacing * (i + 1) - 4.0, spacing * (i + 1) + 4.0, amplitude_mm=20.0) for i in range(n_dips)]
+    dips = [Defect("dip", spacing * (i + 1) - 4.0, spacing * (i + 1) + 4.0, amplitude_mm=-20.0) for i in range(n_dips)]
     log = tmp / "run.csv.gz"
     sim = simulate_line_run(log, line, stops=False, seed=seed, fra_class=6, defects=dips,
                             metadata={"started_at": "2026-12-01T09:00:00+09:00"})
