@@ -10,6 +10,7 @@ import { startPage } from './layout.js';
 import { infoBox, warnBox } from './notices.js';
 import { renderStrip } from './plots.js';
 import { itemTimeEl } from './times.js';
+import { reportLinks } from './reports.js';
 
 function sectionHref(line, section, atM) {
   const base = `/lines/${encodeURIComponent(line.code)}/sections/${encodeURIComponent(section.code)}`;
@@ -67,7 +68,9 @@ async function lineCard(line) {
     el('div', { class: 'panel-head' },
       el('h2', {}, line.name ? `${line.code} · ${line.name}` : line.code),
       el('span', { class: 'muted' }, `${length(line.length_m)} · ${(line.sections || []).length} section${(line.sections || []).length === 1 ? '' : 's'}`),
-      el('div', { class: 'actions' }, el('a', { class: 'button', href: `/runs?line=${encodeURIComponent(line.code)}` }, 'Runs on this line'))),
+      el('div', { class: 'actions' }, el('a', { class: 'button', href: `/runs?line=${encodeURIComponent(line.code)}` }, 'Runs on this line'),
+        el('a', { class: 'button', id: `map-link-${line.code}`, href: `/lines/${encodeURIComponent(line.code)}/map` }, 'Map'),
+        reportLinks({ line: line.code }, `line-report-${line.code}`))),
     strip.figure);
   let tol = parseTolerances(null);
   let exceedances = [];

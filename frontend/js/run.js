@@ -12,6 +12,7 @@ import { Notices, errorBox, requestErrorBox, warnBox } from './notices.js';
 import { ChainageViewer, renderPsd } from './plots.js';
 import { Poller } from './poll.js';
 import { recordedEl, timeEl } from './times.js';
+import { measureChannelsPanel, reportLinks } from './reports.js';
 import {
   checkState, exceedanceCount, exceedanceTable, exportLinks, facts, runProgress, runSectionsTable, runSummaryPanel,
   stageList, toleranceNote,
@@ -107,7 +108,8 @@ startPage('runs', async (user, main) => {
         el('div', { class: 'muted' }, el('a', { href: '/runs' }, 'Runs'), ' / ', `#${run.id}`),
         el('h1', {}, `Run #${run.id} `, statusChip(run.status, run.stage)),
         el('div', { class: 'filename', id: 'run-filename', title: run.filename || '' }, run.filename || '')),
-      el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id) : null, reanalyze));
+      el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id) : null,
+        run.status === 'done' ? reportLinks({ runId: run.id }) : null, reanalyze));
     const warnings = run.warnings || [];
     const running = run.status === 'queued' || run.status === 'running';
     replace(progressBox,
@@ -158,6 +160,7 @@ startPage('runs', async (user, main) => {
     const sectionsEmpty = !run.line ? 'Not on a line: the results are along the distance travelled, without sections.'
       : !placed ? `The run could not be placed on line ${run.line} (see the warnings): no sections.` : 'The run covers no section of its line.';
     const exc = exceedances || [];
+    const channels = measureChannelsPanel(id, null);
     replace(body,
       el('section', { class: 'panel', id: 'summary-panel' }, el('h2', {}, 'Analysis summary'), runSummaryPanel(run, stationName)),
       el('section', { class: 'panel', id: 'sections-panel' }, el('h2', {}, 'Sections'), (sections || []).length
@@ -175,6 +178,7 @@ startPage('runs', async (user, main) => {
       }, { showSection: true, ...state })),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Estimated profile and speed'),
         el('span', { class: 'plot-note' }, 'profiles in mm, band-limited 6–60 m wavelength; speed in km/h; zoom is linked with the versine chart')), profile.figure),
+      channels.panel,
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Power spectral density (whole run)'),
         el('span', { class: 'plot-note' }, 'grey: FRA class curves 1–6, the assigned class solid')), psdFig.figure));
     const viewer = new ChainageViewer({
@@ -188,7 +192,7 @@ startPage('runs', async (user, main) => {
     });
     await viewer.load();
     performance.mark('trackscope:run-first-render'); // tests/browser/bench_first_render.py reads these marks
-    await renderPsd(psdFig.plot, psd);
+    await Promise.all([renderPsd(psdFig.plot, psd), channels.draw()]);
     performance.mark('trackscope:run-complete');
     const m = location.hash.match(/at=(-?[\d.]+)/);
     if (m) {

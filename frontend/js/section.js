@@ -11,6 +11,7 @@ import { startPage } from './layout.js';
 import { Notices, infoBox, requestErrorBox, warnBox } from './notices.js';
 import { ChainageViewer, renderPsd, renderHistory } from './plots.js';
 import { itemTimeText, recordedEl, timeEl } from './times.js';
+import { measureChannelsPanel, reportLinks } from './reports.js';
 import {
   checkState, exceedanceCount, exceedanceTable, scoresTable, sectionFacts, sectionExports, toleranceNote,
 } from './widgets.js';
@@ -141,10 +142,11 @@ startPage('lines', async (user, main) => {
     const status = el('div', { class: 'plot-note', id: 'window-status' });
     // Scores belong to the run shown (the API's reference.scores are the newest run's).
     const scores = result.scores || null;
+    const channels = measureChannelsPanel(runId, extent);
 
     replace(body,
       el('section', { class: 'panel' },
-        el('div', { class: 'panel-head' }, el('h2', {}, 'Condition'), runShown(runId, null), sectionExports(runId, sec)),
+        el('div', { class: 'panel-head' }, el('h2', {}, 'Condition'), runShown(runId, null), sectionExports(runId, sec), reportLinks({ runId })),
         sectionFacts(result, order, state)),
       el('section', { class: 'panel' },
         el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine'),
@@ -156,6 +158,7 @@ startPage('lines', async (user, main) => {
       exceedanceTable(exceedances, order, (e) => zoomAround(viewer, e.peak_m, extent).then(() => versine.plot.scrollIntoView({ behavior: 'smooth', block: 'center' })), state)),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Estimated profile and speed'),
         el('span', { class: 'plot-note' }, 'profiles in mm, band-limited 6–60 m wavelength; speed in km/h; zoom is linked with the versine chart')), profile.figure),
+      channels.panel,
       el('div', { class: 'grid-history' },
         el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'History of this section'),
           el('span', { class: 'plot-note' }, 'per run: largest 200 m SD and largest |10 m versine| (mm), worst level as a square; click a point to show that run')), hist.figure),
@@ -174,6 +177,7 @@ startPage('lines', async (user, main) => {
     await runP.catch(() => null);
     performance.mark('trackscope:section-first-render'); // read by tests/browser/bench_first_render.py
     await Promise.all([
+      channels.draw(),
       renderPsd(psd.plot, result.psd),
       renderHistory(hist.plot, history, order, (id) => { runSel.value = String(id); runSel.dispatchEvent(new Event('change')); }),
     ]);

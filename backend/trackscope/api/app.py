@@ -25,6 +25,7 @@ from trackscope.api import errors
 from trackscope.api.admission import Admission, AdmissionControl
 from trackscope.api.deps import CurrentUser, has_session
 from trackscope.api.middleware import DbRetry, RequestGuard, SecurityHeaders, build_csp, inline_script_hashes
+from trackscope.api.routes.geometry import tile_origins
 from trackscope.api.routes import api_router
 from trackscope.auth import accounts
 from trackscope.config import get_settings, secure_data_dir
@@ -37,6 +38,7 @@ PAGES = {
     "/upload": "upload.html",
     "/runs/{run_id}": "run.html",
     "/lines/{code}/sections/{section}": "section.html",
+    "/lines/{code}/map": "map.html",
 }
 OPENAPI_URL = "/api/v1/openapi.json"
 #: Swagger UI / ReDoc files, served from the installed ``fastapi_offline`` package (no CDN).
@@ -74,7 +76,9 @@ def create_app(db_url: str | None = None) -> FastAPI:
     # The dashboard pages draw with plotly's WebGL traces, whose regl library compiles its draw calls with
     # Function(): those pages also allow eval (still no inline script and no other origin); everything
     # else, the login page included, gets the strict policy.
-    app.state.page_csp = build_csp(settings.csp_extra, script_src=["'unsafe-eval'"])
+    # The map page may draw tiles from the configured tile server (TRACKSCOPE_MAP_TILE_URL): its origin only.
+    app.state.page_csp = build_csp(settings.csp_extra, script_src=["'unsafe-eval'"],
+                                   img_src=tile_origins(settings.map_tile_url))
     secure_data_dir(settings)
     accounts.dummy_hash()  # now, so that the first login of an unknown user takes no longer than others
     app.include_router(api_router)
