@@ -46,6 +46,7 @@ __all__ = [
     "FusionOptions",
     "FusionState",
     "assess_run",
+    "check_run",
     "add_run",
     "fuse_runs",
     "plain_mean",
@@ -110,6 +111,9 @@ class RunEstimate:
         ``"up"`` / ``"down"``, informative (the values are already in the up frame).
     info : dict
         Free JSON-able details (vehicle, file name, placement ...).
+    chainage_sd_m : float
+        1σ of the run's placement on the chainage as the placement reports it, m (its median over
+        the run); enters the fused profile's uncertainty through the consensus frame.
     """
 
     run_id: str
@@ -120,6 +124,7 @@ class RunEstimate:
     time_days: float = 0.0
     direction: str | None = None
     info: dict = field(default_factory=dict)
+    chainage_sd_m: float = 1.0
 
     def __post_init__(self) -> None:
         self.values_mm = np.atleast_2d(np.asarray(self.values_mm, dtype=float))
@@ -140,7 +145,7 @@ class RunEstimate:
     @classmethod
     def from_profile(cls, run_id: str, grid: LineGrid, chainage_m, vertical_mm, lateral_mm, vertical_sd_mm,
                      lateral_sd_mm, speed_kmh=None, *, time_days: float = 0.0, direction: str | None = None,
-                     info: dict | None = None) -> "RunEstimate":
+                     info: dict | None = None, chainage_sd_m: float = 1.0) -> "RunEstimate":
         """Snap a profile given on (a subset of) the line grid to a :class:`RunEstimate`.
 
         Parameters
@@ -151,7 +156,7 @@ class RunEstimate:
             Chainage of each row, m; rows off the grid by more than a quarter step or outside
             the line are dropped.
         vertical_mm, lateral_mm, vertical_sd_mm, lateral_sd_mm, speed_kmh : array_like, shape (k,)
-        time_days, direction, info : see the class attributes.
+        time_days, direction, info, chainage_sd_m : see the class attributes.
         """
         c = np.asarray(chainage_m, dtype=float)
         idx = grid.index(c)
@@ -169,7 +174,7 @@ class RunEstimate:
             sds[k, j] = np.asarray(s, dtype=float)[ok]
         if speed_kmh is not None:
             spd[j] = np.asarray(speed_kmh, dtype=float)[ok]
-        return cls(run_id, i0, vals, sds, spd, float(time_days), direction, dict(info or {}))
+        return cls(run_id, i0, vals, sds, spd, float(time_days), direction, dict(info or {}), float(chainage_sd_m))
 
 
 @dataclass
@@ -208,7 +213,7 @@ class FusionOptions:
     window_m: float = 200.0
     step_m: float = 100.0
     knot_m: float = 100.0
-    bend_sigma_m: float = 0.05
+    bend_sigma_m: float = 0.02
     min_window_cc: float = 0.5
     iterations: int = 3
     min_cc: float = 0.5
@@ -246,7 +251,8 @@ class RunRecord:
         Per channel, the comparison with the consensus of the others: ``cc``, ``gain``, ``z_rms``,
         ``n``, ``rms_diff_mm``.
     weight_share : dict
-        Per channel, the run's mean share of the total weight over the points it covers.
+        Per channel, the run's mean share of the total weight over the points it covers (as of the
+        last :meth:`FusionState.update_weight_shares`, else when it was added).
     checked : bool
         False when too few other runs covered it for the robust checks.
     """
@@ -288,7 +294,7 @@ class RunRecord:
         }
 
 
-_ACC = ("sw", "swx", "swxx", "sww", "swwv", "sws", "sd")
+_ACC = ("sw", "swx", "swxx", "sww", "swwv", "sws", "sd", "swc", "swwc")
 
 
 class FusionState:
@@ -312,6 +318,8 @@ class FusionState:
         self.epoch_days = np.full(n, -np.inf)
         self.t_ref_days: float | None = None
         self.records: dict[str, RunRecord] = {}
+        # warped (registered) arrays of the last few runs: one update uses them several times
+        self._warped: dict[str, tuple] = {}
 
     # -- weights -----------------------------------------------------------------------------
     def _decay(self, time_days: float) -> float:
@@ -329,9 +337,9 @@ class FusionState:
             f = math.exp(-(time_days - self.t_ref_days) / self.options.forgetting_days)
             for ch in CHANNELS:
                 a = self.acc[ch]
-                for k in ("sw", "swx", "swxx", "sws", "sd"):
+                for k in ("sw", "swx", "swxx", "sws", "sd", "swc"):
                     a[k] *= f
-                for k in ("sww", "swwv"):
+                for k in ("sww", "swwv", "swwc"):
                     a[k] *= f * f
             self.speed_w *= f
             self.speed_wv *= f
@@ -346,13 +354,7 @@ class FusionState:
             ``{channel: (x_mm, sd_mm, w)}``, arrays of shape (m,); ``w`` is 0 where the run does
             not contribute (no value, before the point's maintenance epoch, channel excluded).
         """
-        g = self.grid
-        c0 = g.start_m + run.i0 * g.grid_m
-        if self.options.register:
-            x = apply_warp(run.values_mm, c0, g.grid_m, record.warp)
-            s = apply_warp(run.sd_mm, c0, g.grid_m, record.warp, linear=True)
-        else:
-            x, s = run.values_mm, run.sd_mm
+        x, s = self.registered(run, record.warp)
         after = run.time_days >= self.epoch_days[run.i0:run.i0 + run.m]
         d = self._decay(run.time_days)
         out = {}
@@ -361,6 +363,22 @@ class FusionState:
             w = np.where(ok, d / (record.inflation.get(ch, 1.0) * np.where(ok, s[k], 1.0) ** 2), 0.0)
             out[ch] = (np.where(ok, x[k], 0.0), np.where(ok, s[k], 0.0), w)
         return out
+
+    def registered(self, run: RunEstimate, warp: Warp) -> tuple[np.ndarray, np.ndarray]:
+        """The run's values and σ resampled into the consensus frame (cached for the last runs)."""
+        if not self.options.register:
+            return run.values_mm, run.sd_mm
+        hit = self._warped.get(run.run_id)
+        if hit is not None and hit[0] is warp and hit[3] is run:
+            return hit[1], hit[2]
+        g = self.grid
+        c0 = g.start_m + run.i0 * g.grid_m
+        x = apply_warp(run.values_mm, c0, g.grid_m, warp)
+        s = apply_warp(run.sd_mm, c0, g.grid_m, warp, linear=True)
+        if len(self._warped) >= 4:
+            self._warped.pop(next(iter(self._warped)))
+        self._warped[run.run_id] = (warp, x, s, run)
+        return x, s
 
     def _accumulate(self, run: RunEstimate, record: RunRecord, sign: float) -> None:
         sl = slice(run.i0, run.i0 + run.m)
@@ -375,6 +393,8 @@ class FusionState:
             a["swwv"][sl] += sign * w * w * s * s
             a["sws"][sl] += sign * w * s
             a["sd"][sl] += sign * np.where(w > 0, d, 0.0)
+            a["swc"][sl] += sign * w * run.chainage_sd_m
+            a["swwc"][sl] += sign * w * w * run.chainage_sd_m**2
             self.count[ch][sl] += (sign * (w > 0)).astype(np.int32)
         w_v = contrib["vertical"][2]
         spd = np.where(np.isfinite(run.speed_kmh) & (w_v > 0), run.speed_kmh, 0.0)
@@ -401,6 +421,14 @@ class FusionState:
         record = self.records.pop(run.run_id)
         self._accumulate(run, record, -1.0)
         return record
+
+    def update_weight_shares(self, runs: Iterable[RunEstimate]) -> None:
+        """Recompute every given run's mean weight share against the current state (a run's share
+        is otherwise the one it had when it was added)."""
+        for r in runs:
+            rec = self.records.get(r.run_id)
+            if rec is not None:
+                rec.weight_share = self._weight_share(r, rec)
 
     def _weight_share(self, run: RunEstimate, record: RunRecord) -> dict[str, float]:
         contrib = self.contribution(run, record)
@@ -437,8 +465,12 @@ class FusionState:
             the consensus carries: the common part cancels in it).
         """
         sl = sl or slice(0, self.grid.n)
-        a = {k: v[sl].copy() for k, v in self.acc[channel].items()}
-        cnt = self.count[channel][sl].astype(float).copy()
+        if exclude is None:
+            a = {k: v[sl] for k, v in self.acc[channel].items()}
+            cnt = self.count[channel][sl].astype(float)
+        else:
+            a = {k: v[sl].copy() for k, v in self.acc[channel].items()}
+            cnt = self.count[channel][sl].astype(float)
         if exclude is not None:
             run, rec = exclude
             x, s, w = self.contribution(run, rec)[channel]
@@ -455,8 +487,30 @@ class FusionState:
                 a["swwv"][jt] -= w[js] ** 2 * s[js] ** 2
                 a["sws"][jt] -= w[js] * s[js]
                 a["sd"][jt] -= np.where(w[js] > 0, d, 0.0)
+                a["swc"][jt] -= w[js] * run.chainage_sd_m
+                a["swwc"][jt] -= w[js] ** 2 * run.chainage_sd_m**2
                 cnt[jt] -= w[js] > 0
         return self._finish(a, cnt, birge, channel)
+
+    def consensus_mean(self, channel: str, sl: slice | None = None,
+                       exclude: tuple[RunEstimate, RunRecord] | None = None) -> np.ndarray:
+        """The fused value alone (NaN where no run contributes); cheaper than :meth:`consensus`."""
+        sl = sl or slice(0, self.grid.n)
+        sw = self.acc[channel]["sw"][sl]
+        swx = self.acc[channel]["swx"][sl]
+        cnt = self.count[channel][sl]
+        if exclude is not None:
+            run, rec = exclude
+            x, _s, w = self.contribution(run, rec)[channel]
+            lo, hi = max(run.i0, sl.start), min(run.i0 + run.m, sl.stop)
+            sw, swx, cnt = sw.copy(), swx.copy(), cnt.copy()
+            if hi > lo:
+                js, jt = slice(lo - run.i0, hi - run.i0), slice(lo - sl.start, hi - sl.start)
+                sw[jt] -= w[js]
+                swx[jt] -= w[js] * x[js]
+                cnt[jt] -= w[js] > 0
+        ok = (cnt > 0) & (sw > 0)
+        return np.where(ok, swx / np.where(ok, sw, 1.0), np.nan)
 
     def _finish(self, a, cnt, birge: bool, channel: str):
         rho = float(self.options.common_fraction.get(channel, 0.0))
@@ -498,6 +552,26 @@ class FusionState:
         sl = sl or slice(0, self.grid.n)
         w = self.speed_w[sl]
         return np.where(w > 0, self.speed_wv[sl] / np.where(w > 0, w, 1.0), np.nan)
+
+    def frame_sd_m(self, channel: str = "vertical", sl: slice | None = None) -> np.ndarray:
+        """1σ of the consensus frame's chainage, m (NaN where no run contributes).
+
+        The consensus frame is the weighted mean placement of the runs.  Its error has a part
+        common to all runs over the same track (:data:`~trackscope.fusion.error_model.PLACEMENT_COMMON`:
+        the curvature anchors are biased by the track's own long-wavelength alignment, the same for
+        every run) and an independent part; the placements' own σ is scaled to their measured error
+        (:data:`~trackscope.fusion.error_model.PLACEMENT_SCALE`).
+        """
+        from trackscope.fusion.error_model import PLACEMENT_COMMON, PLACEMENT_SCALE
+
+        sl = sl or slice(0, self.grid.n)
+        a = self.acc[channel]
+        sw = a["sw"][sl]
+        ok = sw > 0
+        safe = np.where(ok, sw, 1.0)
+        common = PLACEMENT_COMMON * (a["swc"][sl] / safe) ** 2
+        indep = (1.0 - PLACEMENT_COMMON) * a["swwc"][sl] / safe**2
+        return np.where(ok, PLACEMENT_SCALE * np.sqrt(common + indep), np.nan)
 
     def reset_range(self, start_m: float, end_m: float, since_days: float,
                     runs: Iterable[RunEstimate] = ()) -> None:
@@ -571,7 +645,8 @@ def _reversed_match(run: RunEstimate, ref: np.ndarray, sl: slice, grid_m: float)
     return global_lag(x, y, grid_m, 30.0)[1]
 
 
-def assess_run(state: FusionState, run: RunEstimate, record: RunRecord) -> RunRecord:
+def assess_run(state: FusionState, run: RunEstimate, record: RunRecord,
+               reference: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None) -> RunRecord:
     """Compare a (registered) run with the consensus of the others and decide its weight.
 
     Per channel: correlation ``cc`` and regression gain with the consensus, and the RMS of the
@@ -589,6 +664,10 @@ def assess_run(state: FusionState, run: RunEstimate, record: RunRecord) -> RunRe
     run : RunEstimate
     record : RunRecord
         Carries the warp to use; its ``inflation``/``included``/``reasons``/``stats`` are replaced.
+    reference : dict, optional
+        ``{channel: (value_mm, sd_independent_mm, n_runs)}`` on the whole grid to compare with
+        instead of the state's consensus of the others (the batch's robust first pass uses the
+        point-wise median of all runs).
 
     Returns
     -------
@@ -602,7 +681,11 @@ def assess_run(state: FusionState, run: RunEstimate, record: RunRecord) -> RunRe
     exclude = (run, state.records[run.run_id]) if run.run_id in state.records else None
     refs, sds, cnts = {}, {}, {}
     for ch in CHANNELS:
-        refs[ch], _sd, cnts[ch], sds[ch] = state.consensus(ch, sl, exclude)
+        if reference is not None:
+            refs[ch], sds[ch], cnts[ch] = (a[sl] for a in reference[ch])
+            continue
+        # the others' stated σ, not scaled by their scatter: other bad runs inflate that scatter
+        refs[ch], _sd, cnts[ch], sds[ch] = state.consensus(ch, sl, exclude, birge=False)
     probe = replace(base)
     contrib = state.contribution(run, probe)
     stats: dict[str, dict[str, Any]] = {}
@@ -686,7 +769,7 @@ def _register_to(state: FusionState, run: RunEstimate, exclude: tuple[RunEstimat
     lo = max(run.i0 - pad, 0)
     hi = min(run.i0 + run.m + pad, g.n)
     sl = slice(lo, hi)
-    ref = np.vstack([state.consensus(ch, sl, exclude, birge=False)[0] for ch in CHANNELS])
+    ref = np.vstack([state.consensus_mean(ch, sl, exclude) for ch in CHANNELS])
     x = np.full((2, hi - lo), np.nan)
     x[:, run.i0 - lo:run.i0 - lo + run.m] = run.values_mm
     if not np.isfinite(ref).any():
@@ -694,6 +777,33 @@ def _register_to(state: FusionState, run: RunEstimate, exclude: tuple[RunEstimat
     return register(x, ref, g.start_m + lo * g.grid_m, g.grid_m, global_search_m=opts.global_search_m,
                     max_shift_m=opts.max_shift_m, window_m=opts.window_m, step_m=opts.step_m,
                     knot_m=opts.knot_m, min_cc=opts.min_window_cc, bend_sigma_m=opts.bend_sigma_m)
+
+
+def check_run(state: FusionState, run: RunEstimate, *, warp: Warp | None = None, assess: bool = True) -> RunRecord:
+    """Register a run to the fused state and check it against it, without adding it.
+
+    Parameters
+    ----------
+    state : FusionState
+    run : RunEstimate
+    warp : Warp, optional
+        Use this registration instead of registering against the state.
+    assess : bool
+        Run the robust checks (:func:`assess_run`).
+
+    Returns
+    -------
+    RunRecord
+    """
+    record = RunRecord(run.run_id, run.time_days, run.i0, run.i0 + run.m, direction=run.direction)
+    if warp is not None:
+        record.warp = warp
+    elif state.options.register and any(c.any() for c in state.count.values()):
+        exclude = (run, state.records[run.run_id]) if run.run_id in state.records else None
+        record.warp = _register_to(state, run, exclude)
+    if assess:
+        record = assess_run(state, run, record)
+    return record
 
 
 def add_run(state: FusionState, run: RunEstimate, *, warp: Warp | None = None, record: RunRecord | None = None,
@@ -719,13 +829,7 @@ def add_run(state: FusionState, run: RunEstimate, *, warp: Warp | None = None, r
         The decisions, also stored in ``state.records``.
     """
     if record is None:
-        record = RunRecord(run.run_id, run.time_days, run.i0, run.i0 + run.m, direction=run.direction)
-        if warp is not None:
-            record.warp = warp
-        elif state.options.register and any(c.any() for c in state.count.values()):
-            record.warp = _register_to(state, run, None)
-        if assess:
-            record = assess_run(state, run, record)
+        record = check_run(state, run, warp=warp, assess=assess)
     state.add(run, record)
     return record
 
@@ -799,6 +903,11 @@ def fuse_runs(runs: Sequence[RunEstimate], grid: LineGrid, options: FusionOption
         if k == first:
             boot.add(r, rec)
     state = _rebuild(grid, opts, runs, records, state.epoch_days)
+    # 2b: robust first checks against the point-wise median of all registered runs: with several
+    # bad runs the weighted mean of the others would carry them (and could make good runs look bad)
+    med = _median_reference(state, runs, records)
+    records = {r.run_id: assess_run(state, r, records[r.run_id], reference=med) for r in runs}
+    state = _rebuild(grid, opts, runs, records, state.epoch_days)
     # 3: leave-one-out registration and checks
     for _ in range(max(opts.iterations, 0)):
         new = {}
@@ -816,7 +925,46 @@ def fuse_runs(runs: Sequence[RunEstimate], grid: LineGrid, options: FusionOption
                 rec.warp = replace(rec.warp, shift_m=rec.warp.shift_m - np.interp(kn, knots, mean))
         records = new
         state = _rebuild(grid, opts, runs, records, state.epoch_days)
+    state.update_weight_shares(runs)
     return state
+
+
+def _median_reference(state: FusionState, runs: Sequence[RunEstimate], records: dict[str, RunRecord],
+                      block: int = 20000) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Point-wise median of the registered runs (per channel), its σ and the number of runs.
+
+    σ of a median of N values with σ_i: ≈ 1.2533 / √(Σ 1/σ_i²) (Gaussian efficiency of the
+    median); only the independent part counts (the comparison cancels the common one).  Computed
+    in blocks of the grid so memory stays O(N · block).
+    """
+    g = state.grid
+    out = {}
+    regs = [state.registered(r, records[r.run_id].warp) for r in runs]
+    for k, ch in enumerate(CHANNELS):
+        rho = float(state.options.common_fraction.get(ch, 0.0))
+        med = np.full(g.n, np.nan)
+        sd = np.full(g.n, np.nan)
+        cnt = np.zeros(g.n, dtype=np.int32)
+        for a in range(0, g.n, block):
+            b = min(a + block, g.n)
+            stack = np.full((len(runs), b - a), np.nan, dtype=np.float32)
+            inv = np.zeros(b - a)
+            for j, (r, (x, s)) in enumerate(zip(runs, regs)):
+                lo, hi = max(a, r.i0), min(b, r.i0 + r.m)
+                if hi <= lo:
+                    continue
+                xs = x[k, lo - r.i0:hi - r.i0]
+                ss = s[k, lo - r.i0:hi - r.i0]
+                ok = np.isfinite(xs) & np.isfinite(ss) & (ss > 0) & (r.time_days >= state.epoch_days[lo:hi])
+                stack[j, lo - a:hi - a] = np.where(ok, xs, np.nan)
+                inv[lo - a:hi - a] += np.where(ok, 1.0 / np.where(ok, ss, 1.0) ** 2, 0.0)
+            c = np.sum(np.isfinite(stack), axis=0)
+            with np.errstate(all="ignore"):
+                med[a:b] = np.where(c > 0, np.nanmedian(np.where(c > 0, stack, 0.0), axis=0), np.nan)
+                sd[a:b] = np.where(inv > 0, 1.2533 * np.sqrt((1.0 - rho) / np.where(inv > 0, inv, 1.0)), np.nan)
+            cnt[a:b] = c
+        out[ch] = (med, sd, cnt)
+    return out
 
 
 def _rebuild(grid, opts, runs, records, epoch_days) -> FusionState:
@@ -885,6 +1033,6 @@ def plain_mean(runs: Sequence[RunEstimate], grid: LineGrid, *, search_m: float =
         mean_lag = float(np.mean(new))
         lags = [x - mean_lag for x in new]
     stack = np.array([shifted(k) for k in range(len(runs))])
-    with np.errstate(invalid="ignore"):
-        mean = np.nanmean(stack, axis=0)
+    cnt = np.sum(np.isfinite(stack), axis=0)
+    mean = np.where(cnt > 0, np.nansum(stack, axis=0) / np.maximum(cnt, 1), np.nan)
     return mean, lags

@@ -36,8 +36,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["ErrorModel", "DEFAULT_MODEL", "COMMON_FRACTION", "run_features", "run_sd", "calibrate",
-           "distance_to_end_m"]
+__all__ = ["ErrorModel", "DEFAULT_MODEL", "COMMON_FRACTION", "PLACEMENT_SCALE", "PLACEMENT_COMMON", "run_features",
+           "run_sd", "calibrate", "distance_to_end_m"]
 
 V_REF_MPS = 25.0
 POWER_HALF_WIDTH_M = 25.0
@@ -90,6 +90,16 @@ DEFAULT_MODEL = {
 #: Mean correlation of the errors of two runs over the same track (calibration runs sharing a
 #: track: 0.51 vertical, 0.40 lateral; the benchmark's 8 runs: 0.52 / 0.44).
 COMMON_FRACTION = {"vertical": 0.51, "lateral": 0.40}
+
+
+#: Measured placement error over the placement's own σ: the 20 calibration runs' chainage error
+#: (registered to the truth) is 0.56 m RMS where ``place_run`` reports a median σ of 1.0 m.
+PLACEMENT_SCALE = 0.56
+
+#: Correlation of the chainage errors of two runs over the same track (calibration: 0.67; runs on
+#: different tracks: -0.04): the curvature anchors are biased by the track's own long-wavelength
+#: alignment, the same for every run, so most of the placement error does not average out.
+PLACEMENT_COMMON = 0.67
 
 
 def distance_to_end_m(finite, grid_m: float) -> np.ndarray:

@@ -141,6 +141,14 @@ def global_lag(run, ref, grid_m: float, search_m: float) -> tuple[float, float]:
     """
     x = _as_channels(run)
     y = _as_channels(ref)
+    q = 4 if grid_m < 0.5 and x.shape[1] > 4000 else 1
+    if q > 1:
+        # long records: a 1 m grid (block means of 4) is enough for a lag that the window search
+        # refines anyway; the block mean keeps 6 m waves (gain 0.95) and is NaN if any sample is
+        m = x.shape[1] // q * q
+        x = x[:, :m].reshape(x.shape[0], -1, q).mean(axis=2)
+        y = y[:, :m].reshape(y.shape[0], -1, q).mean(axis=2)
+        grid_m = grid_m * q
     K = int(round(search_m / grid_m))
     n = x.shape[1]
     total = np.zeros(2 * K + 1)
@@ -153,9 +161,14 @@ def global_lag(run, ref, grid_m: float, search_m: float) -> tuple[float, float]:
         y0 = np.where(my, yc, 0.0)
         # full correlation: c[k] = sum_j x[j + k] y[j]; lags -K..K sit at n - 1 + k
         num = signal.correlate(x0, y0, mode="full", method="fft")[n - 1 - K:n + K]
-        ex = signal.correlate(x0**2, my.astype(float), mode="full", method="fft")[n - 1 - K:n + K]
-        ey = signal.correlate(mx.astype(float), y0**2, mode="full", method="fft")[n - 1 - K:n + K]
-        den = np.sqrt(np.maximum(ex, 0) * np.maximum(ey, 0))
+        both = mx & my
+        if both.sum() > 20 * max(K, 1):
+            # long overlap: the overlapping energies hardly change with the lag; normalise once
+            den = np.full(2 * K + 1, math.sqrt(float(np.sum(x0[both] ** 2) * np.sum(y0[both] ** 2))))
+        else:
+            ex = signal.correlate(x0**2, my.astype(float), mode="full", method="fft")[n - 1 - K:n + K]
+            ey = signal.correlate(mx.astype(float), y0**2, mode="full", method="fft")[n - 1 - K:n + K]
+            den = np.sqrt(np.maximum(ex, 0) * np.maximum(ey, 0))
         total += np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
         n_ch += 1
     if n_ch == 0:
@@ -217,55 +230,77 @@ def window_shifts(run, ref, grid0_m: float, grid_m: float, *, window_m: float = 
         return empty
     starts = np.arange(0, n - L + 1, S)
     pad = K + abs(c0) + 1
-    n_ch = x.shape[0]
-    ncc = np.zeros((starts.size, 2 * K + 1))
-    valid_ok = np.ones(starts.size, dtype=bool)
-    ch_used = np.zeros(starts.size)
-    slope_energy = np.zeros(starts.size)
-    for ch in range(n_ch):
+    nw = starts.size
+    chans = []
+    ch_used = np.zeros(nw)
+    valid_ok = np.ones(nw, dtype=bool)
+    slope_energy = np.zeros(nw)
+    for ch in range(x.shape[0]):
         xm = np.isfinite(x[ch])
         ym = np.isfinite(y[ch])
         xp = np.concatenate([np.zeros(pad), np.where(xm, x[ch], 0.0), np.zeros(pad)])
         xmp = np.concatenate([np.zeros(pad), xm.astype(float), np.zeros(pad)])
         yw = sliding_window_view(np.where(ym, y[ch], 0.0), L)[starts]          # (w, L)
         ymw = sliding_window_view(ym.astype(float), L)[starts]
-        xv = sliding_window_view(xp, L)
-        xmv = sliding_window_view(xmp, L)
         ok_y = ymw.mean(axis=1) >= min_valid
         ey = np.sum(yw**2, axis=1)
-        this = np.zeros((starts.size, 2 * K + 1))
-        good_lag = np.ones((starts.size, 2 * K + 1), dtype=bool)
-        for j, k in enumerate(range(-K + c0, K + c0 + 1)):
-            xs = xv[starts + pad + k]
-            xms = xmv[starts + pad + k]
-            both = xms * ymw
-            num = np.einsum("wj,wj->w", xs * both, yw)
-            ex = np.einsum("wj,wj->w", xs * both, xs)
-            eyy = np.einsum("wj,wj->w", yw * both, yw)
-            den = np.sqrt(ex * eyy)
-            this[:, j] = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
-            good_lag[:, j] = both.mean(axis=1) >= min_valid
-        use_ch = ok_y & (ey > 0) & good_lag[:, K]
-        ncc += np.where(use_ch[:, None], this, 0.0)
+        item = {"xv": sliding_window_view(xp, L), "xmv": sliding_window_view(xmp, L), "yw": yw, "ymw": ymw,
+                "yw2": yw * yw}
+        chans.append(item)
+        # a channel counts in a window when both cover it at the centre lag
+        xms0 = item["xmv"][starts + pad + c0]
+        use_ch = ok_y & (ey > 0) & ((xms0 * ymw).mean(axis=1) >= min_valid)
+        item["use"] = use_ch
         ch_used += use_ch
-        # slope energy of the reference (for the shift variance), normalised per channel
         dy = np.gradient(np.where(ym, y[ch], 0.0), grid_m)
         dyw = sliding_window_view(dy, L)[starts] * ymw
         slope_energy += np.where(use_ch, np.sum(dyw**2, axis=1) / np.where(ey > 0, ey, 1.0), 0.0)
         valid_ok &= ~(~use_ch & ok_y)  # a channel the reference has but the run lacks: drop window
-    valid_ok &= ch_used > 0
-    ncc = ncc / np.maximum(ch_used, 1)[:, None]
-    i = np.argmax(ncc, axis=1)
-    peak = ncc[np.arange(starts.size), i]
-    frac = np.zeros(starts.size)
-    inner = (i > 0) & (i < 2 * K)
-    ii = np.where(inner, i, 1)
-    y0 = ncc[np.arange(starts.size), ii - 1]
-    y1 = ncc[np.arange(starts.size), ii]
-    y2 = ncc[np.arange(starts.size), ii + 1]
+    rows = np.arange(nw)
+
+    def ncc_at(k_w: np.ndarray) -> np.ndarray:
+        """Channel-averaged NCC of every window at its own lag ``k_w`` (samples, relative to c0)."""
+        tot = np.zeros(nw)
+        for it in chans:
+            idx = starts + pad + c0 + k_w
+            xs = it["xv"][idx]
+            xms = it["xmv"][idx]
+            # the arrays are zero where a profile has no value, so the products need no masks
+            num = np.einsum("wj,wj->w", xs, it["yw"])
+            ex = np.einsum("wj,wj,wj->w", xs, xs, it["ymw"])
+            eyy = np.einsum("wj,wj->w", it["yw2"], xms)
+            good = np.einsum("wj,wj->w", xms, it["ymw"]) >= min_valid * L
+            den = np.sqrt(ex * eyy)
+            tot += np.where(it["use"] & good & (den > 0), num / np.where(den > 0, den, 1.0), 0.0)
+        return tot / np.maximum(ch_used, 1)
+
+    # coarse search every 1 m (the correlation peak of a 6-60 m profile is several metres wide),
+    # refined by a parabola, then the exact grid-step lags around it
+    step = max(1, int(round(1.0 / grid_m)))
+    coarse = np.unique(np.concatenate([np.arange(-K, K + 1, step), [K]]))
+    cvals = np.array([ncc_at(np.full(nw, k)) for k in coarse])          # (n_coarse, w)
+    jc = np.argmax(cvals, axis=0)
+    jl, jr = np.clip(jc - 1, 0, coarse.size - 1), np.clip(jc + 1, 0, coarse.size - 1)
+    c_0, c_1, c_2 = cvals[jl, rows], cvals[jc, rows], cvals[jr, rows]
+    dd = c_0 - 2 * c_1 + c_2
+    sub = np.where((jc > 0) & (jc < coarse.size - 1) & (dd < 0), 0.5 * (c_0 - c_2) / np.where(dd < 0, dd, -1.0), 0.0)
+    kc = np.clip(np.rint(coarse[jc] + sub * step).astype(np.int64), -K, K)
+    vals = {o: ncc_at(np.clip(kc + o, -K, K)) for o in (-1, 0, 1)}
+    # walk to the local maximum on the grid (at most a few steps; the coarse parabola is close)
+    for _ in range(3):
+        move = np.where(vals[1] > vals[0], 1, np.where(vals[-1] > vals[0], -1, 0))
+        move = np.where((kc + move >= -K) & (kc + move <= K), move, 0)
+        if not move.any():
+            break
+        kc = kc + move
+        vals = {o: ncc_at(np.clip(kc + o, -K, K)) for o in (-1, 0, 1)}
+    kbest = kc
+    y0, y1, y2 = vals[-1], vals[0], vals[1]
+    peak = y1
+    inner = (kbest > -K) & (kbest < K)
     d = y0 - 2 * y1 + y2
     frac = np.where(inner & (d < 0), 0.5 * (y0 - y2) / np.where(d < 0, d, -1.0), 0.0)
-    shift = (i - K + c0 + frac) * grid_m
+    shift = (kbest + c0 + frac) * grid_m
     # LS shift variance for unit-normalised signals: (1 - cc^2)/cc^2 noise-to-signal per sample,
     # one independent sample per correlation length, over the slope energy per unit power
     n_ind = max(correlation_length_m / grid_m, 1.0)
@@ -287,7 +322,7 @@ def _hat_basis(x: np.ndarray, knots: np.ndarray) -> np.ndarray:
     return B
 
 
-def fit_warp(centre_m, shift_m, sigma_m, knots_m, *, bend_sigma_m: float = 0.05, prior_m: float = 0.0,
+def fit_warp(centre_m, shift_m, sigma_m, knots_m, *, bend_sigma_m: float = 0.02, prior_m: float = 0.0,
              prior_sigma_m: float = 3.0, max_abs_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Smooth piecewise-linear warp through window lags (weighted LS, second-difference penalty).
 
@@ -312,24 +347,44 @@ def fit_warp(centre_m, shift_m, sigma_m, knots_m, *, bend_sigma_m: float = 0.05,
     sigma_m : ndarray, shape (k,)
         Its 1σ from the LS covariance, m.
     """
+    from scipy.linalg import solveh_banded  # local: only the warp fit needs it
+
     knots = np.asarray(knots_m, dtype=float)
     c = np.asarray(centre_m, dtype=float)
     s = np.asarray(shift_m, dtype=float)
     w = 1.0 / np.maximum(np.asarray(sigma_m, dtype=float), 1e-4) ** 2
     nk = len(knots)
-    B = _hat_basis(c, knots) if c.size else np.zeros((0, nk))
-    N = (B * w[:, None]).T @ B
-    rhs = (B * w[:, None]).T @ s
+    # normal equations in banded form (hat basis: tridiagonal; second differences: pentadiagonal)
+    ab = np.zeros((3, nk))  # upper form for solveh_banded: ab[2] diagonal, ab[1] 1st, ab[0] 2nd super
+    rhs = np.full(nk, prior_m / prior_sigma_m**2)
+    ab[2] += 1.0 / prior_sigma_m**2
+    if c.size:
+        j = np.clip(np.searchsorted(knots, c, side="right") - 1, 0, nk - 2)
+        u = np.clip((c - knots[j]) / (knots[j + 1] - knots[j]), 0.0, 1.0)
+        np.add.at(ab[2], j, w * (1 - u) ** 2)
+        np.add.at(ab[2], j + 1, w * u**2)
+        np.add.at(ab[1], j + 1, w * u * (1 - u))
+        np.add.at(rhs, j, w * (1 - u) * s)
+        np.add.at(rhs, j + 1, w * u * s)
     if nk >= 3:
-        D = np.zeros((nk - 2, nk))
-        idx = np.arange(nk - 2)
-        D[idx, idx], D[idx, idx + 1], D[idx, idx + 2] = 1.0, -2.0, 1.0
-        N += D.T @ D / bend_sigma_m**2
-    N += np.eye(nk) / prior_sigma_m**2
-    rhs += prior_m / prior_sigma_m**2
-    coef = np.linalg.solve(N, rhs)
-    cov = np.linalg.inv(N)
-    sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        lam = 1.0 / bend_sigma_m**2
+        # D^T D for rows (1, -2, 1)
+        diag = np.zeros(nk)
+        off1 = np.zeros(nk)
+        off2 = np.zeros(nk)
+        for r in range(nk - 2):
+            diag[r] += 1
+            diag[r + 1] += 4
+            diag[r + 2] += 1
+            off1[r + 1] += -2   # (r, r+1)
+            off1[r + 2] += -2   # (r+1, r+2)
+            off2[r + 2] += 1    # (r, r+2)
+        ab[2] += lam * diag
+        ab[1] += lam * off1
+        ab[0] += lam * off2
+    coef = solveh_banded(ab, rhs)
+    # 1σ from the diagonal of the normal matrix (a lower bound; reporting only)
+    sig = 1.0 / np.sqrt(ab[2])
     if max_abs_m is not None:
         coef = np.clip(coef, -max_abs_m, max_abs_m)
     return coef, sig
@@ -337,7 +392,7 @@ def fit_warp(centre_m, shift_m, sigma_m, knots_m, *, bend_sigma_m: float = 0.05,
 
 def register(run, ref, grid0_m: float, grid_m: float, *, global_search_m: float = 20.0,
              max_shift_m: float = 4.0, window_m: float = 200.0, step_m: float = 100.0, knot_m: float = 100.0,
-             min_cc: float = 0.5, bend_sigma_m: float = 0.05, min_windows: int = 2) -> Warp:
+             min_cc: float = 0.5, bend_sigma_m: float = 0.02, min_windows: int = 2) -> Warp:
     """Register a run to a reference profile: global lag, window lags, smooth warp.
 
     Parameters
