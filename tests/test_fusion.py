@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from trackscope.fusion.changes import detect_changes, find_step_change, km_m, step_change
+from trackscope.fusion.changes import confirm_changes, detect_changes, find_step_change, km_m, step_change
 from trackscope.fusion.condition import FUSED_COLUMNS, fused_table, repeatability, section_series
 from trackscope.fusion.core import (
     FusionOptions,
@@ -319,16 +319,25 @@ def test_change_detection_flags_a_new_dip_only(track):
     dip = np.where(np.abs(c - 3301.0) < 3.0, -2.0 * (1 + np.cos(np.pi * (c - 3301.0) / 3.0)), 0.0)  # 4 mm deep
     worse = track.copy()
     worse[0] = worse[0] + bandpass_distance(dip, G)
-    new = _run(track, 70, seed=61, truth=worse)
-    rec = check_run(st, new)
-    found = detect_changes(st, new, rec)
+    first = _run(track, 70, seed=61, truth=worse)
+    found = detect_changes(st, first, check_run(st, first))
     assert len(found) == 1, [f.to_dict() for f in found]
     f = found[0]
     assert f.channel == "vertical" and abs(f.peak_m - 3301.0) < 1.0 and f.location.startswith("3+30")
-    assert -4.5 < f.size_mm < -2.0 and f.p_value < 1e-6
-    # clean runs against the others: no flags (alpha = 0.001 per run)
+    assert -4.5 < f.size_mm < -2.0
+    # one run alone: the measured heavy tail of single-run errors (bursts) limits its significance;
+    # measured z -10.8, p 0.2 -> a candidate
+    assert 0.01 < f.p_value < 0.5 and not f.significant
+    # a second run over the dip confirms it at the same place: significant
+    second = _run(track, 71, seed=62, truth=worse)
+    f2 = detect_changes(st, second, check_run(st, second))
+    conf = confirm_changes(f2, found)
+    assert len(conf) == 1 and conf[0].confirmed_by == [first.run_id]
+    assert conf[0].significant and conf[0].p_value < 1e-3
+    # clean runs against the others: nothing significant (candidates rare: measured none)
     flags = [x for r in runs for x in detect_changes(st, r, st.records[r.run_id])]
-    assert flags == []
+    assert not [x for x in flags if x.significant]
+    assert len(flags) <= 1
 
 
 def test_step_change_of_a_scalar_series():

@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "reanalyze",
     "report",
     "alert",
+    "fuse",
 )
 
 

@@ -26,7 +26,8 @@ import pandas as pd
 
 from trackscope.estimation.params import load_vehicle
 from trackscope.ingest.line import Curve, Line, Station, local_to_latlon
-from trackscope.pipeline import analyze_run, read_sidecar
+from trackscope.ingest.metadata import read_sidecar
+from trackscope.pipeline import analyze_run
 from trackscope.simulate.line_run import simulate_line_run
 from trackscope.track.filters import bandpass_distance
 from trackscope.track.stats import cc, rmsd_pct
@@ -426,36 +427,45 @@ def accuracy_bench(runs: list[AnalysedRun], bad: AnalysedRun | None, grid, *, sa
 
 def change_bench(runs: list[AnalysedRun], state, line: Line, grid, workdir: Path, *, say=print) -> dict[str, Any]:
     """Section D: false change flags of the good runs, and a new defect in a later run."""
-    from trackscope.fusion.changes import detect_changes
+    from trackscope.fusion.changes import confirm_changes, detect_changes
     from trackscope.fusion.core import check_run
     from trackscope.simulate.line_run import Defect
 
     say("")
-    say("D. Change detection (alpha = 0.001 per run, min 1 mm)")
+    say("D. Change detection: departures of a run from the fused state (alpha 0.01 per run from the measured tail")
+    say("   of single-run departures; candidates p < 0.5; min 1 mm; 100 m at stretch ends not tested)")
     false_flags = []
     for r in runs:
         rec = state.records[r.estimate.run_id]
-        ch = detect_changes(state, r.estimate, rec)
-        false_flags.extend(ch)
-    say(f"   each of the {len(runs)} runs against the consensus of the others: {len(false_flags)} flag(s)"
-        + ("".join(f"\n     {c.run_id} {c.channel} at {c.location}: {c.size_mm:+.2f} mm, z {c.z:+.1f}"
-                   for c in false_flags)))
+        false_flags.extend(detect_changes(state, r.estimate, rec))
+    sig = [c for c in false_flags if c.significant]
+    say(f"   each of the {len(runs)} runs against the consensus of the others: {len(sig)} significant, "
+        f"{len(false_flags) - len(sig)} candidate(s)"
+        + "".join(f"\n     {c.run_id} {c.channel} at {c.location}: {c.size_mm:+.2f} mm, z {c.z:+.1f}, p {c.p_value:.2f}"
+                  for c in false_flags))
     dip = Defect("dip", 3298.0, 3304.0, amplitude_mm=3.0)
-    spec = RunSpec("later", "up", 80.0, "ios", seed=4242, car_scale={f: 1.02 for f in CAR_FIELDS})
+    specs = [RunSpec("later1", "up", 80.0, "ios", seed=4242, car_scale={f: 1.02 for f in CAR_FIELDS}),
+             RunSpec("later2", "down", 95.0, "android", seed=4243, car_scale={f: 0.98 for f in CAR_FIELDS})]
     sub = workdir / "later"
     sub.mkdir(exist_ok=True)
-    later = analyse_runs([spec], line, sub, grid, defects=[dip], time_days=30.0, progress=lambda *_: None)[0]
-    rec = check_run(state, later.estimate)
-    found = detect_changes(state, later.estimate, rec)
-    hit = [c for c in found if c.channel == "vertical" and abs(c.peak_m - 3301.0) < 10.0]
-    say(f"   a later run over a new 3 mm, 6 m dip at 3+301.0: {len(found)} flag(s); the dip "
-        + (f"found at {hit[0].location}, size {hit[0].size_mm:+.2f} mm (versine {hit[0].versine_size_mm:+.2f}), "
-           f"z {hit[0].z:+.1f}, p {hit[0].p_value:.1e}" if hit else "NOT found"))
-    for c in found:
-        if c not in hit:
-            say(f"     other flag: {c.channel} at {c.location}: {c.size_mm:+.2f} mm, z {c.z:+.1f}")
-    return {"false_flags": [c.to_dict() for c in false_flags], "later_run_flags": [c.to_dict() for c in found],
-            "dip_found": bool(hit)}
+    later = analyse_runs(specs, line, sub, grid, defects=[dip], time_days=30.0, progress=lambda *_: None)
+    found1 = detect_changes(state, later[0].estimate, check_run(state, later[0].estimate))
+    found2 = confirm_changes(detect_changes(state, later[1].estimate, check_run(state, later[1].estimate)), found1)
+    found = found1 + found2
+    for name, fl in (("first later run", found1), ("second later run", found2)):
+        hit = [c for c in fl if c.channel == "vertical" and abs(c.peak_m - 3301.0) < 10.0]
+        say(f"   {name} over a new 3 mm, 6 m dip at 3+301.00: "
+            + (f"found at {hit[0].location}, size {hit[0].size_mm:+.2f} mm (versine {hit[0].versine_size_mm:+.2f}), "
+               f"z {hit[0].z:+.1f}, p {hit[0].p_value:.1e} ({'significant' if hit[0].significant else 'candidate'}"
+               f"{', confirmed by ' + ', '.join(hit[0].confirmed_by) if hit[0].confirmed_by else ''})" if hit else
+               "NOT found"))
+        for c in fl:
+            if c not in hit:
+                say(f"     other: {c.channel} at {c.location}: {c.size_mm:+.2f} mm, z {c.z:+.1f}, p {c.p_value:.2f}"
+                    f" ({'significant' if c.significant else 'candidate'})")
+    hit = [c for c in found2 if c.channel == "vertical" and abs(c.peak_m - 3301.0) < 10.0]
+    return {"flags_good_runs": [c.to_dict() for c in false_flags], "later_run_flags": [c.to_dict() for c in found],
+            "dip_confirmed": bool(hit and hit[0].significant)}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -530,7 +540,7 @@ def scale_bench(n_runs: int = 1000, line_km: float = 50.0, seed: int = 1, *, say
         run = synthetic_run(k, truth, common, grid, seed)
         t1 = time.perf_counter()
         rec = check_run(state, run)
-        n_flags += len(detect_changes(state, run, rec)) if state.records else 0
+        n_flags += sum(c.significant for c in detect_changes(state, run, rec)) if state.records else 0
         state.add(run, rec)
         t2 = time.perf_counter()
         t_syn += t1 - t0
@@ -576,31 +586,46 @@ print(json.dumps(out))
 # ----------------------------------------------------------------------------------------------
 # calibration of the error model (reproduces the constants of trackscope.fusion.error_model)
 # ----------------------------------------------------------------------------------------------
-def calibration_specs(n: int = 20, seed: int = 77) -> list[tuple[RunSpec, int, int]]:
-    """The calibration runs: (spec, track seed, FRA class); 4 tracks, none the benchmark's."""
+CALIBRATION_TRACKS = ((501, 4), (502, 5), (503, 6), (504, 5))
+
+
+def calibration_specs(per_track: int = 6, seed: int = 77) -> list[tuple[RunSpec, int, int]]:
+    """The calibration runs: (spec, track seed, FRA class); 4 tracks, none the benchmark's, 6 runs each."""
     rng = np.random.default_rng(seed)
     out = []
-    for i in range(n):
-        sp = RunSpec(name=f"cal{i:02d}", direction="up" if i % 2 else "down", cruise_kmh=float(rng.uniform(40, 120)),
-                     convention="ios" if rng.random() < 0.5 else "android", seed=7000 + i,
-                     car_scale={f: float(1 + rng.uniform(-0.05, 0.05)) for f in CAR_FIELDS},
-                     tilt_deg=(float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2))))
-        out.append((sp, 500 + i % 4, (4, 5, 6)[i % 3]))
+    i = 0
+    for tseed, fra in CALIBRATION_TRACKS:
+        for _ in range(per_track):
+            sp = RunSpec(name=f"cal{i:02d}", direction="up" if i % 2 else "down",
+                         cruise_kmh=float(rng.uniform(40, 120)),
+                         convention="ios" if rng.random() < 0.5 else "android", seed=7000 + i,
+                         car_scale={f: float(1 + rng.uniform(-0.05, 0.05)) for f in CAR_FIELDS},
+                         tilt_deg=(float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2))))
+            out.append((sp, tseed, fra))
+            i += 1
     return out
 
 
-def calibrate_bench(workdir: Path, *, n: int = 20, say=print) -> dict[str, Any]:
-    """Simulate the calibration runs, fit the error model, measure the common fractions."""
+Z_GRID = (3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0, 30.0)
+
+
+def calibrate_bench(workdir: Path, *, per_track: int = 6, say=print) -> dict[str, Any]:
+    """Simulate the calibration runs and measure what :mod:`trackscope.fusion.error_model` holds:
+    the variance model (ML fit), the share of the error common to runs over one track, the
+    placement's error scale and common share, and the tail of the change statistic."""
+    from trackscope.fusion.changes import change_statistic
+    from trackscope.fusion.condition import run_from_profile
+    from trackscope.fusion.core import FusionOptions, LineGrid, fuse_runs
     from trackscope.fusion.error_model import calibrate, run_features
     from trackscope.fusion.registration import apply_warp, register
 
     line = bench_line()
+    grid = LineGrid.from_range(line.start_m, line.end_m)
     per_ch: dict[str, list] = {"vertical": [], "lateral": []}
     errs: dict[str, list] = {"vertical": [], "lateral": []}
-    warps = []
-    sigmas = []
+    warps, sigmas, groups = [], [], {}
     g = np.arange(800.0, 5200.0, GRID_M)
-    for sp, tseed, fra in calibration_specs(n):
+    for sp, tseed, fra in calibration_specs(per_track):
         log = workdir / f"{sp.name}.csv.gz"
         if log.is_file():
             run = {"log": log, "profile": workdir / f"{sp.name}.profile.csv.gz"}
@@ -616,13 +641,15 @@ def calibrate_bench(workdir: Path, *, n: int = 20, say=print) -> dict[str, Any]:
         xr = apply_warp(x, c[0], GRID_M, w)
         spd = apply_warp(prof["speed_kmh"].to_numpy(), c[0], GRID_M, w, linear=True)
         warps.append((tseed, w.at(np.arange(200.0, 5800.0, 100.0))))
-        sigmas.append((res.summary.get("placement") or [{}])[0].get("chainage_sigma_median_m"))
+        sig = (res.summary.get("placement") or [{}])[0].get("chainage_sigma_median_m")
+        sigmas.append(sig)
+        groups.setdefault(tseed, []).append(run_from_profile(sp.name, grid, prof, chainage_sd_m=sig))
         for k, ch in enumerate(("vertical", "lateral")):
             f = run_features(xr[k], spd, GRID_M)
             per_ch[ch].append({"error_mm": xr[k] - T[k], **f})
             rms = math.sqrt(float(np.nanmean(T[k] ** 2)))
             errs[ch].append((tseed, np.interp(g, c, (xr[k] - T[k]) / rms, left=np.nan, right=np.nan)))
-        say(f"  {sp.name}: {sp.cruise_kmh:.0f} km/h, track {tseed}, FRA class {fra}")
+        say(f"  {sp.name}: {sp.cruise_kmh:.0f} km/h {sp.direction}, track {tseed}, FRA class {fra}")
     out: dict[str, Any] = {}
     for ch in ("vertical", "lateral"):
         model = calibrate(per_ch[ch])
@@ -644,6 +671,27 @@ def calibrate_bench(workdir: Path, *, n: int = 20, say=print) -> dict[str, Any]:
     sig = [s for s in sigmas if s is not None]
     out["placement_common"] = float(np.mean(same_w))
     out["placement_scale"] = float(math.sqrt(np.mean(allw**2)) / np.median(sig)) if sig else None
+    # tail of the change statistic: every run against the fusion of the others of its track (with the
+    # calibrated common fractions), clusters of |z| beyond each threshold per km tested
+    opts = FusionOptions(common_fraction={ch: out[ch]["common_fraction"] for ch in ("vertical", "lateral")})
+    peaks: dict[str, list] = {"vertical": [], "lateral": []}
+    km = 0.0
+    for runs in groups.values():
+        st = fuse_runs(runs, grid, opts)
+        for r in runs:
+            rec = st.records[r.run_id]
+            stat = change_statistic(st, r, rec)
+            for ch, (d, z) in stat.items():
+                ok = np.isfinite(z)
+                if ch == "vertical":
+                    km += ok.sum() * GRID_M / 1000.0
+                idx = np.flatnonzero(ok & (np.abs(z) > Z_GRID[0]))
+                if idx.size:
+                    for grp in np.split(idx, np.flatnonzero(np.diff(idx) > 20) + 1):
+                        peaks[ch].append(float(np.max(np.abs(z[grp]))))
+    out["change_tail_km"] = km
+    out["change_tail_rate_per_km"] = {ch: [[t, float(np.sum(np.array(p) > t) / max(km, 1e-9))] for t in Z_GRID]
+                                      for ch, p in peaks.items()}
     return out
 
 
@@ -716,7 +764,7 @@ def main(argv=None) -> int:
                 print(f"   incremental update with one new {args.scale_km:g} km run (register, check, change test, "
                       f"accumulate): {sc['incremental_full_line_s']:.2f} s (target < 1 s: "
                       f"{'met' if sc['incremental_full_line_s'] < 1.0 else 'NOT met'}); runs excluded "
-                      f"{sc['excluded']}, change flags {sc['false_flags']} (none built in)")
+                      f"{sc['excluded']}, significant change flags {sc['false_flags']} (no change built in)")
         print("")
         print(f"total benchmark time {time.perf_counter() - t_all:.0f} s (shared 2-core machine: timings are "
               f"pessimistic under load)")

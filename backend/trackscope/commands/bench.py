@@ -51,6 +51,10 @@ def add_parser(subparsers) -> None:
                        help="accuracy over speeds, sample rates, noise, parameter errors, mountings, curves "
                             "(options: trackscope bench robustness --help)")
     r.set_defaults(func=_robustness, forward_args=True)
+    fu = sub.add_parser("fusion", add_help=False,
+                        help="multi-run fusion: accuracy, bad run, coverage, change detection, scale (issue 9; "
+                             "options: trackscope bench fusion --help)")
+    fu.set_defaults(func=_fusion, forward_args=True)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -86,6 +90,12 @@ def _robustness(args) -> int:
     from trackscope.bench import robustness
 
     return robustness.main(list(args.extra_args))
+
+
+def _fusion(args) -> int:
+    from trackscope.bench import fusion  # local, like the other benchmarks: only this one needs it
+
+    return fusion.main(list(args.extra_args))
 
 
 def _fmt(x, spec):

@@ -18,7 +18,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -26,7 +26,8 @@ from scipy import stats
 
 from trackscope.fusion.core import CHANNELS, FusionState, RunEstimate, RunRecord
 
-__all__ = ["Change", "StepChange", "km_m", "detect_changes", "find_step_change", "step_change"]
+__all__ = ["Change", "StepChange", "km_m", "change_statistic", "detect_changes", "confirm_changes",
+           "tail_rate_per_km", "find_step_change", "step_change"]
 
 
 def km_m(chainage_m: float) -> str:
@@ -46,7 +47,7 @@ class Change:
     ----------
     channel : str
     start_m, end_m, peak_m : float
-        Stretch where the departure is significant and its largest point, chainage m.
+        Stretch where the departure stands out and its largest point, chainage m.
     location : str
         ``peak_m`` as km+m.
     size_mm : float
@@ -56,8 +57,14 @@ class Change:
     z : float
         Peak normalised difference.
     p_value : float
-        Bonferroni-adjusted probability of so large a departure anywhere on the run by chance.
+        Probability that a run of this length shows so large a departure somewhere by chance,
+        from the measured tail of the statistic (:data:`~trackscope.fusion.error_model.CHANGE_TAIL_RATE_PER_KM`),
+        or — when confirmed — that two runs show it at the same place by chance.
+    significant : bool
+        ``p_value < alpha``.
     run_id : str
+    confirmed_by : list of str
+        Other runs that depart at the same place in the same direction.
     """
 
     channel: str
@@ -69,59 +76,61 @@ class Change:
     versine_size_mm: float
     z: float
     p_value: float
+    significant: bool = True
     run_id: str = ""
+    confirmed_by: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         for k, v in d.items():
             if isinstance(v, float):
-                d[k] = round(v, 6) if k == "p_value" else round(v, 3)
+                d[k] = float(f"{v:.4g}") if k == "p_value" else round(v, 3)
         return d
 
 
-def detect_changes(state: FusionState, run: RunEstimate, record: RunRecord, *, alpha: float = 0.001,
-                   min_size_mm: float = 1.0, correlation_length_m: float = 2.0, merge_m: float = 5.0,
-                   min_runs: int = 2, skip_end_m: float = 100.0) -> list[Change]:
-    """Flag where a registered run departs from the fused state (call before adding the run).
+def tail_rate_per_km(z, channel: str, table: dict | None = None) -> np.ndarray:
+    """Measured rate (clusters per km) of departures beyond ``|z|`` on runs with no change.
 
-    Parameters
-    ----------
-    state : FusionState
-        The fused state without the run (if the run is already in it, it is left out).
-    run : RunEstimate
-    record : RunRecord
-        The run's registration and inflation (from :func:`~trackscope.fusion.core.assess_run`).
-    alpha : float
-        Probability of a false flag on a run of any length.
-    min_size_mm : float
-        Smallest departure reported, mm.
-    correlation_length_m : float
-        Length over which neighbouring errors are correlated, m (sets the number of tests).
-    merge_m : float
-        Significant stretches closer than this are one change.
-    min_runs : int
-        Only points where at least this many runs form the fused state are tested.
-    skip_end_m : float
-        Points closer than this to an end of the run's analysed stretch (a stop, the run's start or
-        end) are not tested: there the estimate's error is largest and least Gaussian (smoother and
-        band-pass start-up at low speed); runs passing at speed test those places.
+    Log-log interpolation of the calibration table; beyond its last point the last slope is
+    continued, but no steeper than ``z^-3`` (the last points rest on few clusters).
+    """
+    from trackscope.fusion.error_model import CHANGE_TAIL_RATE_PER_KM
+
+    tab = np.array((table or CHANGE_TAIL_RATE_PER_KM)[channel], dtype=float)
+    tab = tab[tab[:, 1] > 0]  # thresholds never exceeded carry no information about the rate
+    zt, rt = tab[:, 0], tab[:, 1]
+    keep = np.concatenate([[True], np.diff(rt) < 0])
+    zt, rt = zt[keep], rt[keep]
+    lz = np.log(np.maximum(np.abs(np.asarray(z, dtype=float)), zt[0]))
+    lr = np.interp(lz, np.log(zt), np.log(rt))
+    if zt.size >= 2:
+        # the last points rest on a few clusters: continue no steeper than z^-3 (conservative)
+        slope = max((np.log(rt[-1]) - np.log(rt[-2])) / (np.log(zt[-1]) - np.log(zt[-2])), -3.0)
+        beyond = lz > np.log(zt[-1])
+        lr = np.where(beyond, np.log(rt[-1]) + slope * (lz - np.log(zt[-1])), lr)
+    return np.exp(lr)
+
+
+def change_statistic(state: FusionState, run: RunEstimate, record: RunRecord, *, min_runs: int = 2,
+                     skip_end_m: float = 100.0) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Difference of a registered run from the fused state and its normalised form, per channel.
+
+    ``z = (x − x̂) / √((1 − ρ) φ σ² + σ̂²_ind)`` on the run's slice (NaN where not tested: fewer than
+    ``min_runs`` runs in the state, within ``skip_end_m`` of an end of the run's analysed stretch, or
+    the channel excluded).
 
     Returns
     -------
-    list of Change
-        Sorted by chainage; empty for an excluded channel or run.
+    dict
+        ``{channel: (d_mm, z)}``, arrays of shape (m,).
     """
-    from trackscope.track.versine import versine
-
-    opts = state.options
-    g = state.grid
-    sl = slice(run.i0, run.i0 + run.m)
-    exclude = (run, state.records[run.run_id]) if run.run_id in state.records else None
     from trackscope.fusion.error_model import distance_to_end_m
 
+    opts = state.options
+    sl = slice(run.i0, run.i0 + run.m)
+    exclude = (run, state.records[run.run_id]) if run.run_id in state.records else None
     contrib = state.contribution(run, record)
-    covered = np.zeros(run.m, dtype=bool)
-    tests = {}
+    out = {}
     for ch in CHANNELS:
         x, s, w = contrib[ch]
         if not record.included.get(ch, True):
@@ -129,35 +138,101 @@ def detect_changes(state: FusionState, run: RunEstimate, record: RunRecord, *, a
         mean, _sd, cnt, sd_ind = state.consensus(ch, sl, exclude)
         rho = float(opts.common_fraction.get(ch, 0.0))
         ok = (w > 0) & np.isfinite(mean) & (cnt >= min_runs)
-        ok &= distance_to_end_m(w > 0, g.grid_m) >= skip_end_m
+        ok &= distance_to_end_m(w > 0, state.grid.grid_m) >= skip_end_m
         denom = np.sqrt((1.0 - rho) * record.inflation.get(ch, 1.0) * s**2 + sd_ind**2)
         d = np.where(ok, x - mean, np.nan)
-        z = np.where(ok, d / np.where(ok, denom, 1.0), np.nan)
-        tests[ch] = (d, z)
-        covered |= ok
-    n_eff = max(covered.sum() * g.grid_m / correlation_length_m, 1.0)
-    z_thr = float(stats.norm.isf(alpha / (2.0 * n_eff)))
+        out[ch] = (d, np.where(ok, d / np.where(ok, denom, 1.0), np.nan))
+    return out
+
+
+def detect_changes(state: FusionState, run: RunEstimate, record: RunRecord, *, alpha: float = 0.01,
+                   candidate_p: float = 0.5, min_size_mm: float = 1.0, merge_m: float = 5.0, min_runs: int = 2,
+                   skip_end_m: float = 100.0, z_min: float = 4.0) -> list[Change]:
+    """Where a registered run departs from the fused state (call it before adding the run).
+
+    Parameters
+    ----------
+    state : FusionState
+        The fused state without the run (if the run is in it, it is left out).
+    run : RunEstimate
+    record : RunRecord
+        The run's registration and inflation (from :func:`~trackscope.fusion.core.check_run`).
+    alpha : float
+        A departure is ``significant`` when the probability of one so large anywhere on a run of
+        this length without any change is below ``alpha``.
+    candidate_p : float
+        Less significant departures down to this probability are returned as candidates
+        (``significant=False``): a second run at the same place confirms them
+        (:func:`confirm_changes`).
+    min_size_mm : float
+        Smallest departure reported, mm.
+    merge_m : float
+        Departures closer than this are one change.
+    min_runs, skip_end_m : see :func:`change_statistic`.
+    z_min : float
+        Departures below this |z| are never reported.
+
+    Returns
+    -------
+    list of Change
+        Sorted by chainage.
+    """
+    from trackscope.track.versine import versine
+
+    g = state.grid
+    stat = change_statistic(state, run, record, min_runs=min_runs, skip_end_m=skip_end_m)
+    tested_km = max((float(np.isfinite(z).sum()) * g.grid_m / 1000.0 for _d, z in stat.values()), default=0.0)
     out: list[Change] = []
     c = g.start_m + g.grid_m * (run.i0 + np.arange(run.m))
     gap = int(round(merge_m / g.grid_m))
-    for ch, (d, z) in tests.items():
-        hit = np.isfinite(z) & (np.abs(z) > z_thr) & (np.abs(d) >= min_size_mm)
+    for ch, (d, z) in stat.items():
+        hit = np.isfinite(z) & (np.abs(z) > z_min) & (np.abs(d) >= min_size_mm)
         if not hit.any():
             continue
         vd = versine(np.where(np.isfinite(d), d, 0.0), g.grid_m, 10.0)
         idx = np.flatnonzero(hit)
-        groups = np.split(idx, np.flatnonzero(np.diff(idx) > gap) + 1)
-        for grp in groups:
+        for grp in np.split(idx, np.flatnonzero(np.diff(idx) > gap) + 1):
             a, b = grp[0], grp[-1]
             k = a + int(np.argmax(np.abs(z[a:b + 1])))
             zk = float(z[k])
-            p = float(min(1.0, 2.0 * n_eff * float(stats.norm.sf(abs(zk)))))
+            p = float(-np.expm1(-float(tail_rate_per_km(zk, ch)) * tested_km))
+            if p > candidate_p:
+                continue
             lo, hi = max(k - 20, 0), min(k + 21, run.m)
             vs = vd[lo:hi]
             vpk = float(vs[np.nanargmax(np.abs(vs))]) if np.isfinite(vs).any() else float("nan")
             out.append(Change(ch, float(c[a]), float(c[b]), float(c[k]), km_m(c[k]), float(d[k]), vpk, zk, p,
-                              run.run_id))
+                              p < alpha, run.run_id))
     out.sort(key=lambda ch_: (ch_.peak_m, ch_.channel))
+    return out
+
+
+def confirm_changes(new: Sequence[Change], earlier: Sequence[Change], *, within_m: float = 5.0,
+                    alpha: float = 0.01) -> list[Change]:
+    """Mark departures that other runs showed at the same place, in the same direction.
+
+    For a departure of run B with an earlier departure of run A within ``within_m``, the chance of
+    both by accident is ``p_B`` times the chance that run A had a departure as large within that
+    window (its measured rate times the window length).
+
+    Returns
+    -------
+    list of Change
+        ``new`` with ``confirmed_by``, ``p_value`` and ``significant`` updated.
+    """
+    out = []
+    for ch_new in new:
+        best = ch_new.p_value
+        by = []
+        for e in earlier:
+            if e.run_id == ch_new.run_id or e.channel != ch_new.channel or np.sign(e.size_mm) != np.sign(ch_new.size_mm):
+                continue
+            if abs(e.peak_m - ch_new.peak_m) > within_m:
+                continue
+            local = float(tail_rate_per_km(e.z, e.channel)) * 2.0 * within_m / 1000.0
+            best = min(best, ch_new.p_value * min(local, 1.0))
+            by.append(e.run_id)
+        out.append(replace(ch_new, p_value=best, significant=best < alpha, confirmed_by=sorted(set(by))))
     return out
 
 

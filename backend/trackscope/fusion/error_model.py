@@ -36,7 +36,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["ErrorModel", "DEFAULT_MODEL", "COMMON_FRACTION", "PLACEMENT_SCALE", "PLACEMENT_COMMON", "run_features",
+__all__ = ["ErrorModel", "DEFAULT_MODEL", "COMMON_FRACTION", "PLACEMENT_SCALE", "PLACEMENT_COMMON",
+           "CHANGE_TAIL_RATE_PER_KM", "run_features",
            "run_sd", "calibrate", "distance_to_end_m"]
 
 V_REF_MPS = 25.0
@@ -78,28 +79,40 @@ class ErrorModel:
         return dict(self.__dict__)
 
 
-#: Fitted by :func:`calibrate` on 20 simulated runs of ``trackscope bench fusion --calibrate``
-#: (4 tracks of FRA class 4-6, 40-120 km/h, cars ±5 %, both directions and conventions;
-#: none of them the benchmark's track).  Validation on the 8 benchmark runs: RMS of the normalised
-#: error 0.99 (vertical) / 0.97 (lateral), 76 % within 1σ.
+#: Fitted by :func:`calibrate` on the 24 calibration runs of ``trackscope bench fusion --calibrate``
+#: (4 tracks of FRA class 4-6, 6 runs each, 40-120 km/h, cars ±5 %, both directions and
+#: conventions; none of them the benchmark's track).  Validation on the benchmark's 8 runs:
+#: docs/fusion.md.
 DEFAULT_MODEL = {
-    "vertical": ErrorModel(a0=5.54e-4, a1=2.76e-3, c1=231.6, l1_m=28.4, c2=38.3, l2_m=141.2, floor_mm=0.0167),
-    "lateral": ErrorModel(a0=8.78e-4, a1=3.81e-3, c1=176.9, l1_m=29.2, c2=13.7, l2_m=147.5, floor_mm=0.0223),
+    "vertical": ErrorModel(a0=3.36e-4, a1=3.13e-3, c1=531.6, l1_m=22.5, c2=21.6, l2_m=155.2, floor_mm=0.0170),
+    "lateral": ErrorModel(a0=7.88e-4, a1=3.85e-3, c1=297.6, l1_m=19.7, c2=14.1, l2_m=165.7, floor_mm=0.0143),
 }
 
-#: Mean correlation of the errors of two runs over the same track (calibration runs sharing a
-#: track: 0.51 vertical, 0.40 lateral; the benchmark's 8 runs: 0.52 / 0.44).
-COMMON_FRACTION = {"vertical": 0.51, "lateral": 0.40}
+#: Mean correlation of the errors of two runs over the same track (calibration runs: 0.505 vertical,
+#: 0.508 lateral; runs over different tracks: about 0).  Shared errors: the smoother's shrinkage and
+#: the regularised wheelbase deconvolution (gain 0.78-0.88 at 6 m for every run), the curving removal.
+COMMON_FRACTION = {"vertical": 0.505, "lateral": 0.508}
 
+#: Measured placement error over the placement's own σ: the calibration runs' chainage error
+#: (registered to the truth) is 0.547 times the median σ that ``place_run`` reports.
+PLACEMENT_SCALE = 0.547
 
-#: Measured placement error over the placement's own σ: the 20 calibration runs' chainage error
-#: (registered to the truth) is 0.56 m RMS where ``place_run`` reports a median σ of 1.0 m.
-PLACEMENT_SCALE = 0.56
-
-#: Correlation of the chainage errors of two runs over the same track (calibration: 0.67; runs on
+#: Correlation of the chainage errors of two runs over the same track (calibration: 0.59; runs on
 #: different tracks: -0.04): the curvature anchors are biased by the track's own long-wavelength
 #: alignment, the same for every run, so most of the placement error does not average out.
-PLACEMENT_COMMON = 0.67
+PLACEMENT_COMMON = 0.594
+
+#: Rate (per km of run tested) of departures from the fused state whose peak |z| exceeds each
+#: threshold, on the calibration runs over unchanged track (each run against the fusion of the
+#: other 5 of its track; 137 km tested per channel).  Single runs have local error bursts, so the
+#: tail is far heavier than a Gaussian's (4σ: 0.5/km where a Gaussian with a 2 m correlation
+#: length gives 0.03/km).  Beyond the table the tail is continued no steeper than z^-3.
+CHANGE_TAIL_RATE_PER_KM = {
+    "vertical": [[3, 1.739], [4, 0.509], [5, 0.291], [6, 0.146], [7, 0.116], [8, 0.0873], [10, 0.0437],
+                 [12, 0.0291], [15, 0.00728]],
+    "lateral": [[3, 1.870], [4, 0.655], [5, 0.291], [6, 0.167], [7, 0.0873], [8, 0.0509], [10, 0.0218],
+                [12, 0.00728]],
+}
 
 
 def distance_to_end_m(finite, grid_m: float) -> np.ndarray:
