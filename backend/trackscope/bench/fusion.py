@@ -249,7 +249,7 @@ class AnalysedRun:
 
 
 def analyse_runs(specs, line: Line, workdir: Path, grid, *, progress=print, defects=(), day: float = 0.0,
-                 time_days: float = 0.0) -> list[AnalysedRun]:
+                 time_days: float = 0.0, reference=None) -> list[AnalysedRun]:
     """Simulate (or reuse from ``workdir``) and analyse every run; build its :class:`RunEstimate`."""
     from trackscope.fusion.condition import run_from_profile
 
@@ -261,7 +261,7 @@ def analyse_runs(specs, line: Line, workdir: Path, grid, *, progress=print, defe
         else:
             run = {"log": log, "profile": workdir / f"{sp.name}.profile.csv.gz"}
         t0 = time.perf_counter()
-        res = analyze_run(run["log"], read_sidecar(run["log"]), line=line)
+        res = analyze_run(run["log"], read_sidecar(run["log"]), line=line, reference=reference)
         t_an = time.perf_counter() - t0
         place = (res.summary.get("placement") or [{}])[0]
         sig = place.get("chainage_sigma_median_m")
@@ -423,6 +423,42 @@ def accuracy_bench(runs: list[AnalysedRun], bad: AnalysedRun | None, grid, *, sa
     res["coverage"] = cov
     res["state"] = state
     return res
+
+
+def reference_bench(specs, line: Line, workdir: Path, grid, *, say=print) -> dict[str, Any]:
+    """Section A2: the same runs with a recording-car reference of the line (the pipeline then aligns
+    every run's chainage to it), i.e. with the consensus frame fixed by the reference."""
+    from trackscope.fusion.condition import fused_arrays
+    from trackscope.fusion.core import fuse_runs, plain_mean
+    from trackscope.ingest.reference import load_reference
+    from trackscope.simulate.line_run import recording_car_reference, true_track
+
+    track = true_track(line, day=0.0, seed=TRACK_SEED, fra_class=FRA_CLASS)
+    ref_path = recording_car_reference(workdir / "reference.csv.gz", line, track, seed=7)
+    reference = load_reference(ref_path, line=line)
+    runs = analyse_runs(specs, line, workdir, grid, reference=reference, progress=lambda *_: None)
+    truth = runs[0].truth
+    cg = grid.chainage_m
+    mask = (cg > grid.start_m + 100) & (cg < grid.start_m + (grid.n - 1) * grid.grid_m - 100)
+    state = fuse_runs([r.estimate for r in runs], grid)
+    arr = fused_arrays(state)
+    fused = np.vstack([arr["vertical_mm"], arr["lateral_mm"]])
+    pm, _ = plain_mean([r.estimate for r in runs], grid)
+    singles = {ch: min(score(_full(grid, r.estimate)[k], truth[k], mask)["rmsd_pct"] for r in runs)
+               for k, ch in enumerate(("vertical", "lateral"))}
+    out = {}
+    say("")
+    say("A2. The same 8 runs with a recording-car reference of the line (each run's chainage aligned to it by the")
+    say("    pipeline, as analyze --reference does): the consensus frame then comes from the reference")
+    for k, ch in enumerate(("vertical", "lateral")):
+        f = score(fused[k], truth[k], mask)
+        p = score(pm[k], truth[k], mask)
+        cov = _coverage(fused[k], arr[f"{ch}_sd_mm"], truth[k], mask)
+        ok = f["rmsd_pct"] <= 4.0 and f["cc"] >= 0.999
+        out[ch] = {"fused": f, "plain_mean": p, "best_single_rmsd_pct": singles[ch], "coverage": cov}
+        say(f"   {ch:8} as placed: fused {_fmt_s(f)} (target RMSD <= 4 %, CC >= 0.999: {'met' if ok else 'NOT met'}), "
+            f"plain mean {_fmt_s(p)}, best single {singles[ch]:.1f} %; coverage of the CSV sigma {100 * cov:.1f} %")
+    return out
 
 
 def change_bench(runs: list[AnalysedRun], state, line: Line, grid, workdir: Path, *, say=print) -> dict[str, Any]:
@@ -705,6 +741,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workdir", type=Path, help="keep (and reuse) the simulated logs here")
     ap.add_argument("--no-bad", action="store_true", help="skip the bad-run case")
     ap.add_argument("--no-changes", action="store_true", help="skip the change-detection section")
+    ap.add_argument("--no-reference", action="store_true", help="skip the runs analysed with a recording-car reference")
     ap.add_argument("--scale-runs", type=int, default=1000, help="runs of the scale test (0 = skip; default 1000)")
     ap.add_argument("--scale-km", type=float, default=50.0, help="line length of the scale test, km (default 50)")
     ap.add_argument("--calibrate", action="store_true",
@@ -737,6 +774,15 @@ def main(argv=None) -> int:
         bad = next((r for r in analysed if r.spec.loose), None)
         res = accuracy_bench(good, bad, grid)
         state = res.pop("state")
+        if not args.no_reference:
+            sub = workdir / "with_reference"
+            sub.mkdir(exist_ok=True)
+            for r in good:  # the same logs, analysed again with the reference
+                for suffix in (".csv.gz", ".json", ".profile.csv.gz", ".truth.csv.gz"):
+                    src = workdir / f"{r.spec.name}{suffix}"
+                    if src.is_file() and not (sub / src.name).is_file():
+                        (sub / src.name).write_bytes(src.read_bytes())
+            res["with_reference"] = reference_bench([r.spec for r in good], line, sub, grid)
         if not args.no_changes:
             res["changes"] = change_bench(good, state, line, grid, workdir)
         if args.scale_runs > 0:
