@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from trackscope.fusion.changes import confirm_changes, detect_changes, find_step_change, km_m, step_change
-from trackscope.fusion.condition import FUSED_COLUMNS, fused_table, repeatability, section_series
+from trackscope.fusion.condition import FUSED_COLUMNS, fused_arrays, fused_table, repeatability, section_series
 from trackscope.fusion.core import (
     FusionOptions,
     FusionState,
@@ -136,7 +136,7 @@ def test_common_error_does_not_average_out(track):
     err = mean[inner] - track[0][inner]
     emp = np.mean(err**2)
     rep = np.mean(sd[inner] ** 2)
-    # expected (0.5 + 0.5/8) s^2 = 0.5625 s^2; measured ratio reported/empirical 0.97-1.05
+    # expected (0.5 + 0.5/8) s^2 = 0.5625 s^2; measured: empirical 0.58 s^2, reported/empirical 0.974
     assert 0.85 < rep / emp < 1.2
     assert emp > 0.45 * s[0, 0] ** 2
 
@@ -212,6 +212,32 @@ def test_bad_runs_are_flagged_with_the_reason(track):
     a = st.consensus("lateral")[0][inner]
     b = st_good.consensus("lateral")[0][inner]
     assert np.sqrt(np.nanmean((a - b) ** 2)) < 0.02 * np.sqrt(np.nanmean(b**2))
+
+
+def test_incremental_output_is_in_the_mean_placement_frame(track):
+    """Runs added one by one register to the consensus, whose frame is the first runs' placement; the
+    output is moved to the runs' mean placement (a batch fusion re-centres the warps instead)."""
+    grid = _grid(track)
+    n_pts = track.shape[1]
+    c = np.arange(n_pts) * G
+    offsets = [0.9, -0.2, 0.1, -0.3, 0.25, -0.15, 0.05, -0.35, 0.2, -0.1]  # mean 0.04 m
+    runs = [_run(track, k, shift=Warp(c + o, np.full(n_pts, -o), np.full(n_pts, np.nan)), seed=35)
+            for k, o in enumerate(offsets)]
+    st = FusionState(grid, REG)
+    for r in runs:
+        add_run(st, r)
+    raw = np.vstack([st.consensus(ch)[0] for ch in ("vertical", "lateral")])
+    out = fused_arrays(st)
+    moved = np.vstack([out["vertical_mm"], out["lateral_mm"]])
+    lag_raw = register(raw, track, 0.0, G).offset_m
+    lag_out = register(moved, track, 0.0, G).offset_m
+    # the consensus sits at the first run's placement (0.9 m); the output at the mean (0.04 m); measured
+    # 0.890 m, 0.041 m, batch 0.041 m
+    assert abs(lag_raw - 0.9) < 0.05
+    assert abs(lag_out - np.mean(offsets)) < 0.05
+    batch = fuse_runs(runs, grid, REG)
+    assert abs(register(np.vstack([batch.consensus(ch)[0] for ch in ("vertical", "lateral")]), track, 0.0, G).offset_m
+               - np.mean(offsets)) < 0.05
 
 
 def test_plain_mean_suffers_from_a_bad_run_the_fusion_does_not(track):
@@ -326,7 +352,7 @@ def test_change_detection_flags_a_new_dip_only(track):
     assert f.channel == "vertical" and abs(f.peak_m - 3301.0) < 1.0 and f.location.startswith("3+30")
     assert -4.5 < f.size_mm < -2.0
     # one run alone: the measured heavy tail of single-run errors (bursts) limits its significance;
-    # measured z -10.8, p 0.2 -> a candidate
+    # measured z -10.8, p 0.19 -> a candidate; the second run: z -11.1, confirmed p 7e-5
     assert 0.01 < f.p_value < 0.5 and not f.significant
     # a second run over the dip confirms it at the same place: significant
     second = _run(track, 71, seed=62, truth=worse)

@@ -348,3 +348,8 @@ class JobRecord(Base):
     parallelism: Mapped[int] = mapped_column(Integer, default=1)
     runs_per_min: Mapped[float | None] = mapped_column(Float, nullable=True)
     details: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+
+
+# The fused-condition tables (issue 9) live in their own module; importing it here registers them on
+# Base.metadata for Alembic and for every user of the models.
+from trackscope.db import fusion_models as _fusion_models  # noqa: E402,F401

@@ -26,11 +26,12 @@ import pandas as pd
 from trackscope.fusion.changes import km_m
 from trackscope.fusion.core import CHANNELS, FusionState, LineGrid, RunEstimate
 from trackscope.fusion.error_model import run_sd
+from trackscope.fusion.registration import Warp, apply_warp
 from trackscope.track.stats import segment_sd
 from trackscope.track.versine import versine
 
-__all__ = ["FUSED_COLUMNS", "fused_table", "fused_csv", "fused_arrays", "section_condition", "repeatability",
-           "section_series", "run_from_profile", "REPEATABILITY_MM"]
+__all__ = ["FUSED_COLUMNS", "fused_table", "fused_csv", "fused_arrays", "section_condition", "section_metrics",
+           "repeatability", "run_section_residuals", "section_series", "run_from_profile", "REPEATABILITY_MM"]
 
 #: Spec section 4 columns, in order.
 FUSED_COLUMNS = ("distance_m", "speed_kmh", "vertical_mm", "lateral_mm", "vertical_versine_mm", "lateral_versine_mm",
@@ -62,20 +63,40 @@ def fused_arrays(state: FusionState, from_m: float | None = None, to_m: float | 
     dict of ndarray
         ``distance_m``, ``speed_kmh``, ``{ch}_mm``, ``{ch}_versine_mm``, ``{ch}_sd_mm`` (total),
         ``{ch}_sd_shape_mm`` (without the frame term), ``{ch}_n_runs``, ``n_runs`` (runs
-        contributing to either channel), ``frame_sd_m``.
+        contributing to either channel), ``frame_sd_m``, ``frame_offset_m`` (the correction from the
+        consensus frame to the runs' mean placement that was applied: non-zero after incremental
+        updates, about 0 after a batch fusion).
     """
     g = state.grid
     sl = _slice(g, from_m, to_m)
-    pad = int(round(pad_m / g.grid_m))
+    # padding: the versines at the range ends, and the frame correction's source points
+    offset_all = state.frame_offset_m()
+    pad = int(round((pad_m + float(np.max(np.abs(offset_all)) if offset_all.size else 0.0)) / g.grid_m)) + 2
     big = slice(max(sl.start - pad, 0), min(sl.stop + pad, g.n))
     inner = slice(sl.start - big.start, sl.stop - big.start)
+    c_big = g.chainage_m[big]
+    # the consensus frame -> the runs' mean placement: out(c) = consensus(c - offset(c))
+    frame_warp = Warp(c_big, -offset_all[big], np.full(c_big.size, np.nan)) if c_big.size > 1 else Warp.identity()
+    shifted = bool(np.any(offset_all[big] != 0.0))
+
+    def to_frame(values: np.ndarray, linear: bool = False) -> np.ndarray:
+        if not shifted:
+            return values
+        return apply_warp(values, g.start_m + big.start * g.grid_m, g.grid_m, frame_warp, linear=linear)
+
     out: dict[str, np.ndarray] = {"distance_m": g.chainage_m[sl]}
-    out["speed_kmh"] = state.speed_kmh(big)[inner]
-    frame = state.frame_sd_m("vertical", big)
+    out["speed_kmh"] = to_frame(state.speed_kmh(big), linear=True)[inner]
+    frame = to_frame(state.frame_sd_m("vertical", big), linear=True)
     out["frame_sd_m"] = frame[inner]
+    out["frame_offset_m"] = offset_all[sl]
     n_any = np.zeros(sl.stop - sl.start, dtype=np.int32)
     for ch in CHANNELS:
         mean, sd, cnt, _ind = state.consensus(ch, big)
+        mean = to_frame(mean)
+        sd = to_frame(sd, linear=True)
+        if shifted:
+            cf = to_frame(cnt.astype(float), linear=True)
+            cnt = np.where(np.isfinite(cf) & np.isfinite(mean), np.rint(np.nan_to_num(cf)), 0).astype(np.int32)
         slope = np.gradient(np.where(np.isfinite(mean), mean, 0.0), g.grid_m)
         slope = np.where(np.isfinite(mean), slope, np.nan)
         total = np.sqrt(sd**2 + (slope * frame) ** 2)
@@ -256,20 +277,88 @@ def repeatability(state: FusionState, runs: Sequence[RunEstimate], start_m: floa
     return out
 
 
+def section_metrics(state: FusionState, start_m: float, end_m: float) -> dict[str, Any]:
+    """The section's fused 200 m SD (mean over its segments, bias-corrected) with its 1σ, and the peak
+    |10 m versine|, per channel (``{ch}_sd_mm``, ``{ch}_sd_sigma_mm``, ``{ch}_peak_versine_mm``; None
+    where the section is not covered), and the median number of runs (``n_runs``)."""
+    g = state.grid
+    sl = _slice(g, start_m, end_m - 1e-9)
+    d = g.chainage_m[sl]
+    row: dict[str, Any] = {}
+    n_med = []
+    for ch in CHANNELS:
+        mean, sd, cnt, _ind = state.consensus(ch, sl)
+        segs = segment_sd(d, mean, 200.0, start_m=start_m) if np.isfinite(mean).any() else []
+        vals, sigs = [], []
+        for s in segs:
+            m = (d >= s["start_m"]) & (d < s["end_m"]) & np.isfinite(mean)
+            if s["sd"] is None or not m.any():
+                continue
+            var_e = float(np.mean(sd[m] ** 2))
+            vals.append(math.sqrt(max(s["sd"] ** 2 - var_e, 0.0)))
+            # SD of an SD estimate over ~n_eff independent points (5 m apart), plus the error's share
+            n_eff = max(m.sum() * g.grid_m / 5.0, 2.0)
+            sigs.append(s["sd"] / math.sqrt(2.0 * n_eff) + var_e / max(2 * s["sd"], 1e-9))
+        v = versine(mean, g.grid_m, 10.0)
+        row[f"{ch}_sd_mm"] = float(np.mean(vals)) if vals else None
+        row[f"{ch}_sd_sigma_mm"] = float(math.sqrt(np.sum(np.square(sigs))) / len(sigs)) if sigs else None
+        row[f"{ch}_peak_versine_mm"] = float(np.nanmax(np.abs(v))) if np.isfinite(v).any() else None
+        if (cnt > 0).any():
+            n_med.append(float(np.median(cnt[cnt > 0])))
+    row["n_runs"] = int(max(n_med)) if n_med else 0
+    return row
+
+
+def run_section_residuals(state: FusionState, run: RunEstimate, record, sections) -> dict[str, Any]:
+    """A run's difference from the consensus of the others, per section and channel.
+
+    Parameters
+    ----------
+    sections : iterable of (code, start_m, end_m)
+
+    Returns
+    -------
+    dict
+        ``{section_code: {channel: {"rms_diff_mm", "p95_abs_diff_mm", "within_eighth_inch", "n"}}}`` for the
+        sections the run covers with at least 40 compared points.
+    """
+    g = state.grid
+    exclude = (run, state.records[run.run_id]) if run.run_id in state.records else None
+    contrib = state.contribution(run, record)
+    out: dict[str, Any] = {}
+    for code, start_m, end_m in sections:
+        sl = _slice(g, start_m, end_m - 1e-9)
+        lo, hi = max(sl.start, run.i0), min(sl.stop, run.i0 + run.m)
+        if hi - lo < 40:
+            continue
+        item = {}
+        for ch in CHANNELS:
+            x, _s, w = contrib[ch]
+            mean, _sd, cnt, _ind = state.consensus(ch, slice(lo, hi), exclude)
+            xs = x[lo - run.i0:hi - run.i0]
+            ok = (w[lo - run.i0:hi - run.i0] > 0) & np.isfinite(mean) & (cnt >= 1)
+            if ok.sum() < 40:
+                continue
+            dd = xs[ok] - mean[ok]
+            item[ch] = {"rms_diff_mm": float(np.sqrt(np.mean(dd**2))), "p95_abs_diff_mm": float(np.percentile(np.abs(dd), 95)),
+                        "within_eighth_inch": float(np.mean(np.abs(dd) <= REPEATABILITY_MM)), "n": int(ok.sum())}
+        if item:
+            out[code] = item
+    return out
+
+
 def section_series(state: FusionState, runs: Sequence[RunEstimate], start_m: float, end_m: float, *,
                    bin_days: float = 1.0, min_runs: int = 1) -> list[dict[str, Any]]:
     """The section's fused condition over time: one point per time bin of runs.
 
     The runs of each bin (``bin_days`` long, in the current maintenance epoch of the section) are
-    fused with the registrations and weights the state holds, and the bin's fused 200 m SD (mean
-    over the section's segments, bias-corrected) and peak |10 m versine| are taken.
+    fused with the registrations and weights the state holds, and the bin's
+    :func:`section_metrics` are taken.
 
     Returns
     -------
     list of dict
-        ``time_days`` (mean time of the bin's runs), ``n_runs``, and per channel ``{ch}_sd_mm``,
-        ``{ch}_sd_sigma_mm`` (1σ of that SD from the fused values' uncertainty and the number of
-        segments), ``{ch}_peak_versine_mm``.
+        ``time_days`` (mean time of the bin's runs), ``n_runs`` and the :func:`section_metrics` fields.
     """
     g = state.grid
     sl = _slice(g, start_m, end_m - 1e-9)
@@ -288,25 +377,8 @@ def section_series(state: FusionState, runs: Sequence[RunEstimate], start_m: flo
         sub.epoch_days = state.epoch_days
         for r in members:
             sub.add(r, state.records[r.run_id])
-        row: dict[str, Any] = {"time_days": float(np.mean([r.time_days for r in members])), "n_runs": len(members)}
-        for ch in CHANNELS:
-            mean, sd, _cnt, _ind = sub.consensus(ch, sl)
-            d = g.chainage_m[sl]
-            segs = segment_sd(d, mean, 200.0, start_m=start_m)
-            vals, sigs = [], []
-            for s in segs:
-                m = (d >= s["start_m"]) & (d < s["end_m"]) & np.isfinite(mean)
-                if s["sd"] is None or not m.any():
-                    continue
-                var_e = float(np.mean(sd[m] ** 2))
-                vals.append(math.sqrt(max(s["sd"] ** 2 - var_e, 0.0)))
-                # SD of an SD estimate over ~n_eff independent points plus the error's own share
-                n_eff = max(m.sum() * g.grid_m / 5.0, 2.0)
-                sigs.append(s["sd"] / math.sqrt(2.0 * n_eff) + var_e / max(2 * s["sd"], 1e-9))
-            v = versine(mean, g.grid_m, 10.0)
-            row[f"{ch}_sd_mm"] = float(np.mean(vals)) if vals else None
-            row[f"{ch}_sd_sigma_mm"] = float(math.sqrt(np.sum(np.square(sigs))) / len(sigs)) if sigs else None
-            row[f"{ch}_peak_versine_mm"] = float(np.nanmax(np.abs(v))) if np.isfinite(v).any() else None
+        row = section_metrics(sub, start_m, end_m)
+        row.update(time_days=float(np.mean([r.time_days for r in members])), n_runs=len(members))
         out.append(row)
     return out
 

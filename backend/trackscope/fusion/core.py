@@ -316,6 +316,10 @@ class FusionState:
         self.speed_wv = np.zeros(n)
         #: runs recorded before this time (days) do not contribute at the point (maintenance)
         self.epoch_days = np.full(n, -np.inf)
+        #: sum and number of the included runs' warps per point: the consensus frame's offset from the
+        #: runs' mean placement (0 after a batch fusion re-centres the warps; it drifts with increments)
+        self.frame_w = np.zeros(n)
+        self.frame_n = np.zeros(n)
         self.t_ref_days: float | None = None
         self.records: dict[str, RunRecord] = {}
         # warped (registered) arrays of the last few runs: one update uses them several times
@@ -401,6 +405,11 @@ class FusionState:
         w_s = np.where(spd > 0, w_v, 0.0)
         self.speed_w[sl] += sign * w_s
         self.speed_wv[sl] += sign * w_s * spd
+        if not record.excluded:
+            covered = (contrib["vertical"][2] > 0) | (contrib["lateral"][2] > 0)
+            c = self.grid.start_m + self.grid.grid_m * (run.i0 + np.arange(run.m))
+            self.frame_w[sl] += sign * np.where(covered, record.warp.at(c), 0.0)
+            self.frame_n[sl] += sign * covered
         for ch in CHANNELS:  # exact zeros where the last run left (no round-off residue)
             empty = self.count[ch][sl] <= 0
             if empty.any():
@@ -553,6 +562,14 @@ class FusionState:
         w = self.speed_w[sl]
         return np.where(w > 0, self.speed_wv[sl] / np.where(w > 0, w, 1.0), np.nan)
 
+    def frame_offset_m(self, sl: slice | None = None) -> np.ndarray:
+        """Mean warp of the contributing runs, m: the consensus feature at ``c`` lies on average at
+        ``c + offset`` in the runs as placed, so the runs' mean placement puts it there.  The fused
+        output (:func:`trackscope.fusion.condition.fused_arrays`) is resampled by it."""
+        sl = sl or slice(0, self.grid.n)
+        n = self.frame_n[sl]
+        return np.where(n > 0.5, self.frame_w[sl] / np.where(n > 0.5, n, 1.0), 0.0)
+
     def frame_sd_m(self, channel: str = "vertical", sl: slice | None = None) -> np.ndarray:
         """1σ of the consensus frame's chainage, m (NaN where no run contributes).
 
@@ -594,6 +611,8 @@ class FusionState:
                 self.count[ch][a:b] = 0
             self.speed_w[a:b] = 0.0
             self.speed_wv[a:b] = 0.0
+            self.frame_w[a:b] = 0.0
+            self.frame_n[a:b] = 0.0
         for r, rec in zip(runs, recs):
             self._accumulate(r, rec, +1.0)
             self.records[r.run_id] = rec
@@ -603,7 +622,8 @@ class FusionState:
         """Every accumulator as a named array (for ``numpy.savez`` / a database blob)."""
         out = {f"{ch}_{k}": v for ch in CHANNELS for k, v in self.acc[ch].items()}
         out |= {f"{ch}_count": self.count[ch] for ch in CHANNELS}
-        out |= {"speed_w": self.speed_w, "speed_wv": self.speed_wv, "epoch_days": self.epoch_days}
+        out |= {"speed_w": self.speed_w, "speed_wv": self.speed_wv, "epoch_days": self.epoch_days,
+                "frame_w": self.frame_w, "frame_n": self.frame_n}
         out["meta"] = np.array([self.grid.start_m, self.grid.n, self.grid.grid_m,
                                 np.nan if self.t_ref_days is None else self.t_ref_days])
         return out
@@ -621,6 +641,8 @@ class FusionState:
         st.speed_w = np.array(arrays["speed_w"], dtype=float)
         st.speed_wv = np.array(arrays["speed_wv"], dtype=float)
         st.epoch_days = np.array(arrays["epoch_days"], dtype=float)
+        st.frame_w = np.array(arrays.get("frame_w", np.zeros(st.grid.n)), dtype=float)
+        st.frame_n = np.array(arrays.get("frame_n", np.zeros(st.grid.n)), dtype=float)
         st.t_ref_days = None if not np.isfinite(meta[3]) else float(meta[3])
         st.records = dict(records or {})
         return st

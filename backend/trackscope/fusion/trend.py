@@ -65,7 +65,13 @@ class Trend:
         return {"t0_days": self.t0_days, "intercept": self.intercept, "slope_per_day": self.slope_per_day,
                 "slope_per_year": 365.25 * self.slope_per_day,
                 "slope_per_year_90ci": [365.25 * (self.slope_per_day - q * s), 365.25 * (self.slope_per_day + q * s)],
-                "dof": self.dof, "residual_sd": self.residual_sd, "n": self.n}
+                "dof": self.dof, "residual_sd": self.residual_sd, "n": self.n, "cov": self.cov.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Trend":
+        """Inverse of :meth:`to_dict`."""
+        return cls(float(d["t0_days"]), float(d["intercept"]), float(d["slope_per_day"]), np.array(d["cov"], dtype=float),
+                   int(d["dof"]), float(d["residual_sd"]), int(d["n"]))
 
 
 def fit_trend(t_days, y, sigma=None) -> Trend:

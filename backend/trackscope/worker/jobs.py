@@ -36,6 +36,7 @@ from trackscope.db.session import session_scope
 from trackscope.estimation.params import PRESETS, load_vehicle
 from trackscope.ingest.reader import LogError
 from trackscope.pipeline import PROFILE_COLUMNS, AnalysisOptions, analyze_run
+from trackscope.worker import condition
 
 log = logging.getLogger("trackscope.worker")
 STAGES = ("parse", "orient", "distance", "filter", "sections")
@@ -313,6 +314,7 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
                                  progress=rep.progress)
         write_results(run_id, token, result, inputs_hash=inputs_hash, options=options, reference_id=ref_id,
                       started_at=started, trigger=trigger, url=url)
+        _update_condition(run_id, trigger, url)
         return m.DONE
     except LostClaim as exc:
         log.warning("%s", exc)
@@ -329,6 +331,15 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
     except LostClaim:
         return "skipped"
     return m.FAILED
+
+
+def _update_condition(run_id: int, trigger: str, url: str | None) -> None:
+    """Fold the new analysis into its line's fused condition (issue 9); never fails the analysis."""
+    try:
+        # a re-analysis job marks the line stale and recomputes it once at its end (nightly)
+        condition.update_after_analysis(run_id, url, recompute=trigger == "upload")
+    except Exception:
+        log.exception("updating the fused condition after run %s failed", run_id)
 
 
 def execute_in_child(run_id: int, trigger: str, allow_from: tuple[str, ...], env: dict[str, str]) -> str:

@@ -21,7 +21,7 @@ from sqlalchemy.exc import IntegrityError
 from trackscope import ALGORITHM_VERSION
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
-from trackscope.worker import jobs
+from trackscope.worker import condition, jobs
 
 log = logging.getLogger("trackscope.nightly")
 
@@ -93,6 +93,8 @@ def reanalyze(run_ids: list[int], *, parallelism: int = 2, kind: str = "manual",
         out = {"id": job.id, "kind": kind, "slot": slot, "n_selected": len(run_ids), "n_done": job.n_done,
                "n_failed": job.n_failed, "n_skipped": job.n_skipped, "parallelism": job.parallelism,
                "elapsed_s": round(elapsed_s, 3), "runs_per_min": rpm}
+    # fused line conditions with re-analysed runs, or built by another fusion version, are rebuilt once
+    out["conditions_recomputed"] = condition.recompute_stale(url)
     log.info("re-analysis job %s", out)
     return out
 
