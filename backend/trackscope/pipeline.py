@@ -6,7 +6,7 @@ nightly re-analysis alike, so that a run gives the same result whichever way it 
 Data flow (one direction only)::
 
     log v1 --ingest.prepare_run--> pieces (uniform 100 Hz, vehicle axes, speed, distance)
-          --ingest.line.place_run--> chainage per sample (when a line is given)
+          --ingest.placement.place_run--> chainage per sample (when a line is given)
           --ingest.curves.remove_curving--> lateral channel without the quasi-static curving response
           --estimation.estimator.estimate_channel--> band-limited profiles on the 0.25 m distance grid
           --track.*--> versines, PSD and FRA class, 200 m SD, exceedances, reference scores
@@ -29,11 +29,14 @@ from trackscope.channels import run_channels
 from trackscope.estimation.estimator import ChannelEstimate, EstimatorOptions, estimate_channel
 from trackscope.estimation.params import VehicleParams, load_vehicle
 from trackscope.ingest.curves import remove_curving
-from trackscope.ingest.line import Line, Placement, place_run
+from trackscope.ingest.limits import LOG_LIMITS, ReadLimits
+from trackscope.ingest.placement import Placement, place_run
 from trackscope.ingest.prepare import Piece, prepare_run
 from trackscope.ingest.reference import Reference, align_to_reference, score_against_reference
 from trackscope.results import Exceedance, SectionResult
+from trackscope.track.line import Line
 from trackscope.track.psd import profile_psd
+from trackscope.track.runs import finite_runs
 from trackscope.track.stats import segment_sd
 from trackscope.track.versine import versine
 
@@ -367,6 +370,7 @@ def analyze_run(
     reference: Reference | None = None,
     options: AnalysisOptions | None = None,
     progress: ProgressFn | None = None,
+    limits: ReadLimits = LOG_LIMITS,
 ) -> AnalysisResult:
     """Analyse one run log into track geometry.
 
@@ -384,6 +388,9 @@ def analyze_run(
     options : AnalysisOptions, optional
     progress : callable(stage, fraction), optional
         Called with stages ``parse``, ``orient``, ``distance``, ``filter``, ``sections``.
+    limits : ReadLimits, optional
+        Caps on the log's decompressed text and rows while it is read (docs/ingest.md); they
+        bound memory and never change a result.
 
     Returns
     -------
@@ -412,7 +419,7 @@ def analyze_run(
         watch.report(fraction)
 
     watch.stage("parse")
-    prepared = prepare_run(log, metadata, fs_hz=options.fs_hz, progress=ingest_progress)
+    prepared = prepare_run(log, metadata, fs_hz=options.fs_hz, progress=ingest_progress, limits=limits)
     warnings.extend(prepared.warnings)
     setup = run_setup(metadata, options)
 
@@ -548,9 +555,7 @@ def trim_edges(values: np.ndarray, grid_m: float, edge_m: float) -> np.ndarray:
     n_edge = int(round(edge_m / grid_m))
     if n_edge <= 0 or out.size == 0:
         return out
-    finite = np.isfinite(out)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], finite.astype(np.int8), [0]])))
-    for a, b in zip(edges[::2], edges[1::2]):
+    for a, b in finite_runs(out):
         out[a: min(a + n_edge, b)] = np.nan
         out[max(b - n_edge, a): b] = np.nan
     return out

@@ -25,11 +25,12 @@ import numpy as np
 import pandas as pd
 
 from trackscope.estimation.params import load_vehicle
-from trackscope.ingest.line import Curve, Line, Station, local_to_latlon
 from trackscope.ingest.metadata import read_sidecar
 from trackscope.pipeline import analyze_run
 from trackscope.simulate.line_run import simulate_line_run
+from trackscope.track.earth import local_to_latlon
 from trackscope.track.filters import bandpass_distance
+from trackscope.track.line import Curve, Line, Station
 from trackscope.track.stats import cc, rmsd_pct
 
 __all__ = ["RunSpec", "bench_line", "default_specs", "simulate_run", "loose_device", "main"]

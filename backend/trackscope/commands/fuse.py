@@ -24,7 +24,7 @@ from trackscope.fusion.changes import detect_changes, find_step_change
 from trackscope.fusion.condition import fused_csv, repeatability, run_from_profile, section_condition, section_series
 from trackscope.fusion.core import FusionOptions, LineGrid, fuse_runs
 from trackscope.fusion.trend import fit_trend, forecast_crossing
-from trackscope.ingest.line import load_line
+from trackscope.track.line import load_line
 from trackscope.ingest.metadata import check_metadata, read_sidecar
 from trackscope.ingest.reader import LogError
 from trackscope.pipeline import analyze_run

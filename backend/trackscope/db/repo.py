@@ -12,9 +12,10 @@ import numpy as np
 from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session as DbSession
 
+from trackscope.config import get_settings
 from trackscope.db import arrays, blobstore
 from trackscope.db import models as m
-from trackscope.ingest.line import Line, load_line
+from trackscope.track.line import Line, load_line
 from trackscope.ingest.metadata import MetadataError, RunMetadata, check_metadata, check_on_line
 from trackscope.ingest.reference import Reference, load_reference
 
@@ -57,7 +58,7 @@ def upsert_line(db: DbSession, definition: dict[str, Any]) -> tuple[m.Line, bool
     """Store (or replace) a line, its stations and sections from a line definition.
 
     Returns ``(row, changed)``; ``changed`` is False when an identical definition was stored already.
-    Raises ValueError (the line loader's :class:`~trackscope.ingest.line.LineError`) for an invalid definition.
+    Raises ValueError (the line loader's :class:`~trackscope.track.line.LineError`) for an invalid definition.
     """
     line_obj = load_line(definition)
     stored_def = jsonable(line_obj.to_dict())
@@ -103,7 +104,7 @@ def store_reference(db: DbSession, line: m.Line, data: bytes, filename: str = ""
         m.ReferenceRecording.line_id == line.id, m.ReferenceRecording.sha256 == sha))
     if existing is not None:
         return existing, False
-    ref_obj = load_reference(data, line.code)
+    ref_obj = load_reference(data, line.code, limits=get_settings().reference_limits())
     for old in db.scalars(select(m.ReferenceRecording).where(m.ReferenceRecording.line_id == line.id)):
         old.is_current = False
     recorded_at = ref_obj.source.get("recorded_at")
@@ -133,7 +134,7 @@ def current_reference(db: DbSession, line_id: int) -> m.ReferenceRecording | Non
 
 def reference_object(row: m.ReferenceRecording, line_code: str) -> Reference:
     """The pipeline's Reference for a stored recording (parsed again from the kept raw file)."""
-    return load_reference(blobstore.read_bytes(row.sha256), line_code)
+    return load_reference(blobstore.read_bytes(row.sha256), line_code, limits=get_settings().reference_limits())
 
 
 # ---------------------------------------------------------------------------------------------- runs

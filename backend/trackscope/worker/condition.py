@@ -25,11 +25,11 @@ import math
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from sqlalchemy import delete, select, update
 
-from trackscope.api.profiles import profile_frame
+from trackscope.db import arrays, repo
 from trackscope.db import models as m
-from trackscope.db import repo
 from trackscope.db.fusion_models import (
     ChangeFlag,
     ConditionChunk,
@@ -41,9 +41,18 @@ from trackscope.db.fusion_models import (
 from trackscope.db.session import session_scope
 from trackscope.fusion.changes import Change, confirm_changes, detect_changes, find_step_change, km_m
 from trackscope.fusion.condition import run_from_profile, run_section_residuals, section_metrics
-from trackscope.fusion.core import CHANNELS, FusionOptions, FusionState, LineGrid, RunEstimate, RunRecord, \
-    check_run, fuse_runs
+from trackscope.fusion.core import (
+    CHANNELS,
+    FusionOptions,
+    FusionState,
+    LineGrid,
+    RunEstimate,
+    RunRecord,
+    check_run,
+    fuse_runs,
+)
 from trackscope.fusion.registration import Warp
+from trackscope.pipeline import PROFILE_COLUMNS
 
 log = logging.getLogger("trackscope.condition")
 
@@ -187,6 +196,20 @@ def line_grid(line_obj) -> LineGrid:
 
 def run_time_days(run: m.Run) -> float:
     return days_of(run.started_at) or days_of(run.uploaded_at) or 0.0
+
+
+def profile_frame(db, an: m.Analysis) -> pd.DataFrame:
+    """An analysis' stored profile as a frame of the spec section-3 columns (float32 blobs -> float64)."""
+    rows = dict(db.execute(select(m.ProfileArray.name, m.ProfileArray.data).where(
+        m.ProfileArray.analysis_id == an.id, m.ProfileArray.name.in_(PROFILE_COLUMNS))).all())
+    if "distance_m" in rows:
+        dist = arrays.decode(rows["distance_m"], "<f8")
+    else:
+        dist = (an.grid_start_m or 0.0) + (an.grid_m or 0.25) * np.arange(an.n_points, dtype=float)
+    data = {"distance_m": dist}
+    for c in PROFILE_COLUMNS[1:]:
+        data[c] = arrays.decode(rows[c]).astype(float) if c in rows else np.full(dist.size, np.nan)
+    return pd.DataFrame(data)
 
 
 def run_estimate(db, run: m.Run, an: m.Analysis, grid: LineGrid) -> RunEstimate | None:
