@@ -7,6 +7,7 @@ import { chainage, length, num, date, stationNamer } from './format.js';
 import { chip, parseTolerances, COLORS, CONDITIONS } from './levels.js';
 import { startPage } from './layout.js';
 import { renderStrip } from './plots.js';
+import { lineConditionBlock } from './condition.js';
 
 function sectionHref(line, section, atM) {
   const base = `/lines/${encodeURIComponent(line.code)}/sections/${encodeURIComponent(section.code)}`;
@@ -69,6 +70,7 @@ async function lineCard(line) {
   } catch (err) {
     card.appendChild(errorBox('Exceedances of this line could not be loaded.', err.message));
   }
+  card.appendChild(lineConditionBlock(line)); // fused condition of all runs first (issue 9)
   card.appendChild(sectionsTable(line, order));
   return { card, draw: () => renderStrip(strip, line, exceedances, order, (e) => {
     const s = (line.sections || []).find((x) => x.code === e.section)

@@ -9,6 +9,7 @@ import { parseTolerances, statusChip } from './levels.js';
 import { startPage } from './layout.js';
 import { ChainageViewer, renderPsd } from './plots.js';
 import { exceedanceTable, exportLinks, facts, runProgress, runSectionsTable, toleranceNote } from './widgets.js';
+import { runConditionBlock } from './condition.js';
 
 const POLL_MS = 1000;
 
@@ -123,6 +124,7 @@ startPage('runs', async (user, main) => {
     const summary = summaryFacts(run.summary);
     replace(body,
       summary ? el('section', { class: 'panel' }, el('h2', {}, 'Run summary'), summary) : null,
+      run.line ? runConditionBlock(id) : null, // its part in the line's fused condition (issue 9)
       el('section', { class: 'panel' }, el('h2', {}, 'Sections'), runSectionsTable(sections || [], run.line, order, stationName)),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine (whole run)'),
         el('span', { class: 'plot-note' }, 'drag to zoom along chainage, double-click to reset; ◆ exceedance peaks'),

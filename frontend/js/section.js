@@ -9,6 +9,7 @@ import { parseTolerances } from './levels.js';
 import { startPage } from './layout.js';
 import { ChainageViewer, renderPsd, renderHistory, REF_COLOR } from './plots.js';
 import { exceedanceTable, scoresTable, sectionFacts, sectionExports, toleranceNote } from './widgets.js';
+import { mountSectionCondition } from './condition.js';
 
 function parsePath() {
   const m = location.pathname.match(/^\/lines\/([^/]+)\/sections\/([^/]+)\/?$/);
@@ -56,7 +57,9 @@ startPage('lines', async (user, main) => {
         el('h1', { id: 'section-title' }, title),
         el('div', { class: 'muted' }, `Section ${sec.code} · ${chainage(sec.start_m)} – ${chainage(sec.end_m)} · ${length(sec.end_m - sec.start_m)}`)),
       el('div', { class: 'actions' }, sortedHistory.length ? el('div', {}, el('label', { for: 'run-select' }, 'Run shown'), runSel) : null)),
+    el('div', { id: 'section-condition' }), // the fused condition first (issue 9); the single run below
     el('div', { id: 'section-body' }));
+  mountSectionCondition(byId('section-condition'), lineCode, sec, user).catch((err) => byId('section-condition').appendChild(errorBox('The fused condition could not be shown.', err.message)));
 
   if (!data.latest) {
     byId('section-body').appendChild(el('div', { class: 'message info' }, 'No analysed run covers this section yet.'));
