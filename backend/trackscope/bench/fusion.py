@@ -264,10 +264,9 @@ def analyse_runs(specs, line: Line, workdir: Path, grid, *, progress=print, defe
         t0 = time.perf_counter()
         res = analyze_run(run["log"], read_sidecar(run["log"]), line=line, reference=reference)
         t_an = time.perf_counter() - t0
-        place = (res.summary.get("placement") or [{}])[0]
-        sig = place.get("chainage_sigma_median_m")
         est = run_from_profile(sp.name, grid, res.profile, time_days=time_days, direction=res.summary.get("direction"),
-                               chainage_sd_m=sig, info={"cruise_kmh": sp.cruise_kmh})
+                               summary=res.summary, info={"cruise_kmh": sp.cruise_kmh})
+        sig = est.chainage_sd_m
         tr = truth_on_grid(run["profile"], grid.chainage_m)
         out.append(AnalysedRun(sp, est, np.vstack([tr["vertical"], tr["lateral"]]), t_an, sig))
         progress(f"  {sp.name}: {sp.direction:4} {sp.cruise_kmh:5.1f} km/h {sp.convention:7}"
@@ -586,13 +585,19 @@ def scale_bench(n_runs: int = 1000, line_km: float = 50.0, seed: int = 1, *, say
         km_total += run.m * GRID_M / 1000.0
         if (k + 1) % max(1, n_runs // 10) == 0:
             say(f"  {k + 1} runs fused ({km_total:.0f} run-km), fusion {t_fuse:.0f} s so far")
-    # one more, timed on its own
+    # one more, timed on its own: three times (added, then taken out again), the shared machine's
+    # load makes single timings scatter
     run = synthetic_run(n_runs, truth, common, grid, seed, min_km=line_km * 0.999)
-    t0 = time.perf_counter()
-    rec = check_run(state, run)
-    flags = detect_changes(state, run, rec)
-    state.add(run, rec)
-    t_inc = time.perf_counter() - t0
+    t_incs = []
+    for rep in range(3):
+        t0 = time.perf_counter()
+        rec = check_run(state, run)
+        flags = detect_changes(state, run, rec)
+        state.add(run, rec)
+        t_incs.append(time.perf_counter() - t0)
+        if rep < 2:
+            state.remove(run)
+    t_inc = min(t_incs)
     arr = state.to_arrays()
     state_mb = sum(v.nbytes for v in arr.values()) / 2**20
     excluded = sum(1 for r in state.records.values() if r.excluded)
@@ -600,6 +605,7 @@ def scale_bench(n_runs: int = 1000, line_km: float = 50.0, seed: int = 1, *, say
     m = np.isfinite(mean_v)
     return {"n_runs": n_runs, "line_km": line_km, "run_km_total": km_total, "synthesis_s": t_syn, "fusion_s": t_fuse,
             "fusion_s_per_run": t_fuse / n_runs, "worst_update_s": worst_update, "incremental_full_line_s": t_inc,
+            "incremental_full_line_all_s": t_incs,
             "incremental_flags": len(flags), "state_arrays_mb": state_mb, "excluded": excluded,
             "false_flags": n_flags,
             "fused_vs_truth_cc": float(np.corrcoef(mean_v[m], truth[0][m])[0, 1])}
@@ -678,9 +684,9 @@ def calibrate_bench(workdir: Path, *, per_track: int = 6, say=print) -> dict[str
         xr = apply_warp(x, c[0], GRID_M, w)
         spd = apply_warp(prof["speed_kmh"].to_numpy(), c[0], GRID_M, w, linear=True)
         warps.append((tseed, w.at(np.arange(200.0, 5800.0, 100.0))))
-        sig = (res.summary.get("placement") or [{}])[0].get("chainage_sigma_median_m")
-        sigmas.append(sig)
-        groups.setdefault(tseed, []).append(run_from_profile(sp.name, grid, prof, chainage_sd_m=sig))
+        est = run_from_profile(sp.name, grid, prof, summary=res.summary)
+        sigmas.append(est.chainage_sd_m)
+        groups.setdefault(tseed, []).append(est)
         for k, ch in enumerate(("vertical", "lateral")):
             f = run_features(xr[k], spd, GRID_M)
             per_ch[ch].append({"error_mm": xr[k] - T[k], **f})
@@ -809,7 +815,8 @@ def main(argv=None) -> int:
                       f"synthesising them took another {sc['synthesis_s']:.0f} s); peak RSS {sc['peak_rss_mb']:.0f} MB "
                       f"({sc['baseline_rss_mb']:.0f} MB after imports); state arrays {sc['state_arrays_mb']:.0f} MB")
                 print(f"   incremental update with one new {args.scale_km:g} km run (register, check, change test, "
-                      f"accumulate): {sc['incremental_full_line_s']:.2f} s (target < 1 s: "
+                      f"accumulate): best of 3 {sc['incremental_full_line_s']:.2f} s (all: "
+                      f"{', '.join(f'{x:.2f}' for x in sc['incremental_full_line_all_s'])} s; target < 1 s: "
                       f"{'met' if sc['incremental_full_line_s'] < 1.0 else 'NOT met'}); runs excluded "
                       f"{sc['excluded']}, significant change flags {sc['false_flags']} (no change built in)")
         print("")

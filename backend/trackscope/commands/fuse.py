@@ -20,8 +20,16 @@ from typing import Any
 import numpy as np
 
 from trackscope import ALGORITHM_VERSION
+from trackscope.db.repo import jsonable
 from trackscope.fusion.changes import detect_changes, find_step_change
-from trackscope.fusion.condition import fused_csv, repeatability, run_from_profile, section_condition, section_series
+from trackscope.fusion.condition import (
+    SPEED_NOTE,
+    fused_csv,
+    repeatability,
+    run_from_profile,
+    section_condition,
+    section_series,
+)
 from trackscope.fusion.core import FusionOptions, LineGrid, fuse_runs
 from trackscope.fusion.trend import fit_trend, forecast_crossing
 from trackscope.track.line import load_line
@@ -29,7 +37,6 @@ from trackscope.ingest.metadata import check_metadata, read_sidecar
 from trackscope.ingest.reader import LogError
 from trackscope.pipeline import analyze_run
 
-SPEED_NOTE = "speed_kmh: weighted mean speed of the contributing runs (vertical-channel weights)"
 
 
 def add_parser(subparsers) -> None:
@@ -119,15 +126,14 @@ def fuse_logs(logs: list[Path], line, *, options: FusionOptions | None = None, e
         place = (result.summary.get("placement") or [{}])[0]
         t = _days(meta.started_at)
         est = run_from_profile(run_id, grid, result.profile, time_days=t if t is not None else 0.0,
-                               direction=result.summary.get("direction"),
-                               chainage_sd_m=place.get("chainage_sigma_median_m"),
+                               direction=result.summary.get("direction"), summary=result.summary,
                                info={"log": str(log)})
         used_ids.add(run_id)
         runs.append(est)
         analysis[run_id] = {"log": str(log), "started_at": _iso(t), "direction": result.summary.get("direction"),
                             "vehicle": result.summary.get("vehicle"), "warnings": list(result.warnings),
                             "placement_method": place.get("method"),
-                            "chainage_sigma_median_m": place.get("chainage_sigma_median_m"),
+                            "chainage_sd_m": est.chainage_sd_m,
                             "has_time": t is not None}
         if progress:
             progress(f"analysed {log.name} ({result.summary.get('direction')}, "
@@ -232,7 +238,8 @@ def run(args: argparse.Namespace) -> int:
     summary = summarise(out, line)
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
-        args.summary.write_text(json.dumps(summary, indent=1, default=_json_default), encoding="utf-8")
+        # repo.jsonable: numpy values to Python, NaN to null (valid JSON)
+        args.summary.write_text(json.dumps(jsonable(summary), indent=1), encoding="utf-8")
     for r in summary["excluded"]:
         print(f"excluded {r['run_id']}: {'; '.join(r['reasons'])}", file=sys.stderr)
     n = out["state"].count["vertical"]
@@ -242,10 +249,3 @@ def run(args: argparse.Namespace) -> int:
           f"runs per point; {SPEED_NOTE}")
     return 0
 
-
-def _json_default(obj):
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

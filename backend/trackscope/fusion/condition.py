@@ -25,17 +25,19 @@ import pandas as pd
 
 from trackscope.fusion.changes import km_m
 from trackscope.fusion.core import CHANNELS, FusionState, LineGrid, RunEstimate
-from trackscope.fusion.error_model import run_sd
+from trackscope.fusion.error_model import placement_sigma_m, run_sd
 from trackscope.fusion.registration import Warp, apply_warp
 from trackscope.track.stats import segment_sd
 from trackscope.track.versine import versine
 
 __all__ = ["FUSED_COLUMNS", "fused_table", "fused_csv", "fused_arrays", "section_condition", "section_metrics",
-           "repeatability", "run_section_residuals", "section_series", "run_from_profile", "REPEATABILITY_MM"]
+           "repeatability", "run_section_residuals", "section_series", "run_from_profile", "REPEATABILITY_MM", "SPEED_NOTE"]
 
 #: Spec section 4 columns, in order.
 FUSED_COLUMNS = ("distance_m", "speed_kmh", "vertical_mm", "lateral_mm", "vertical_versine_mm", "lateral_versine_mm",
                  "vertical_sd_mm", "lateral_sd_mm", "n_runs")
+#: What the fused CSV's speed_kmh column holds (spec section 4 asks to say it).
+SPEED_NOTE = "speed_kmh: weighted mean speed of the contributing runs (vertical-channel weights)"
 #: 49 CFR 213.333: 1/8 inch between runs.
 REPEATABILITY_MM = 3.175
 
@@ -385,7 +387,7 @@ def section_series(state: FusionState, runs: Sequence[RunEstimate], start_m: flo
 
 def run_from_profile(run_id: str, grid: LineGrid, profile: pd.DataFrame, *, time_days: float = 0.0,
                      direction: str | None = None, chainage_sd_m: float | None = None, info: dict | None = None,
-                     model: dict | None = None) -> RunEstimate:
+                     model: dict | None = None, summary: dict | None = None) -> RunEstimate:
     """A :class:`RunEstimate` from a pipeline profile on line chainage (spec section-3 columns).
 
     The per-point σ comes from the error model (:func:`trackscope.fusion.error_model.run_sd`)
@@ -400,10 +402,13 @@ def run_from_profile(run_id: str, grid: LineGrid, profile: pd.DataFrame, *, time
     time_days : float
     direction : str, optional
     chainage_sd_m : float, optional
-        The placement's median chainage σ, m (default 1 m, the calibration runs' median).
+        The run's chainage σ, m; default from ``summary`` (:func:`~trackscope.fusion.error_model.placement_sigma_m`),
+        else 1 m (the calibration runs' median placement σ).
     info : dict, optional
     model : dict, optional
         Error model per channel.
+    summary : dict, optional
+        The pipeline's ``AnalysisResult.summary`` of the run.
     """
     c = profile["distance_m"].to_numpy(dtype=float)
     spd = profile["speed_kmh"].to_numpy(dtype=float)
@@ -416,6 +421,8 @@ def run_from_profile(run_id: str, grid: LineGrid, profile: pd.DataFrame, *, time
             sds[ch] = profile[col].to_numpy(dtype=float)
         else:
             sds[ch] = run_sd(vals[ch], spd, abs(step), ch, model)
+    if chainage_sd_m is None:
+        chainage_sd_m = placement_sigma_m(summary)
     return RunEstimate.from_profile(run_id, grid, c, vals["vertical"], vals["lateral"], sds["vertical"],
                                     sds["lateral"], spd, time_days=time_days, direction=direction,
                                     info=info, chainage_sd_m=1.0 if chainage_sd_m is None else float(chainage_sd_m))

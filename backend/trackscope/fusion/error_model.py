@@ -37,7 +37,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["ErrorModel", "DEFAULT_MODEL", "COMMON_FRACTION", "PLACEMENT_SCALE", "PLACEMENT_COMMON",
-           "CHANGE_TAIL_RATE_PER_KM", "run_features",
+           "CHANGE_TAIL_RATE_PER_KM", "REFERENCE_ALIGNED_M", "placement_sigma_m", "run_features",
            "run_sd", "calibrate", "distance_to_end_m"]
 
 V_REF_MPS = 25.0
@@ -101,6 +101,25 @@ PLACEMENT_SCALE = 0.547
 #: different tracks: -0.04): the curvature anchors are biased by the track's own long-wavelength
 #: alignment, the same for every run, so most of the placement error does not average out.
 PLACEMENT_COMMON = 0.594
+
+#: Chainage error left after the pipeline aligned a run to a recording-car reference, m RMS
+#: (docs/lines-references-curves.md: 0.06-0.07 m on the demo runs).
+REFERENCE_ALIGNED_M = 0.07
+
+
+def placement_sigma_m(summary: dict | None) -> float | None:
+    """A run's chainage 1σ for the frame model, m, from the pipeline's summary.
+
+    The placement's median σ (``summary["placement"][0]["chainage_sigma_median_m"]``; the frame model
+    scales it by :data:`PLACEMENT_SCALE`), or, when the run was aligned to a reference, the residual
+    of that alignment (:data:`REFERENCE_ALIGNED_M`, unscaled).  None when neither is known.
+    """
+    if not summary:
+        return None
+    if (summary.get("reference_alignment") or {}).get("applied"):
+        return REFERENCE_ALIGNED_M / PLACEMENT_SCALE
+    return ((summary.get("placement") or [{}])[0] or {}).get("chainage_sigma_median_m")
+
 
 #: Rate (per km of run tested) of departures from the fused state whose peak |z| exceeds each
 #: threshold, on the calibration runs over unchanged track (each run against the fusion of the

@@ -219,10 +219,9 @@ def run_estimate(db, run: m.Run, an: m.Analysis, grid: LineGrid) -> RunEstimate 
     frame = profile_frame(db, an)
     if not len(frame) or not np.isfinite(frame["vertical_mm"].to_numpy()).any():
         return None
-    place = ((an.summary or {}).get("placement") or [{}])[0]
     try:
         return run_from_profile(str(run.id), grid, frame, time_days=run_time_days(run), direction=an.direction,
-                                chainage_sd_m=place.get("chainage_sigma_median_m"), info={"analysis_id": an.id})
+                                summary=an.summary, info={"analysis_id": an.id})
     except ValueError:  # nothing on the line's grid
         return None
 

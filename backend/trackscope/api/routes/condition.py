@@ -36,13 +36,12 @@ from trackscope.api.schemas import ERRORS, err
 from trackscope.db import arrays, repo
 from trackscope.db import models as m
 from trackscope.db.fusion_models import ChangeFlag, ConditionRun, ConditionSnapshot, ConditionState, MaintenanceEvent
-from trackscope.fusion.condition import fused_arrays, fused_csv, section_condition
+from trackscope.fusion.condition import SPEED_NOTE, fused_arrays, fused_csv, section_condition
 from trackscope.fusion.trend import Trend, fit_trend, forecast_crossing
 from trackscope.worker import condition as cond
 
 router = APIRouter(tags=["condition"], responses=ERRORS)
 CSV = {200: {"content": {"text/csv": {}}, "description": "CSV file"}}
-SPEED_NOTE = "speed_kmh: weighted mean speed of the contributing runs (vertical-channel weights)"
 
 
 # ---------------------------------------------------------------------------------------------- helpers
