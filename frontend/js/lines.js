@@ -11,6 +11,7 @@ import { infoBox, warnBox } from './notices.js';
 import { renderStrip } from './plots.js';
 import { itemTimeEl } from './times.js';
 import { reportLinks } from './reports.js';
+import { lineConditionBlock } from './condition.js';
 
 function sectionHref(line, section, atM) {
   const base = `/lines/${encodeURIComponent(line.code)}/sections/${encodeURIComponent(section.code)}`;
@@ -95,6 +96,7 @@ async function lineCard(line) {
   }
   card.insertBefore(legend(checked), strip.figure.nextSibling);
   card.insertBefore(el('div', { class: 'spacer-8' }), strip.figure.nextSibling.nextSibling);
+  card.appendChild(lineConditionBlock(line)); // fused condition of all runs first (issue 9)
   card.appendChild(sectionsTable(line, tol.order, checked));
   return { card, draw: () => renderStrip(strip.plot, line, exceedances, tol.order, (e) => {
     const s = (line.sections || []).find((x) => x.code === e.section)

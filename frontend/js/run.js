@@ -17,6 +17,7 @@ import {
   checkState, exceedanceCount, exceedanceTable, exportLinks, facts, runProgress, runSectionsTable, runSummaryPanel,
   stageList, toleranceNote,
 } from './widgets.js';
+import { runConditionBlock } from './condition.js';
 
 const POLL_MS = 1000;
 
@@ -163,6 +164,7 @@ startPage('runs', async (user, main) => {
     const channels = measureChannelsPanel(id, null);
     replace(body,
       el('section', { class: 'panel', id: 'summary-panel' }, el('h2', {}, 'Analysis summary'), runSummaryPanel(run, stationName)),
+      run.line ? runConditionBlock(id) : null, // its part in the line's fused condition (issue 9)
       el('section', { class: 'panel', id: 'sections-panel' }, el('h2', {}, 'Sections'), (sections || []).length
         ? runSectionsTable(sections, run.line, tol.order, stationName, sectionsEmpty)
         : el('p', { class: 'muted', id: 'no-sections' }, sectionsEmpty)),

@@ -8,13 +8,14 @@ import { chartFigure, loadPlotly } from './charts.js';
 import { chainage, length, stationNamer } from './format.js';
 import { parseTolerances } from './levels.js';
 import { startPage } from './layout.js';
-import { Notices, infoBox, requestErrorBox, warnBox } from './notices.js';
+import { Notices, errorBox, infoBox, requestErrorBox, warnBox } from './notices.js';
 import { ChainageViewer, renderPsd, renderHistory } from './plots.js';
 import { itemTimeText, recordedEl, timeEl } from './times.js';
 import { measureChannelsPanel, reportLinks } from './reports.js';
 import {
   checkState, exceedanceCount, exceedanceTable, scoresTable, sectionFacts, sectionExports, toleranceNote,
 } from './widgets.js';
+import { mountSectionCondition } from './condition.js';
 
 function parsePath() {
   const m = location.pathname.match(/^\/lines\/([^/]+)\/sections\/([^/]+)\/?$/);
@@ -95,7 +96,9 @@ startPage('lines', async (user, main) => {
         el('div', { class: 'muted', id: 'section-range' }, `Section ${sec.code} · ${chainage(sec.start_m)} – ${chainage(sec.end_m)} · ${length(sec.end_m - sec.start_m)}`)),
       el('div', { class: 'actions' }, sortedHistory.length ? el('div', {}, el('label', { for: 'run-select' }, 'Run shown (recorded)'), runSel) : null)),
     notices.node,
+    el('div', { id: 'section-condition' }), // the fused condition first (issue 9); the single run below
     el('div', { id: 'section-body' }));
+  mountSectionCondition(byId('section-condition'), lineCode, sec, user).catch((err) => byId('section-condition').appendChild(errorBox('The fused condition could not be shown.', err.message)));
 
   if (!data.latest) {
     byId('section-body').appendChild(infoBox('No analysed run covers this section yet.', null,

@@ -38,6 +38,7 @@ from trackscope.ingest.reader import LogError
 from trackscope.pipeline import AnalysisOptions, analyze_run
 from trackscope.results import PROFILE_COLUMNS
 from trackscope.worker.reporting import after_analysis
+from trackscope.worker import condition
 
 log = logging.getLogger("trackscope.worker")
 STAGES = ("parse", "orient", "distance", "filter", "sections")
@@ -322,6 +323,7 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
                                  progress=rep.progress, limits=get_settings().log_limits())
         analysis_id = write_results(run_id, token, result, inputs_hash=inputs_hash, options=options,
                                     reference_id=ref_id, started_at=started, trigger=trigger, url=url)
+        _update_condition(run_id, trigger, url)  # the line's fused condition (issue 9), before the report uses it
         after_analysis(run_id, analysis_id, trigger=trigger, url=url, t_ready=time.monotonic())  # report, alerts
         return m.DONE
     except LostClaim as exc:
@@ -339,6 +341,15 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
     except LostClaim:
         return "skipped"
     return m.FAILED
+
+
+def _update_condition(run_id: int, trigger: str, url: str | None) -> None:
+    """Fold the new analysis into its line's fused condition (issue 9); never fails the analysis."""
+    try:
+        # a re-analysis job marks the line stale and recomputes it once at its end (nightly)
+        condition.update_after_analysis(run_id, url, recompute=trigger == "upload")
+    except Exception:
+        log.exception("updating the fused condition after run %s failed", run_id)
 
 
 def execute_in_child(run_id: int, trigger: str, allow_from: tuple[str, ...], env: dict[str, str]) -> str:
