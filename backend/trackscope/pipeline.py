@@ -36,6 +36,7 @@ from trackscope.results import Exceedance, SectionResult
 from trackscope.track.psd import profile_psd
 from trackscope.track.stats import segment_sd
 from trackscope.track.versine import versine
+from trackscope.vehicle_calibration import calibration_step
 
 #: Spec section 3: profile result columns, in order.
 PROFILE_COLUMNS = (
@@ -75,6 +76,12 @@ class AnalysisOptions:
         stops, gaps) are left empty: the smoother's and the band-pass's start-up transients put
         errors of several mm there (measured up to 15 mm in the first 20 m), which would otherwise
         show as false exceedances.
+    calibrate : bool
+        Calibrate the vehicle from the run's own measurements and use the calibration whenever the
+        data contradict the named preset (likelihood-ratio test; docs/calibration.md). Default on.
+    calibration : dict or None
+        A stored calibration of this vehicle (``{"mode": "pinned", "vehicle": ...}`` or
+        ``{"mode": "prior", "priors": ...}``, see :mod:`trackscope.vehicle_calibration`).
     """
 
     formulation: str = "a"
@@ -84,9 +91,13 @@ class AnalysisOptions:
     method: str = "fast"
     fs_hz: float = 100.0
     edge_trim_m: float = 30.0
+    calibrate: bool = True
+    calibration: Any = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "calibrate": self.calibrate,
+            "calibration": self.calibration,
             "formulation": self.formulation,
             "model": self.model,
             "band_m": list(self.band_m),
@@ -417,6 +428,9 @@ def analyze_run(
     setup = run_setup(metadata, options)
 
     watch.stage("filter")
+    # the vehicle that ran, when its own data contradict the named preset (docs/calibration.md)
+    setup, calibration, calibration_warnings = calibration_step(prepared.pieces, setup, options)
+    warnings.extend(calibration_warnings)
     direction = setup.direction
     pieces: list[PieceAnalysis] = []
     unplaced = False
@@ -454,6 +468,7 @@ def analyze_run(
         "algorithm_version": ALGORITHM_VERSION,
         "options": options.to_dict(),
         "vehicle": setup.vehicle.name,
+        "calibration": calibration,
         "direction": direction,
         "referenced": referenced,
         "n_pieces": n_pieces,

@@ -20,6 +20,7 @@ from trackscope.ingest.metadata import check_metadata, read_metadata, read_sidec
 from trackscope.ingest.reader import LogError
 from trackscope.ingest.reference import load_reference
 from trackscope.pipeline import AnalysisOptions, analyze_run
+from trackscope.vehicle_calibration import read_calibration
 
 
 def add_parser(subparsers) -> None:
@@ -38,6 +39,11 @@ def add_parser(subparsers) -> None:
                    help="fast steady-state filter/smoother (default) or the filterpy reference")
     p.add_argument("--line", type=Path, help="line definition (JSON or CSV): place the run on its chainage")
     p.add_argument("--reference", type=Path, help="track-recording-car reference CSV of the line (scores)")
+    p.add_argument("--no-calibrate", action="store_true",
+                   help="analyse with the named vehicle as it is (default: calibrate the vehicle from the run "
+                        "whenever the data contradict it; docs/calibration.md)")
+    p.add_argument("--calibration", type=Path,
+                   help="calibration file of this vehicle written by 'trackscope calibrate' (used as the prior)")
     p.add_argument("--out", type=Path, required=True, help="profile result CSV to write")
     p.add_argument("--summary", type=Path,
                    help="per-section summary JSON to write (default: OUT with .json when --line is given)")
@@ -61,7 +67,13 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         print(f"rejected: {exc}", file=sys.stderr)
         return 1
-    options = AnalysisOptions(formulation=args.formulation, model=args.model, vehicle=vehicle, method=args.method)
+    try:
+        stored = read_calibration(args.calibration) if args.calibration else None
+    except (OSError, ValueError) as exc:
+        print(f"rejected: {exc}", file=sys.stderr)
+        return 1
+    options = AnalysisOptions(formulation=args.formulation, model=args.model, vehicle=vehicle, method=args.method,
+                              calibrate=not args.no_calibrate, calibration=stored)
     try:
         result = analyze_run(args.log, metadata, line=line, reference=reference, options=options)
     except (LogError, ValueError) as exc:  # the log, or parameters the estimator refuses
