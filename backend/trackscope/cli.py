@@ -15,6 +15,7 @@ import sys
 COMMAND_MODULES = (
     "simulate",
     "analyze",
+    "calibrate",
     "validate",
     "observability",
     "bench",

@@ -428,14 +428,12 @@ def analyze_run(
     setup = run_setup(metadata, options)
 
     watch.stage("filter")
-    # the vehicle that ran, when its own data contradict the named preset (docs/calibration.md)
-    setup, calibration, calibration_warnings = calibration_step(prepared.pieces, setup, options)
-    warnings.extend(calibration_warnings)
     direction = setup.direction
     pieces: list[PieceAnalysis] = []
     unplaced = False
     n_pieces = len(prepared.pieces)
-    for i, piece in enumerate(prepared.pieces):
+    inputs = []
+    for piece in prepared.pieces:
         placement, chainage = None, None
         if line is not None:
             placement, chainage = place_piece(piece, line, reference, setup, direction)
@@ -445,6 +443,11 @@ def analyze_run(
             else:
                 direction = placement.direction or direction
         channels, curving = estimation_inputs(piece, chainage, line, direction, setup)
+        inputs.append((piece, chainage, placement, channels, curving))
+    # the vehicle that ran, when its own data contradict the named preset (docs/calibration.md)
+    setup, calibration, calibration_warnings = calibration_step(inputs, setup, options)
+    warnings.extend(calibration_warnings)
+    for i, (piece, chainage, placement, channels, curving) in enumerate(inputs):
         est = estimate_piece(piece, channels, setup, options.edge_trim_m,
                              report=lambda f, i=i: watch.report((i + f) / max(n_pieces, 1)))
         pieces.append(PieceAnalysis(piece, est, chainage, placement, curving))

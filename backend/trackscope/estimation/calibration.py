@@ -163,8 +163,8 @@ class Segment:
 
     Attributes
     ----------
-    speed_mps : float
-        Median speed, m/s.
+    speed_mps : float or ndarray (nb,)
+        Median speed, m/s (per bin in a stacked segment, :meth:`ChannelSpectra.stacked`).
     duration_s : float
     omega_rps : ndarray (nb,)
         Mean angular frequency of each bin, rad/s.
@@ -174,6 +174,8 @@ class Segment:
         Mean of ``Y_k Y_k^H / sum(w^2)`` over the bin (``Y`` the tapered DFT of acc, rate).
     highpass_gain : ndarray (nb,)
         Power gain of the zero-phase pre-filter at ``omega_rps`` (multiplies the model).
+    bin_index : ndarray (nb,) of int, optional
+        Index of each bin on the global logarithmic grid (for pooling stretches).
     """
 
     speed_mps: float
@@ -182,6 +184,7 @@ class Segment:
     weight: np.ndarray
     periodogram: np.ndarray
     highpass_gain: np.ndarray
+    bin_index: np.ndarray | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (complex periodogram as real/imag parts of its three distinct entries)."""
@@ -190,7 +193,8 @@ class Segment:
                 "omega_rps": self.omega_rps.tolist(), "weight": self.weight.tolist(),
                 "p11": P[:, 0, 0].real.tolist(), "p22": P[:, 1, 1].real.tolist(),
                 "p12_re": P[:, 0, 1].real.tolist(), "p12_im": P[:, 0, 1].imag.tolist(),
-                "highpass_gain": self.highpass_gain.tolist()}
+                "highpass_gain": self.highpass_gain.tolist(),
+                "bin_index": None if self.bin_index is None else self.bin_index.tolist()}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "Segment":
@@ -198,8 +202,10 @@ class Segment:
         p12 = np.asarray(d["p12_re"], float) + 1j * np.asarray(d["p12_im"], float)
         P = np.empty((p11.size, 2, 2), complex)
         P[:, 0, 0], P[:, 1, 1], P[:, 0, 1], P[:, 1, 0] = p11, p22, p12, np.conj(p12)
+        bi = d.get("bin_index")
         return cls(float(d["speed_mps"]), float(d["duration_s"]), np.asarray(d["omega_rps"], float),
-                   np.asarray(d["weight"], float), P, np.asarray(d["highpass_gain"], float))
+                   np.asarray(d["weight"], float), P, np.asarray(d["highpass_gain"], float),
+                   None if bi is None else np.asarray(bi, dtype=np.int64))
 
 
 @dataclass
@@ -227,6 +233,23 @@ class ChannelSpectra:
     def duration_s(self) -> float:
         return float(sum(s.duration_s for s in self.segments))
 
+    def stacked(self) -> list["Segment"]:
+        """All segments as one (bins concatenated, a speed per bin): one vectorised evaluation of
+        the model instead of one per stretch.  Cached; rebuilt when the segment list changes."""
+        key = tuple(id(sg) for sg in self.segments)
+        cache = getattr(self, "_stack_cache", None)
+        if cache is not None and cache[0] == key:
+            return cache[1]
+        segs = [sg for sg in pool_speed_groups(self.segments) if isinstance(sg, Segment)]
+        if not segs:
+            return []
+        cat = lambda name: np.concatenate([np.broadcast_to(np.asarray(getattr(sg, name)), sg.omega_rps.shape)  # noqa: E731
+                                           if name == "speed_mps" else getattr(sg, name) for sg in segs])
+        one = Segment(cat("speed_mps"), self.duration_s, cat("omega_rps"), cat("weight"),
+                      np.concatenate([sg.periodogram for sg in segs]), cat("highpass_gain"))
+        object.__setattr__(self, "_stack_cache", (key, [one]))
+        return [one]
+
     def to_dict(self) -> dict[str, Any]:
         return {"channel": self.channel, "fs_hz": self.fs_hz, "sensor_x_m": self.sensor_x_m,
                 "noise_floor": list(self.noise_floor), "segments": [s.to_dict() for s in self.segments]}
@@ -243,6 +266,10 @@ FIT_BAND_HZ = (0.3, 8.0)
 #: Shortest / longest track wavelength the fit uses, m (the generated and FRA-modelled range).
 FIT_WAVELENGTHS_M = (1.0, 150.0)
 BIN_RELATIVE_WIDTH = 0.02
+_BIN_ORIGIN_HZ = 0.01
+#: Stretches whose speeds agree within this ratio are pooled into one segment (bin by bin): the
+#: model at their mean speed differs from each one's by far less than the sampling error.
+SPEED_POOL_RATIO = 1.02
 
 
 def _stretches(speed_mps: np.ndarray, min_speed: float, ratio: float, min_len: int, max_len: int):
@@ -343,6 +370,43 @@ def channel_spectra(channel: str, acc_mps2, rate_rps, speed_mps, fs_hz: float, *
     return spectra
 
 
+def pool_speed_groups(segments: Sequence[Segment], ratio: float = SPEED_POOL_RATIO) -> list[Segment]:
+    """Pool stretches of nearly the same speed bin by bin (weights add, periodograms average)."""
+    segs = sorted([sg for sg in segments if isinstance(sg, Segment) and sg.bin_index is not None],
+                  key=lambda sg: sg.speed_mps)
+    other = [sg for sg in segments if not (isinstance(sg, Segment) and sg.bin_index is not None)]
+    groups: list[list[Segment]] = []
+    for sg in segs:
+        if groups and sg.speed_mps <= ratio * groups[-1][0].speed_mps:
+            groups[-1].append(sg)
+        else:
+            groups.append([sg])
+    out = list(other)
+    for grp in groups:
+        if len(grp) == 1:
+            out.append(grp[0])
+            continue
+        allk = np.unique(np.concatenate([g.bin_index for g in grp]))
+        pos = {int(k): i for i, k in enumerate(allk)}
+        nb = allk.size
+        w = np.zeros(nb)
+        wom = np.zeros(nb)
+        wgain = np.zeros(nb)
+        P = np.zeros((nb, 2, 2), complex)
+        dur = 0.0
+        vw = 0.0
+        for g in grp:
+            ii = np.array([pos[int(k)] for k in g.bin_index])
+            np.add.at(w, ii, g.weight)
+            np.add.at(wom, ii, g.weight * g.omega_rps)
+            np.add.at(wgain, ii, g.weight * g.highpass_gain)
+            np.add.at(P, ii, g.weight[:, None, None] * g.periodogram)
+            dur += g.duration_s
+            vw += g.duration_s * g.speed_mps
+        out.append(Segment(vw / dur, dur, wom / w, w, P / w[:, None, None], wgain / w, allk))
+    return out
+
+
 def merge_spectra(parts: Iterable[ChannelSpectra]) -> ChannelSpectra:
     """Join the spectra of several pieces (or runs) of one channel and vehicle into one."""
     parts = [p for p in parts if p is not None]
@@ -376,8 +440,11 @@ def _segment(acc, rate, v, fs, sos, band_hz, wavelengths_m) -> Segment | None:
     if sel.sum() < 8:
         return None
     f_sel, Ys = freq[sel], Y[:, sel]
-    edges = lo * (1 + BIN_RELATIVE_WIDTH) ** np.arange(int(math.ceil(math.log(hi / lo) / math.log1p(BIN_RELATIVE_WIDTH))) + 1)
-    idx = np.clip(np.searchsorted(edges, f_sel, side="right") - 1, 0, edges.size - 1)
+    # bins on one global logarithmic grid, so that stretches at the same speed can be pooled bin by bin
+    kk = np.floor(np.log(f_sel / _BIN_ORIGIN_HZ) / math.log1p(BIN_RELATIVE_WIDTH)).astype(np.int64)
+    k0 = int(kk.min())
+    idx = kk - k0
+    edges = np.arange(int(idx.max()) + 1)
     cnt = np.bincount(idx, minlength=edges.size).astype(float)
     used = cnt > 0
     def pool(x):
@@ -392,7 +459,7 @@ def _segment(acc, rate, v, fs, sos, band_hz, wavelengths_m) -> Segment | None:
     P[:, 1, 0] = np.conj(P[:, 0, 1])
     _, h = scipy.signal.sosfreqz(sos, worN=f_mean, fs=fs)
     gain = np.abs(h) ** 4  # filtfilt: magnitude squared, power squared again
-    return Segment(v_med, n / fs, 2 * math.pi * f_mean, c, P, gain)
+    return Segment(v_med, n / fs, 2 * math.pi * f_mean, c, P, gain, (np.flatnonzero(used) + k0).astype(np.int64))
 
 
 # --------------------------------------------------------------------------------------------
@@ -404,7 +471,30 @@ NUISANCE = ("log_level", "log_noise_acc", "log_noise_rate", "tilt")
 _TILT_PIVOT_RAD_PER_M = 2 * math.pi / 20.0
 
 
-def _track_shape(channel: str, omega_rps: np.ndarray, speed_mps: float, fs_hz: float,
+def _solve_small(Z: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Solve ``Z X = R`` for many small systems at once (``Z`` (nb, n, n), ``R`` (nb, n, m)).
+
+    Gaussian elimination vectorised over the bins (numpy's batched LAPACK calls cost microseconds
+    per 4x4 system, which dominated the likelihood).  No pivoting: the dynamic stiffness of a
+    damped vehicle model has non-vanishing diagonal entries at every frequency ``omega > 0``.
+    """
+    A = np.array(Z, dtype=complex, copy=True)
+    B = np.array(R, dtype=complex, copy=True)
+    n = A.shape[1]
+    for k in range(n - 1):
+        f = A[:, k + 1:, k] / A[:, k, k][:, None]
+        A[:, k + 1:, k:] -= f[:, :, None] * A[:, k, None, k:]
+        B[:, k + 1:] -= f[:, :, None] * B[:, k, None, :]
+    X = np.empty_like(B)
+    for k in range(n - 1, -1, -1):
+        acc = B[:, k]
+        if k + 1 < n:
+            acc = acc - np.einsum("bj,bjm->bm", A[:, k, k + 1:], X[:, k + 1:])
+        X[:, k] = acc / A[:, k, k][:, None]
+    return X
+
+
+def _track_shape(channel: str, omega_rps: np.ndarray, speed_mps, fs_hz: float,
                  convention: str = "dissertation", fra_class: int = 4) -> np.ndarray:
     """``pi / dt * G(omega / v) / v``: the profile's spectrum per sample at the car-body centre."""
     g = np.asarray(fra_psd(omega_rps / speed_mps, fra_class, channel, convention), dtype=float)
@@ -451,6 +541,9 @@ class ChannelModel:
         self._c_acc[cb["rotation"]] += self.sensor_x_m
         self._c_rate = np.zeros(n)
         self._c_rate[cb["rotation"]] = 1.0
+        # Per-bin products below are einsum loops, never BLAS: the operands are tiny, and BLAS
+        # threads waiting for a share of a loaded machine made single products take 50 ms (measured)
+
         self._offsets = np.asarray(base.input_offsets_m, dtype=float)
         self._lt = float(vehicle.half_wheelbase_m)
         self._shape_cache: dict[int, np.ndarray] = {}
@@ -468,7 +561,7 @@ class ChannelModel:
                 o += f * di
         return out
 
-    def transfer(self, xv: np.ndarray, omega_rps: np.ndarray, speed_mps: float, internals: bool = False):
+    def transfer(self, xv: np.ndarray, omega_rps: np.ndarray, speed_mps, internals: bool = False):
         """Transfer ``g`` (nb, 2) from the profile at the car-body centre to (acc, rate).
 
         Bogie ``j`` sees the mean of its two axles at its own position: ``r_j = cos(omega l_t / v)
@@ -477,14 +570,14 @@ class ChannelModel:
         M, C, K, Kin, Cin = self.matrices(xv)
         w = np.asarray(omega_rps, dtype=float)
         s = 1j * w
-        v = float(speed_mps)
+        v = np.broadcast_to(np.asarray(speed_mps, dtype=float), w.shape)
         Z = (s * s)[:, None, None] * M + s[:, None, None] * C + K
-        u = np.cos(w * self._lt / v)[:, None] * np.exp(1j * np.outer(w, self._offsets) / v)
-        Zi = np.linalg.inv(Z)
-        rhs = u @ Kin.T + s[:, None] * (u @ Cin.T)
-        Q = np.einsum("bij,bj->bi", Zi, rhs)
-        g = np.stack([(s * s) * (Q @ self._c_acc), s * (Q @ self._c_rate)], axis=1)
-        return (g, (Zi, Q, u, s)) if internals else g
+        u = np.cos(w * self._lt / v)[:, None] * np.exp(1j * np.outer(w, self._offsets) / v[:, None])
+        rhs = np.einsum("bj,dj->bd", u, Kin) + s[:, None] * np.einsum("bj,dj->bd", u, Cin)
+        Q = _solve_small(Z, rhs[:, :, None])[:, :, 0]
+        g = np.stack([(s * s) * np.einsum("bd,d->b", Q, self._c_acc), s * np.einsum("bd,d->b", Q, self._c_rate)],
+                     axis=1)
+        return (g, (Z, Q, u, s)) if internals else g
 
     def spectrum(self, x: np.ndarray, seg: Segment, derivatives: bool = False):
         """Model cross-spectrum at a segment's bins, and optionally its derivatives.
@@ -504,7 +597,7 @@ class ChannelModel:
         k = self.n_vehicle
         xv = x[:k]
         lvl, na, nr, tilt = x[k], x[k + 1], x[k + 2], x[k + 3]
-        g, (Zi, Q, u, s) = self.transfer(xv, seg.omega_rps, seg.speed_mps, internals=True)
+        g, (Z, Q, u, s) = self.transfer(xv, seg.omega_rps, seg.speed_mps, internals=True)
         w = seg.omega_rps
         v = seg.speed_mps
         key = id(seg)
@@ -525,13 +618,19 @@ class ChannelModel:
             return f
         df = []
         ex = np.exp(xv)
-        for i, (dM, dC, dK, dKin, dCin) in enumerate(self._d):
-            dZ = ex[i] * ((s * s)[:, None, None] * dM + s[:, None, None] * dC + dK)
-            drhs = ex[i] * (u @ dKin.T + s[:, None] * (u @ dCin.T))
-            dQ = np.einsum("bij,bj->bi", Zi, drhs - np.einsum("bij,bj->bi", dZ, Q))
-            dg = np.stack([(s * s) * (dQ @ self._c_acc), s * (dQ @ self._c_rate)], axis=1)
-            t = dg[:, :, None] * np.conj(g[:, None, :])
-            df.append((sp * hp)[:, None, None] * (t + np.conj(np.swapaxes(t, 1, 2))))
+        k = len(self._d)
+        if k:
+            R = np.empty(Q.shape + (k,), complex)
+            for i, (dM, dC, dK, dKin, dCin) in enumerate(self._d):
+                dZ = ex[i] * ((s * s)[:, None, None] * dM + s[:, None, None] * dC + dK)
+                drhs = ex[i] * (np.einsum("bj,dj->bd", u, dKin) + s[:, None] * np.einsum("bj,dj->bd", u, dCin))
+                R[:, :, i] = drhs - np.einsum("bij,bj->bi", dZ, Q)
+            dQ = _solve_small(Z, R)  # (nb, ndof, k)
+            for i in range(k):
+                dg = np.stack([(s * s) * np.einsum("bd,d->b", dQ[:, :, i], self._c_acc),
+                               s * np.einsum("bd,d->b", dQ[:, :, i], self._c_rate)], axis=1)
+                t = dg[:, :, None] * np.conj(g[:, None, :])
+                df.append((sp * hp)[:, None, None] * (t + np.conj(np.swapaxes(t, 1, 2))))
         df.append(sig)  # level
         e00 = np.zeros_like(f)
         e00[:, 0, 0] = 2 * ea * hp
@@ -579,17 +678,17 @@ def segment_terms(model: ChannelModel, x: np.ndarray, seg: Segment, gradient: bo
     tr = np.einsum("bij,bji->b", finv, P).real
     nll = float(np.sum(wgt * (np.log(det) + tr)))
     grad = scores = info = None
+    D = np.stack(df) if need else None  # (n, nb, 2, 2)
     if gradient:
-        A = finv - finv @ P @ finv
-        scores = np.stack([wgt * np.einsum("bij,bji->b", d, A).real for d in df], axis=1)
+        FP = np.einsum("bij,bjk->bik", finv, P)
+        A = finv - np.einsum("bij,bjk->bik", FP, finv)
+        scores = (wgt[:, None] * np.einsum("nbij,bji->bn", D, A).real)
         grad = scores.sum(axis=0)
     if information:
-        G = [finv @ d for d in df]
-        n = len(df)
-        info = np.empty((n, n))
-        for i in range(n):
-            for j in range(i, n):
-                info[i, j] = info[j, i] = float(np.sum(wgt * np.einsum("bij,bji->b", G[i], G[j]).real))
+        G = np.einsum("bij,nbjk->nbik", finv, D)
+        # tr(G_i G_j) for Hermitian 2x2 blocks, all pairs in one pass
+        info = np.einsum("nbij,mbji,b->nm", G, G, wgt.astype(complex)).real
+        info = 0.5 * (info + info.T)
     return nll, grad, scores, info
 
 
@@ -615,7 +714,7 @@ def neg_log_likelihood(model: ChannelModel, spectra: ChannelSpectra, x: np.ndarr
     n = x.size
     g = np.zeros(n)
     info = np.zeros((n, n))
-    for seg in spectra.segments:
+    for seg in spectra.stacked():
         nll, gs, _, inf_s = segment_terms(model, x, seg, gradient=gradient, information=information)
         if not math.isfinite(nll):
             total = math.inf
@@ -703,7 +802,7 @@ def _nuisance_start(model: ChannelModel, spectra: ChannelSpectra, xv: np.ndarray
         xv = np.zeros(model.n_vehicle)
     num = den = 0.0
     x = np.concatenate([xv, [0.0, -30.0, -30.0, 0.0]])
-    for seg in spectra.segments:
+    for seg in spectra.stacked():
         f1 = model.spectrum(x, seg)
         num += float(np.sum(seg.weight * seg.periodogram[:, 0, 0].real))
         den += float(np.sum(seg.weight * f1[:, 0, 0].real))
@@ -711,7 +810,7 @@ def _nuisance_start(model: ChannelModel, spectra: ChannelSpectra, xv: np.ndarray
     return np.array([level, noise[0], noise[1], 0.0])
 
 
-def _fisher_scoring(fgi, x0, lo, hi, max_iter=60, tol=1e-7):
+def _fisher_scoring(fgi, x0, lo, hi, max_iter=60, tol=1e-5):
     """Bounded Fisher scoring with backtracking (Newton steps with the expected information).
 
     ``fgi(x) -> (f, grad, info)``; ``f(x)`` alone via ``fgi(x, False)``.  Returns
@@ -808,10 +907,10 @@ def fit_channel(spectra: ChannelSpectra, vehicle: VehicleParams, keys: Sequence[
         pm = P_inv = None
     n_eval = [0]
 
-    def fgi(x, derivs=True, with_prior=True):
+    def fgi(x, derivs=True, with_prior=True, info=True):
         n_eval[0] += 1
         if derivs:
-            val, g, F = neg_log_likelihood(model, spectra, x, gradient=True, information=True)
+            val, g, F = neg_log_likelihood(model, spectra, x, gradient=True, information=info)
         else:
             val = neg_log_likelihood(model, spectra, x)
         if with_prior and pm is not None and P_inv is not None and math.isfinite(val):
@@ -853,7 +952,7 @@ def fit_channel(spectra: ChannelSpectra, vehicle: VehicleParams, keys: Sequence[
     x, fbest, _, F, converged, _ = best
     # Fisher scoring crawls along flat valleys (the expected information exceeds the curvature
     # there): polish with quasi-Newton steps on the analytic gradient
-    pol = scipy.optimize.minimize(lambda z: fgi(z)[:2], x, jac=True, method="L-BFGS-B",
+    pol = scipy.optimize.minimize(lambda z: fgi(z, info=False)[:2], x, jac=True, method="L-BFGS-B",
                                   bounds=list(zip(lo, hi)), options={"maxiter": 200, "ftol": 1e-14, "gtol": 1e-9})
     if pol.fun < fbest:
         x = pol.x
@@ -923,20 +1022,32 @@ def preset_prior(keys: Sequence[str]) -> Prior:
     """The default prior: :data:`PRESET_PRIOR_SD` around the preset for the keys it names."""
     ks = tuple(k for k in keys if k in PRESET_PRIOR_SD)
     return Prior(ks, np.zeros(len(ks)), np.diag([PRESET_PRIOR_SD[k] ** 2 for k in ks]), "preset")
-_SCREEN_GRID = (0.5, 0.75, 1.1, 1.6)
+_SCREEN_GRID = (0.55, 1.0, 1.8)
 
 
-def _screen(model, spectra, nuis, k, bounds_log, n_best=3):
+def _screen(model, spectra, nuis, k, bounds_log, n_best=2):
     """Best points of a coarse grid over the first (up to) three parameters (level power-matched)."""
     m = min(k, 3)
     grid = np.array(np.meshgrid(*[np.log(_SCREEN_GRID)] * m, indexing="ij")).reshape(m, -1).T
+    segs = spectra.stacked()
     vals = []
     for gpt in grid:
         xv = np.zeros(k)
         xv[:m] = gpt
-        z = _nuisance_start(model, spectra, xv, (nuis[1], nuis[2]))
-        val = neg_log_likelihood(model, spectra, np.concatenate([xv, z]))
-        vals.append(val if math.isfinite(val) else math.inf)
+        total = 0.0
+        for seg in segs:
+            # one model evaluation: the track term at level 1, scaled to the measured acc power
+            sig = model.spectrum(np.concatenate([xv, [0.0, -30.0, -30.0, 0.0]]), seg)
+            lvl = float(np.sum(seg.weight * seg.periodogram[:, 0, 0].real) / max(np.sum(seg.weight * sig[:, 0, 0].real), 1e-300))
+            f = sig * lvl
+            f[:, 0, 0] += math.exp(2 * nuis[1]) * seg.highpass_gain
+            f[:, 1, 1] += math.exp(2 * nuis[2]) * seg.highpass_gain
+            finv, det = _inv2(f)
+            if np.any(det <= 0):
+                total = math.inf
+                break
+            total += float(np.sum(seg.weight * (np.log(det) + np.einsum("bij,bji->b", finv, seg.periodogram).real)))
+        vals.append(total)
     out = []
     for i in np.argsort(vals)[:n_best]:
         xv = np.zeros(k)
@@ -955,7 +1066,7 @@ def _covariance(model, spectra, x, F, fit_tilt, k, P_inv=None):
     n = x.size
     free = [i for i in range(n) if fit_tilt or i != k + 3]
     J = np.zeros((n, n))
-    for seg in spectra.segments:
+    for seg in spectra.stacked():
         _, _, sc, _ = segment_terms(model, x, seg, gradient=True)
         J += sc.T @ sc
     if P_inv is not None:
@@ -1043,7 +1154,7 @@ def expected_information(spectra: ChannelSpectra, vehicle: VehicleParams, keys: 
     if x is None:
         x = np.concatenate([np.zeros(k), [0.0, math.log(spectra.noise_floor[0]), math.log(spectra.noise_floor[1]), 0.0]])
     info = np.zeros((k + 4, k + 4))
-    for seg in spectra.segments:
+    for seg in spectra.stacked():
         info += segment_terms(model, np.asarray(x, float), seg, information=True)[3]
     names = keys + list(NUISANCE)
     if not tilt:
@@ -1079,6 +1190,19 @@ def profiled_covariance(info: np.ndarray, k: int) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 #: Significance level of the likelihood-ratio test that decides whether a calibration is used.
 ALPHA = 1e-3
+
+
+def lr_threshold(n_params: int, n_frequencies: int, alpha: float = ALPHA) -> float:
+    """The likelihood ratio a calibration must exceed to be used.
+
+    Both the chi-square test at level ``alpha`` and the Bayesian information criterion (``k ln n``
+    with ``n`` the Fourier frequencies fitted) must prefer the calibration.  The BIC term guards
+    against the small, real misfit of any rigid-body model on long records: with tens of thousands
+    of frequencies a chi-square test alone declares a few-per-cent model imperfection
+    "significant" (measured on the simulated curved demo line: LR 14-43 for the preset car).
+    """
+    chi2 = float(scipy.stats.chi2.ppf(1.0 - alpha, n_params))
+    return max(chi2, n_params * math.log(max(n_frequencies, 2)))
 #: Multipliers whose 95 % interval is wider than this factor either way are reported as "not
 #: identified" (the prior, not the data, sets them).
 IDENTIFIED_MAX_FACTOR = 1.5
@@ -1118,8 +1242,9 @@ class Calibration:
         return bool(self.used_channels)
 
     def threshold(self, channel: str) -> float:
-        """Likelihood-ratio threshold of a channel (chi-square quantile, k = fitted parameters)."""
-        return float(scipy.stats.chi2.ppf(1.0 - self.alpha, len(self.fits[channel].keys)))
+        """Likelihood-ratio threshold of a channel (:func:`lr_threshold`)."""
+        f = self.fits[channel]
+        return lr_threshold(len(f.keys), f.n_frequencies, self.alpha)
 
     def prior(self, channel: str) -> Prior:
         """This calibration as a prior for later fits (posterior mean and covariance)."""
@@ -1225,8 +1350,8 @@ def calibrate(spectra: Mapping[str, ChannelSpectra], preset: VehicleParams, *,
         Fitted parameters (default :data:`DEFAULT_KEYS`).
     alpha : float
         Level of the likelihood-ratio test: a channel's calibration is used only when
-        ``2 (log L_fit - log L_preset)`` exceeds the chi-square ``1 - alpha`` quantile with as
-        many degrees of freedom as fitted parameters.
+        ``2 (log L_fit - log L_preset)`` exceeds :func:`lr_threshold` (the chi-square ``1 - alpha``
+        quantile with as many degrees of freedom as fitted parameters, and the BIC penalty).
     fit_tilt : bool
         Fit a tilt of the track PSD (nuisance).
     name : str, optional
@@ -1247,8 +1372,7 @@ def calibrate(spectra: Mapping[str, ChannelSpectra], preset: VehicleParams, *,
         prior = (priors or {}).get(ch)
         f = fit_channel(sp, preset, keys, fit_tilt=fit_tilt, prior=prior)
         fits[ch] = f
-        thr = scipy.stats.chi2.ppf(1.0 - alpha, len(f.keys))
-        if f.converged and f.lr_statistic > thr:
+        if f.converged and f.lr_statistic > lr_threshold(len(f.keys), f.n_frequencies, alpha):
             used.append(ch)
             vehicle = apply_multipliers(vehicle, f.multipliers(), ch)
     if used:
@@ -1325,11 +1449,12 @@ class RunEstimate:
     prior: Prior
     run_id: str = ""
     duration_s: float = 0.0
+    n_frequencies: int = 0
 
     @classmethod
     def from_fit(cls, fit: ChannelFit, prior: Prior | None = None, run_id: str = "") -> "RunEstimate":
         return cls(fit.channel, fit.keys, fit.log_multipliers.copy(), np.asarray(fit.covariance, float).copy(),
-                   prior or preset_prior(fit.keys), run_id, fit.duration_s)
+                   prior or preset_prior(fit.keys), run_id, fit.duration_s, fit.n_frequencies)
 
     def data_information(self) -> tuple[np.ndarray, np.ndarray]:
         """Precision and precision-weighted mean of the data alone (posterior minus prior)."""
@@ -1341,12 +1466,13 @@ class RunEstimate:
     def to_dict(self) -> dict[str, Any]:
         return {"channel": self.channel, "keys": list(self.keys), "mean": self.mean.tolist(),
                 "cov": self.cov.tolist(), "prior": self.prior.to_dict(), "run_id": self.run_id,
-                "duration_s": self.duration_s}
+                "duration_s": self.duration_s, "n_frequencies": self.n_frequencies}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "RunEstimate":
         return cls(d["channel"], tuple(d["keys"]), np.asarray(d["mean"], float), np.asarray(d["cov"], float),
-                   Prior.from_dict(d["prior"]), d.get("run_id", ""), float(d.get("duration_s", 0.0)))
+                   Prior.from_dict(d["prior"]), d.get("run_id", ""), float(d.get("duration_s", 0.0)),
+                   int(d.get("n_frequencies", 0)))
 
 
 @dataclass
@@ -1361,6 +1487,9 @@ class PooledEstimate:
         Pooled posterior (the prior counted once).
     n_runs : int
     run_ids : tuple of str
+    duration_s : float
+    n_frequencies : int
+        Summed over the runs.
     """
 
     channel: str
@@ -1369,6 +1498,8 @@ class PooledEstimate:
     cov: np.ndarray
     n_runs: int
     run_ids: tuple[str, ...] = ()
+    duration_s: float = 0.0
+    n_frequencies: int = 0
 
     @property
     def std_error(self) -> np.ndarray:
@@ -1419,7 +1550,8 @@ def pool(estimates: Sequence[RunEstimate], prior: Prior | None = None) -> Pooled
         P = (V * np.maximum(w, floor)) @ V.T
     cov = np.linalg.inv(P)
     cov = 0.5 * (cov + cov.T)
-    return PooledEstimate(ch, tuple(keys), cov @ b, cov, len(estimates), tuple(e.run_id for e in estimates))
+    return PooledEstimate(ch, tuple(keys), cov @ b, cov, len(estimates), tuple(e.run_id for e in estimates),
+                          float(sum(e.duration_s for e in estimates)), int(sum(e.n_frequencies for e in estimates)))
 
 
 @dataclass
@@ -1718,8 +1850,7 @@ def calibrate_reference(spectra: Mapping[str, ChannelSpectra], preset: VehiclePa
             continue
         f = fit_reference(sp, preset, keys)
         fits[ch] = f
-        thr = scipy.stats.chi2.ppf(1.0 - alpha, len(f.keys))
-        if f.lr_statistic > thr and np.all(np.isfinite(f.covariance)):
+        if f.lr_statistic > lr_threshold(len(f.keys), f.n_frequencies, alpha) and np.all(np.isfinite(f.covariance)):
             used.append(ch)
             vehicle = apply_multipliers(vehicle, f.multipliers(), ch)
     if used:
@@ -1727,3 +1858,28 @@ def calibrate_reference(spectra: Mapping[str, ChannelSpectra], preset: VehiclePa
                                   source=f"{preset.source}; calibrated against a recording-car reference ({', '.join(used)})")
     return Calibration(preset=preset, fits=fits, used_channels=tuple(used), vehicle=vehicle, alpha=alpha,
                        source="reference", elapsed_s=time.perf_counter() - t0)
+
+
+def pooled_calibration(preset: VehicleParams, pooled: Mapping[str, PooledEstimate], *, alpha: float = ALPHA,
+                       name: str | None = None) -> Calibration:
+    """A :class:`Calibration` from pooled estimates, decided by the Wald test against the preset.
+
+    The statistic ``x^T C^-1 x`` (``x`` the pooled log-multipliers, ``C`` their covariance) takes
+    the likelihood ratio's place (the two agree to second order); it is compared with the same
+    threshold (:func:`lr_threshold`).
+    """
+    fits, used, vehicle = {}, [], preset
+    for ch, pe in pooled.items():
+        W = float(pe.mean @ np.linalg.solve(pe.cov, pe.mean))
+        fits[ch] = ChannelFit(channel=ch, keys=pe.keys, log_multipliers=pe.mean.copy(), covariance=pe.cov.copy(),
+                              nuisance={}, nll=0.0, nll_preset=0.5 * W, n_bins=0, n_frequencies=pe.n_frequencies,
+                              duration_s=pe.duration_s, converged=True, n_evaluations=0, elapsed_s=0.0)
+        if W > lr_threshold(len(pe.keys), pe.n_frequencies, alpha):
+            used.append(ch)
+            vehicle = apply_multipliers(vehicle, dict(zip(pe.keys, np.exp(pe.mean))), ch)
+    n_runs = max((pe.n_runs for pe in pooled.values()), default=0)
+    if used:
+        vehicle = vehicle.replace(name=name or f"{preset.name}-calibrated",
+                                  source=f"{preset.source}; calibrated from {n_runs} run(s) ({', '.join(used)})")
+    return Calibration(preset=preset, fits=fits, used_channels=tuple(used), vehicle=vehicle, alpha=alpha,
+                       source="pooled", n_runs=n_runs)
