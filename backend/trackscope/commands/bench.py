@@ -51,6 +51,10 @@ def add_parser(subparsers) -> None:
                        help="accuracy over speeds, sample rates, noise, parameter errors, mountings, curves "
                             "(options: trackscope bench robustness --help)")
     r.set_defaults(func=_robustness, forward_args=True)
+    c = sub.add_parser("calibration", add_help=False,
+                       help="vehicle calibration: cars far from their preset, parameter recovery, cost "
+                            "(options: trackscope bench calibration --help)")
+    c.set_defaults(func=_calibration, forward_args=True)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -80,6 +84,12 @@ def _alert(args) -> int:
     print(f"  first alert received {r['first_s']:.2f} s, last {r['last_s']:.2f} s after the analysis finished "
           f"(target < 10 s: {'met' if r['last_s'] < 10 else 'NOT met'})")
     return 0
+
+
+def _calibration(args) -> int:
+    from trackscope.bench import calibration
+
+    return calibration.main(list(args.extra_args))
 
 
 def _robustness(args) -> int:

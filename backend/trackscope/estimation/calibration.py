@@ -860,6 +860,56 @@ def _fisher_scoring(fgi, x0, lo, hi, max_iter=60, tol=1e-5):
     return x, f, g, F, converged, n_eval
 
 
+def _bfgs_polish(fg, x0, F0, lo, hi, max_iter=100, gtol=1e-6):
+    """Projected BFGS from the Fisher-scoring optimum, started with the inverse information.
+
+    (scipy's L-BFGS-B would do; on the shared machine its tiny BLAS calls waited ~10 ms each for
+    threads, which made it the most expensive part of a fit.)  ``fg(x) -> (f, grad)``, ``fg(x,
+    False) -> f``.  Returns ``(x, f)``.
+    """
+    x = np.clip(np.asarray(x0, float), lo, hi)
+    f, g = fg(x)
+    fixed = hi - lo <= 0
+    n = x.size
+    free = ~fixed
+    try:
+        Hi = np.zeros((n, n))
+        Hi[np.ix_(free, free)] = np.linalg.inv(F0[np.ix_(free, free)] + 1e-12 * np.eye(free.sum()))
+    except np.linalg.LinAlgError:
+        Hi = np.diag(free.astype(float))
+    for _ in range(max_iter):
+        blocked = fixed | ((x <= lo + 1e-10) & (g > 0)) | ((x >= hi - 1e-10) & (g < 0))
+        gf = np.where(blocked, 0.0, g)
+        if np.max(np.abs(gf)) < gtol:
+            break
+        d = -(Hi @ gf)
+        d[blocked] = 0.0
+        if float(gf @ d) >= 0:  # not a descent direction: restart from the gradient
+            Hi = np.diag((~blocked).astype(float)) / max(float(np.max(np.abs(np.diag(F0)))), 1.0)
+            d = -(Hi @ gf)
+        t = 1.0
+        while t > 1e-10:
+            xn = np.clip(x + t * d, lo, hi)
+            fn = fg(xn, False)
+            if math.isfinite(fn) and fn <= f + 1e-4 * float(g @ (xn - x)):
+                break
+            t *= 0.5
+        else:
+            break
+        fn, gn = fg(xn)
+        s_, y_ = xn - x, gn - g
+        sy = float(s_ @ y_)
+        if sy > 1e-12 * float(np.linalg.norm(s_) * np.linalg.norm(y_) + 1e-300):
+            rho = 1.0 / sy
+            I = np.eye(n)
+            Hi = (I - rho * np.outer(s_, y_)) @ Hi @ (I - rho * np.outer(y_, s_)) + rho * np.outer(s_, s_)
+        converged = f - fn < 1e-10 * max(1.0, abs(f))
+        x, f, g = xn, fn, gn
+        if converged:
+            break
+    return x, f
+
+
 def fit_channel(spectra: ChannelSpectra, vehicle: VehicleParams, keys: Sequence[str] | None = None, *,
                 fit_tilt: bool = False, prior: "Prior | None" = None, bounds_log: float = math.log(4.0),
                 starts: Sequence[Mapping[str, float]] | None = None, screen: bool = True,
@@ -952,10 +1002,9 @@ def fit_channel(spectra: ChannelSpectra, vehicle: VehicleParams, keys: Sequence[
     x, fbest, _, F, converged, _ = best
     # Fisher scoring crawls along flat valleys (the expected information exceeds the curvature
     # there): polish with quasi-Newton steps on the analytic gradient
-    pol = scipy.optimize.minimize(lambda z: fgi(z, info=False)[:2], x, jac=True, method="L-BFGS-B",
-                                  bounds=list(zip(lo, hi)), options={"maxiter": 200, "ftol": 1e-14, "gtol": 1e-9})
-    if pol.fun < fbest:
-        x = pol.x
+    xp, fp = _bfgs_polish(lambda z, d=True: fgi(z, d, info=False)[:2] if d else fgi(z, False), x, F, lo, hi)
+    if fp < fbest:
+        x = xp
         F = fgi(x)[2]
     nll = float(fgi(x, False, with_prior=False))
     cov = _covariance(model, spectra, x, F, fit_tilt, k, P_inv) if covariance else np.full((k, k), np.nan)
