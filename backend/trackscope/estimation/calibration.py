@@ -1348,6 +1348,7 @@ class Calibration:
                 "used": used, "reason": why, "lr_statistic": lr, "threshold": thr,
                 "log_likelihood_gain": -(f.nll - f.nll_preset), "parameters": params, "modes": modes,
                 "nuisance": f.nuisance, "duration_s": f.duration_s, "n_bins": f.n_bins,
+                "n_frequencies": f.n_frequencies,
                 "converged": f.converged, "at_bound": list(f.at_bound), "elapsed_s": f.elapsed_s,
                 "covariance_log": np.asarray(f.covariance).tolist(), "keys": list(f.keys),
                 "log_multipliers": f.log_multipliers.tolist(),

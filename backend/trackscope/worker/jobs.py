@@ -31,6 +31,7 @@ from sqlalchemy import delete, or_, select, update
 from trackscope import ALGORITHM_VERSION
 from trackscope.config import get_settings, reset_settings
 from trackscope.db import arrays, blobstore, repo
+from trackscope.db import calibration as calibration_db
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
 from trackscope.estimation.params import PRESETS, load_vehicle
@@ -90,7 +91,8 @@ def analysis_inputs(db, run: m.Run) -> dict[str, Any]:
     ref = repo.current_reference(db, line.id) if line is not None else None
     metadata = run.metadata_json or {}
     vehicle = resolve_vehicle(db, metadata)
-    options = AnalysisOptions(vehicle=vehicle)
+    # the vehicle's stored calibration and the calibration on/off settings are inputs too (issue 14)
+    options = AnalysisOptions(vehicle=vehicle, **calibration_db.calibration_options(db, run))
     digest = repo.sha256_json({
         "vehicle": _vehicle_params(vehicle),
         "line": line.definition_sha256 if line else None,
@@ -311,8 +313,9 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
         with _Reporter(run_id, token, url) as rep:
             result = analyze_run(raw_path, metadata, line=line_obj, reference=ref_obj, options=options,
                                  progress=rep.progress)
-        write_results(run_id, token, result, inputs_hash=inputs_hash, options=options, reference_id=ref_id,
-                      started_at=started, trigger=trigger, url=url)
+        analysis_id = write_results(run_id, token, result, inputs_hash=inputs_hash, options=options,
+                                    reference_id=ref_id, started_at=started, trigger=trigger, url=url)
+        calibration_db.record_run(run_id, analysis_id, result.summary, options, url=url)
         return m.DONE
     except LostClaim as exc:
         log.warning("%s", exc)

@@ -19,6 +19,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
 from trackscope import ALGORITHM_VERSION
+from trackscope.db import calibration as calibration_db
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
 from trackscope.worker import jobs
@@ -103,5 +104,7 @@ def nightly(url: str | None = None, now: dt.datetime | None = None) -> dict[str,
 
     now = now or dt.datetime.now()
     slot = f"nightly-{now:%Y-%m-%d}"
+    # vehicles with new runs get a new calibration version first: their runs' inputs change with it
+    calibration_db.recalibrate_all(url)
     return reanalyze(stale_runs(url), parallelism=get_settings().nightly_parallelism, kind="nightly", slot=slot,
                      url=url)

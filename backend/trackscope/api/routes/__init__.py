@@ -8,10 +8,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from trackscope.api.routes import admin, auth, health, lines, references, results, runs, vehicles
+from trackscope.api.routes import admin, auth, calibration, health, lines, references, results, runs, vehicles
 
 RESOURCE_ROUTERS = (health.router, auth.router, runs.router, results.router, lines.router, references.router,
-                    vehicles.router, admin.router)
+                    vehicles.router, calibration.router, admin.router)
 
 api_router = APIRouter(prefix="/api/v1")
 for _router in RESOURCE_ROUTERS:
