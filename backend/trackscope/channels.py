@@ -67,7 +67,7 @@ def run_channels(pieces, profile: pd.DataFrame, *, line=None, table=None, refere
         its per-sample chainage (m) or None when the run is not on the line.
     profile : pandas.DataFrame
         The run's profile (``distance_m``, ``speed_kmh``, ``vertical_mm``, ``lateral_mm``).
-    line : trackscope.ingest.line.Line, optional
+    line : trackscope.track.line.Line, optional
         Gives the measure set, the ride thresholds, curvature and line speed (used only when the run is
         ``referenced``, except for the set and thresholds).
     table : ToleranceTable, optional

@@ -19,7 +19,7 @@ import pandas as pd
 
 from trackscope.alerts import AlertConfig, MemoryStore, dispatch, events_from_report
 from trackscope.channels import RIDE_COLUMNS
-from trackscope.ingest.line import Line, Station
+from trackscope.track.line import Line, Station
 from trackscope.reports import render_csv, render_pdf, report_from_profile
 from trackscope.track.filters import bandpass_distance
 from trackscope.track.generator import generate_profile

@@ -71,7 +71,7 @@ def _write(data, args) -> int:
 
 
 def _load_line(path: Path):
-    from trackscope.ingest.line import load_line
+    from trackscope.track.line import load_line
 
     return load_line(path)
 
