@@ -29,9 +29,9 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     # log reading and validation, orientation, speed and distance, placement, references, curves
     ("ingest", ("trackscope.ingest",)),
     # the one analysis function, and the measure-set / ride-quality channels it adds to a profile
-    ("pipeline", ("trackscope.pipeline", "trackscope.channels")),
+    ("pipeline", ("trackscope.pipeline", "trackscope.channels", "trackscope.vehicle_calibration")),
     # analyses over many runs (science, no database): multi-run fusion, reports, alerts
-    ("fleet", ("trackscope.fusion", "trackscope.reports", "trackscope.alerts")),
+    ("fleet", ("trackscope.fusion", "trackscope.reports", "trackscope.alerts", "trackscope.fleet_calibration")),
     # benchmarks (they run the pipeline and the simulator)
     ("bench", ("trackscope.bench",)),
     # the service, bottom up

@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from trackscope.estimation.params import load_vehicle
-from trackscope.ingest.line import load_line
+from trackscope.track.line import load_line
 from trackscope.ingest.metadata import check_metadata, read_sidecar
 from trackscope.ingest.reader import LogError
 from trackscope.ingest.reference import load_reference
-from trackscope.vehicle_calibration import calibrate_logs
+from trackscope.fleet_calibration import calibrate_logs
 
 
 def add_parser(subparsers) -> None:
