@@ -3,6 +3,7 @@
 // whole run.
 
 import { api, hasRole } from './api.js';
+import { calibrationPanel } from './calibration.js';
 import { el, replace, errorBox } from './dom.js';
 import { dateTime, km, num, stationNamer } from './format.js';
 import { parseTolerances, statusChip } from './levels.js';
@@ -135,7 +136,8 @@ startPage('runs', async (user, main) => {
           .then(() => versineEl.scrollIntoView({ behavior: 'smooth', block: 'center' }));
       }, { showSection: true })),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Estimated profile and speed')), profileEl),
-      el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Power spectral density (whole run)')), psdEl));
+      el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Power spectral density (whole run)')), psdEl),
+      calibrationPanel(id, user));
     const viewer = new ChainageViewer({
       versineEl, profileEl, statusEl: status, extent: null, tolerances: flatTol, order, exceedances: exceedances || [],
       fetchRun: (kind, params) => api(`/api/v1/runs/${encodeURIComponent(id)}/profile`, { params: { ...params, kind } }),

@@ -144,6 +144,21 @@ def get_vehicle_calibration(vehicle_id: str, p: ViewerKey, db: DbSession):
                       "version_used": r.version_used, "created_at": r.created_at} for r in runs]}
 
 
+@router.post("/vehicles/{vehicle_id}/calibration/recalibrate", response_model=CalibrationVersion,
+             responses={404: err("no analysed run of this vehicle"), 409: err("nothing new to pool, or pinned")})
+def recalibrate_now(vehicle_id: str, p: EngineerKey, db: DbSession):
+    """Pool the vehicle's runs into a new version now (the nightly job does this by itself when new
+    runs of the vehicle arrived)."""
+    key = _key(vehicle_id)
+    if db.scalar(select(cdb.RunCalibration.id).where(cdb.RunCalibration.vehicle_key == key)) is None:
+        raise HTTPException(404, f"no analysed run of vehicle {key!r}")
+    row = cdb.recalibrate(db, key)
+    if row is None:
+        raise HTTPException(409, "nothing to do: no new consistent runs since the current version, or it is pinned")
+    db.commit()
+    return _version(row)
+
+
 @router.post("/vehicles/{vehicle_id}/calibration/{action}", response_model=CalibrationVersion,
              responses={404: err("no such calibration or version")})
 def decide(vehicle_id: str, action: Literal["pin", "accept", "reject"], p: EngineerKey, db: DbSession,
