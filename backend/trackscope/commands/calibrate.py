@@ -20,8 +20,7 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
+from trackscope.db.repo import jsonable
 from trackscope.estimation.params import load_vehicle
 from trackscope.track.line import load_line
 from trackscope.ingest.metadata import check_metadata, read_sidecar
@@ -66,11 +65,12 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, LogError, ValueError) as exc:
         print(f"rejected: {exc}", file=sys.stderr)
         return 1
+    record = jsonable(record)  # numpy scalars -> numbers, NaN -> null (strict JSON)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(record, indent=1, default=_json_default), encoding="utf-8")
+        args.out.write_text(json.dumps(record, indent=1), encoding="utf-8")
     if args.json:
-        print(json.dumps(record, indent=1, default=_json_default))
+        print(json.dumps(record, indent=1))
     else:
         print(format_record(record))
         if args.out:
@@ -113,10 +113,3 @@ def format_record(record: dict) -> str:
         lines.append(f"run {r['run_id']}: {lrs} -- {state}")
     return "\n".join(lines)
 
-
-def _json_default(obj):
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -54,18 +54,13 @@ from trackscope.estimation.params import VehicleParams
 from trackscope.track.psd import fra_psd
 
 __all__ = [
-    "CHANNEL_PARAMETERS",
-    "ParameterSpec",
-    "Segment",
-    "ChannelSpectra",
-    "ChannelFit",
-    "channel_spectra",
-    "transfer",
-    "model_spectrum",
-    "neg_log_likelihood",
-    "fit_channel",
-    "apply_multipliers",
-    "car_body_modes",
+    "CHANNEL_PARAMETERS", "DEFAULT_KEYS", "PRESET_PRIOR_SD", "NUISANCE", "ALPHA",
+    "ParameterSpec", "Segment", "ChannelSpectra", "ChannelModel", "ChannelFit", "Prior", "Calibration",
+    "RunEstimate", "PooledEstimate", "Consistency", "ReferenceSegment",
+    "channel_spectra", "merge_spectra", "pool_speed_groups", "run_spectra", "neg_log_likelihood",
+    "fit_channel", "calibrate", "lr_threshold", "preset_prior", "apply_multipliers", "car_body_modes",
+    "expected_information", "profiled_covariance", "pool", "consistency", "pooled_calibration",
+    "reference_spectra", "fit_reference", "calibrate_reference",
 ]
 
 CHANNELS = ("vertical", "lateral")
