@@ -25,11 +25,13 @@ import shlex
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+import scipy.linalg
 
 from trackscope.bench.robustness import score_profile
 from trackscope.estimation import calibration as cal
@@ -281,8 +283,11 @@ def _compare_methods(seed: int) -> None:
         r = simulate_responses(build_model(true, f"6dof-{ch}"), x, prof, 25.0, 100.0, length_m=1500.0,
                                noise_pct=5.0, seed=seed + 1000, start_m=20.0, sensor_x_m=preset.half_car_body_base_m)
         tm = true_multipliers(preset, true, ch)
-        inn = ci.fit_innovations(preset, ch, r["sensor_acc_mps2"], r["rate_car_body_rps"], 25.0, 100.0,
-                                 sensor_x_m=preset.half_car_body_base_m)
+        with warnings.catch_warnings():
+            # the smoother's ill-conditioning warnings of models far from the truth are expected here
+            warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+            inn = ci.fit_innovations(preset, ch, r["sensor_acc_mps2"], r["rate_car_body_rps"], 25.0, 100.0,
+                                     sensor_x_m=preset.half_car_body_base_m)
         sp = cal.channel_spectra(ch, r["sensor_acc_mps2"], r["rate_car_body_rps"], r["speed_mps"], 100.0,
                                  sensor_x_m=preset.half_car_body_base_m)
         wh = cal.fit_channel(sp, preset)
