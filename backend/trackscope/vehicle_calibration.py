@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -114,6 +115,7 @@ def calibration_step(inputs: Sequence[Any], setup: Any, options: Any):
                        "reason": f"the sensor is on the {setup.sensor_on}: calibration models car-body sensors"}, []
     priors = priors_from(stored)
     fs = float(inputs[0][0].fs_hz) if inputs else 100.0
+    t0 = time.perf_counter()
     c = calibrate_pieces([piece_signals(item[0], item[3]) for item in inputs], preset, sensor_x_m=setup.lever_m,
                          fs_hz=fs, priors=priors)
     if c is None:
@@ -121,6 +123,7 @@ def calibration_step(inputs: Sequence[Any], setup: Any, options: Any):
                        "reason": "no steady-speed stretch of 20 s or more to calibrate on"}, []
     summary = c.to_dict()
     summary["mode"] = "prior" if priors else "preset"
+    summary["step_s"] = time.perf_counter() - t0  # spectra + fits + intervals (elapsed_s: the fits)
     warnings = []
     vehicle = c.vehicle
     if c.used:

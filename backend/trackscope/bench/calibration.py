@@ -106,7 +106,7 @@ def run_trial(preset: str, case: str, seed: int, length_m: float, speed_kmh) -> 
         row["calibrated_rmsd"] = _scores(res, truth)
     c = res.summary["calibration"]
     row["used_channels"] = list(c.get("used_channels") or [])
-    row["calibration_s"] = float(c.get("elapsed_s") or 0.0)
+    row["calibration_s"] = float(c.get("step_s") or 0.0)
     row["lr"] = {ch: d["lr_statistic"] for ch, d in (c.get("channels") or {}).items()}
     cover = []
     for ch, d in (c.get("channels") or {}).items():
@@ -138,7 +138,7 @@ def hour_cost(seed: int = 1, minutes: float = 60.0) -> dict[str, Any]:
             t0 = time.perf_counter()
             res = analyze_run(run["log"], meta, options=opts)
             out[label] = {"wall_s": time.perf_counter() - t0,
-                          "calibration_s": float((res.summary.get("calibration") or {}).get("elapsed_s") or 0.0),
+                          "calibration_s": float((res.summary.get("calibration") or {}).get("step_s") or 0.0),
                           "used": (res.summary.get("calibration") or {}).get("used_channels")}
     return out
 
