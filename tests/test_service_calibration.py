@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 
 import numpy as np
 import pytest
@@ -201,3 +202,37 @@ def test_vehicle_key_from_metadata():
     assert cdb.vehicle_key(run) == "device:phone-7+vehicle:standard-gauge-set2"
     assert cdb.vehicle_key(m.Run(metadata_json={})) is None
     json.dumps(cdb.vehicle_key(run))
+
+
+def test_a_reference_based_calibration_is_the_vehicles_prior(client, service_db, analysed):
+    """A `trackscope calibrate --reference` record stored for the vehicle becomes an accepted version; the
+    analyses and the next pooled version use it as their prior (counted once)."""
+    url = service_db
+    keys = list(cal.DEFAULT_KEYS)
+    worn_mult = {"k_s": 0.8, "c_s": 0.5, "I_c": 1.0, "k_p": 1.0, "c_p": 0.6}
+    prior = {ch: cal.Prior(tuple(keys), np.log([worn_mult[k] for k in keys]), np.eye(5) * 0.02 ** 2,
+                           "reference").to_dict() for ch in ("vertical", "lateral")}
+    record = {"kind": "trackscope-calibration", "source": "reference", "preset": PRESET,
+              "calibration": {"source": "reference", "n_runs": 1, "used_channels": ["vertical", "lateral"]},
+              "priors": prior}
+    eng = {"X-API-Key": client.eng_key}
+    r = client.post(f"/api/v1/vehicles/{KEY}/calibration/reference", headers=eng, json=record)
+    assert r.status_code == 201, r.text
+    assert r.json()["status"] == "accepted" and r.json()["source"] == "reference" and r.json()["version"] == 1
+    with session_scope(url) as db:
+        opts = jobs.analysis_inputs(db, db.get(m.Run, analysed[0]))["options"]
+    assert opts.calibration["mode"] == "prior" and opts.calibration["version"] == 1
+    # the run's own data are not in it; the reference is (no runs pooled yet)
+    pv = cal.Prior.from_dict(opts.calibration["priors"]["vertical"])
+    assert np.allclose(pv.mean, np.log([worn_mult[k] for k in keys]))
+    # the next version pools the runs with the reference as the prior: tighter than the reference alone
+    assert cdb.recalibrate_all(url) == [(KEY, 2)]
+    with session_scope(url) as db:
+        opts2 = jobs.analysis_inputs(db, db.get(m.Run, analysed[0]))["options"]
+    p2 = cal.Prior.from_dict(opts2.calibration["priors"]["vertical"])
+    i = keys.index("c_s")
+    assert p2.cov[i, i] < pv.cov[i, i] and abs(p2.mean[i] - math.log(0.5)) < 0.03
+    bad = dict(record, source="pooled")
+    assert client.post(f"/api/v1/vehicles/{KEY}/calibration/reference", headers=eng, json=bad).status_code == 422
+    bad = dict(record, priors={"vertical": {"keys": ["k_s"], "mean": [0.0], "cov": [[-1.0]]}})
+    assert client.post(f"/api/v1/vehicles/{KEY}/calibration/reference", headers=eng, json=bad).status_code == 422

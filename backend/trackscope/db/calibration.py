@@ -30,6 +30,7 @@ from trackscope.db import repo
 from trackscope.db.session import session_scope
 from trackscope.estimation import calibration as cal
 from trackscope.estimation.params import load_vehicle
+from trackscope.vehicle_calibration import stored_from_file_record
 
 __all__ = ["VehicleCalibration", "RunCalibration", "CalibrationSetting", "STATUSES", "vehicle_key",
            "calibration_options", "record_run", "recalibrate", "recalibrate_all", "decide", "set_enabled",
@@ -133,12 +134,31 @@ def is_enabled(db, run: m.Run, key: str | None = None) -> bool:
     return True
 
 
-def _pool_record(record: dict[str, Any], exclude_run: int | None) -> dict[str, cal.PooledEstimate]:
+def _reference_prior(db, key: str) -> dict[str, cal.Prior]:
+    """The priors of the vehicle's newest reference-based calibration (``trackscope calibrate --reference``)."""
+    row = db.scalar(select(VehicleCalibration).where(VehicleCalibration.vehicle_key == key,
+                                                     VehicleCalibration.source == "reference")
+                    .order_by(VehicleCalibration.version.desc()))
+    if row is None:
+        return {}
+    return {ch: cal.Prior.from_dict(p) for ch, p in (row.record.get("priors") or {}).items()}
+
+
+def _pool_record(record: dict[str, Any], exclude_run: int | None,
+                 prior: dict[str, cal.Prior] | None = None) -> dict[str, cal.PooledEstimate]:
+    """The version's runs pooled without ``exclude_run`` (with the reference prior when there is one);
+    a reference-based version without runs gives its own priors."""
     out = {}
+    prior = prior or {}
     for ch, items in (record.get("estimates") or {}).items():
         ests = [cal.RunEstimate.from_dict(d) for d in items if str(d.get("run_id")) != str(exclude_run)]
         if ests:
-            out[ch] = cal.pool(ests)
+            p = prior.get(ch)
+            out[ch] = cal.pool(ests, prior=p if p is not None and tuple(p.keys) == tuple(ests[0].keys) else None)
+    for ch, p in prior.items():
+        if ch not in out:
+            pr = cal.Prior.from_dict(p) if isinstance(p, dict) else p
+            out[ch] = cal.PooledEstimate(ch, tuple(pr.keys), np.asarray(pr.mean, float), np.asarray(pr.cov, float), 0)
     return out
 
 
@@ -159,7 +179,7 @@ def calibration_options(db, run: m.Run) -> dict[str, Any]:
     if cur.status == PINNED:
         return {"calibrate": True, "calibration": {"mode": "pinned", "vehicle": cur.record.get("vehicle"),
                                                     "version": cur.version, "vehicle_key": key}}
-    pooled = _pool_record(cur.record, exclude_run=run.id)
+    pooled = _pool_record(cur.record, exclude_run=run.id, prior=_reference_prior(db, key))
     if not pooled:
         return {"calibrate": True, "calibration": None}
     return {"calibrate": True, "calibration": {
@@ -236,7 +256,14 @@ def recalibrate(db, key: str) -> VehicleCalibration | None:
         return None
     estimates = {ch: [r.estimates[ch] for r in usable if ch in r.estimates and r.preset == preset_name]
                  for ch in cal.CHANNELS}
-    pooled = {ch: cal.pool([cal.RunEstimate.from_dict(d) for d in items]) for ch, items in estimates.items() if items}
+    ref = _reference_prior(db, key)
+    pooled = {}
+    for ch, items in estimates.items():
+        if not items:
+            continue
+        ests = [cal.RunEstimate.from_dict(d) for d in items]
+        p = ref.get(ch)
+        pooled[ch] = cal.pool(ests, prior=p if p is not None and tuple(p.keys) == tuple(ests[0].keys) else None)
     if not pooled:
         return None
     c = cal.pooled_calibration(preset, pooled, name=f"{preset_name}-{key}")
@@ -261,6 +288,31 @@ def recalibrate_all(url: str | None = None) -> list[tuple[str, int]]:
             if v is not None:
                 out.append((key, v.version))
     return out
+
+
+def store_reference(db, key: str, record: dict[str, Any], user: str) -> VehicleCalibration:
+    """Store a reference-based calibration (a ``trackscope calibrate --reference`` record) as a new,
+    accepted version: its posterior is the prior of the vehicle's later output-only fits and pools.
+
+    Raises
+    ------
+    ValueError
+        Not a reference-based calibration record, or its priors are malformed.
+    """
+    if record.get("source") != "reference":
+        raise ValueError("only a reference-based calibration (trackscope calibrate --reference) can be stored here")
+    stored = stored_from_file_record(record)
+    cur = current_version(db, key)
+    calib = dict(record.get("calibration") or {})
+    row = VehicleCalibration(vehicle_key=key, version=(cur.version + 1) if cur is not None else 1, status=ACCEPTED,
+                             source="reference", preset=str(record.get("preset") or calib.get("preset") or ""),
+                             n_runs=int(calib.get("n_runs") or 0),
+                             record=repo.jsonable({**calib, "priors": stored["priors"], "run_ids": [],
+                                                   "estimates": {}, "excluded_runs": []}),
+                             decided_by=user, decided_at=m.utcnow(), note="reference-based calibration")
+    db.add(row)
+    db.flush()
+    return row
 
 
 # ---------------------------------------------------------------------------------------------- decisions

@@ -78,6 +78,17 @@ class DecisionIn(_Closed):
     note: str | None = Field(None, max_length=2000)
 
 
+class ReferenceCalibrationIn(BaseModel):
+    """A ``trackscope calibrate --reference ... --out CAL.json`` record (other keys of the file are kept)."""
+
+    model_config = ConfigDict(extra="allow")
+    kind: Literal["trackscope-calibration"]
+    source: Literal["reference"]
+    preset: str = Field(max_length=100)
+    calibration: dict[str, Any]
+    priors: dict[str, dict[str, Any]]
+
+
 class SettingIn(_Closed):
     enabled: bool
 
@@ -142,6 +153,20 @@ def get_vehicle_calibration(vehicle_id: str, p: ViewerKey, db: DbSession):
             "versions": [_version(v) for v in versions],
             "runs": [{"run_id": r.run_id, "used": r.used, "contradicts": r.contradicts, "consistency": r.consistency,
                       "version_used": r.version_used, "created_at": r.created_at} for r in runs]}
+
+
+@router.post("/vehicles/{vehicle_id}/calibration/reference", status_code=201, response_model=CalibrationVersion)
+def store_reference(vehicle_id: str, body: ReferenceCalibrationIn, p: EngineerKey, db: DbSession):
+    """Store a reference-based calibration of the vehicle (``trackscope calibrate --reference``) as a new
+    accepted version: it is the prior of the vehicle's later analyses and of its pooled calibrations."""
+    key = _key(vehicle_id)
+    try:
+        row = cdb.store_reference(db, key, body.model_dump(), p.name)
+    except ValueError as exc:
+        db.rollback()
+        raise HTTPException(422, f"invalid calibration record: {exc}") from None
+    db.commit()
+    return _version(row)
 
 
 @router.post("/vehicles/{vehicle_id}/calibration/recalibrate", response_model=CalibrationVersion,
