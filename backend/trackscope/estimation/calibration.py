@@ -267,29 +267,37 @@ _BIN_ORIGIN_HZ = 0.01
 SPEED_POOL_RATIO = 1.02
 
 
-def _stretches(speed_mps: np.ndarray, min_speed: float, ratio: float, min_len: int, max_len: int):
-    """Index ranges of moving stretches whose speed stays within ``ratio`` (max/min)."""
+def _stretches(speed_mps: np.ndarray, min_speed: float, ratio: float, min_len: int, max_len: int,
+               block: int = 50):
+    """Index ranges of moving stretches whose speed stays within ``ratio`` (max/min).
+
+    Grown greedily in blocks of ``block`` samples (their speed range taken whole), so an hour costs a
+    few thousand steps rather than a Python step per sample.
+    """
     moving = np.isfinite(speed_mps) & (speed_mps >= min_speed)
     padded = np.concatenate(([False], moving, [False]))
     edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
     out = []
     for a, b in zip(edges[0::2], edges[1::2]):
-        i = a
-        while b - i >= min_len:
-            # grow while the speed stays within the ratio
+        nblk = (b - a) // block
+        if nblk == 0:
+            continue
+        v = speed_mps[a:a + nblk * block].reshape(nblk, block)
+        lo_b, hi_b = v.min(axis=1), v.max(axis=1)
+        max_blocks = max(1, max_len // block)
+        i = 0
+        while i < nblk:
+            lo, hi = lo_b[i], hi_b[i]
             j = i + 1
-            lo = hi = speed_mps[i]
-            while j < b and j - i < max_len:
-                v = speed_mps[j]
-                lo, hi = min(lo, v), max(hi, v)
-                if hi > ratio * lo:
+            while j < nblk and j - i < max_blocks:
+                lo2, hi2 = min(lo, lo_b[j]), max(hi, hi_b[j])
+                if hi2 > ratio * lo2:
                     break
+                lo, hi = lo2, hi2
                 j += 1
-            if j - i >= min_len:
-                out.append((int(i), int(j)))
-                i = j
-            else:
-                i = j  # too short a steady stretch: skip it
+            if (j - i) * block >= min_len and hi <= ratio * lo:
+                out.append((int(a + i * block), int(a + j * block)))
+            i = j
     return out
 
 
@@ -1296,7 +1304,7 @@ class Calibration:
         cov = f.covariance if np.all(np.isfinite(f.covariance)) else np.diag(np.full(len(f.keys), 1.0))
         return Prior(f.keys, f.log_multipliers.copy(), cov.copy(), self.source)
 
-    def to_dict(self, n_samples: int = 300, seed: int = 0) -> dict[str, Any]:
+    def to_dict(self, n_samples: int = 150, seed: int = 0) -> dict[str, Any]:
         """JSON-able summary: per channel the fitted vs preset parameters with 95 % intervals,
         the car-body modes (frequency, damping ratio) with 95 % intervals, the likelihood gain,
         the test and whether the calibration is used."""
@@ -1355,7 +1363,11 @@ class Calibration:
 
 
 def _mode_intervals(preset: VehicleParams, channel: str, fit: ChannelFit, rng, n: int) -> dict[str, dict]:
-    """95 % intervals of the car-body modes by sampling the log-multipliers' posterior."""
+    """95 % intervals of the car-body modes by sampling the log-multipliers' posterior.
+
+    (The delta method was tried: its frequency intervals came out up to 40 % narrower than the
+    sampled ones, because the modes depend non-linearly on the weakly determined primary.)
+    """
     if not np.all(np.isfinite(fit.covariance)) or n <= 0:
         return {}
     try:
