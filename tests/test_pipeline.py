@@ -16,7 +16,9 @@ import pandas as pd
 import pytest
 
 from accuracy import check_accuracy, record
-from trackscope.pipeline import PROFILE_COLUMNS, analyze_run, profile_to_csv, read_sidecar
+from trackscope.ingest.metadata import read_sidecar
+from trackscope.pipeline import analyze_run
+from trackscope.results import PROFILE_COLUMNS, profile_to_csv
 from trackscope.simulate.run import simulate_run
 
 #: Measured 2026-12-17 on seed 11 (RMSD %, CC, gain).  Seeds 12 and 13 of the same setting:

@@ -4,8 +4,9 @@
 // the engineer's pin / accept / reject of the vehicle's calibration. Data: GET /api/v1/runs/{id}/calibration.
 
 import { api, hasRole } from './api.js';
-import { el, replace, table, emptyRow, errorBox } from './dom.js';
+import { el, replace, table, emptyRow } from './dom.js';
 import { num } from './format.js';
+import { errorBox, warnBox } from './notices.js';
 
 const CHANNEL_NAMES = { vertical: 'Vertical', lateral: 'Lateral' };
 
@@ -92,16 +93,15 @@ export function calibrationPanel(runId, user) {
     const c = info.analysis || {};
     const parts = [el('h2', {}, 'Vehicle calibration')];
     if (c.used && c.mode !== 'pinned') {
-      // the shared stylesheet has no warning banner: amber inline, like the maintenance level
-      parts.push(el('div', { class: 'message warning', role: 'alert', id: 'calibration-warning',
-        style: { background: '#fff4d6', borderColor: '#e8c56a', color: '#5c4100' } },
-        el('strong', {}, 'The data contradict the named vehicle preset.'),
-        el('div', { class: 'detail' }, (info.warnings && info.warnings[0]) || c.reason || '')));
+      const w = warnBox('The data contradict the named vehicle preset.', (info.warnings && info.warnings[0]) || c.reason || '');
+      w.id = 'calibration-warning';
+      parts.push(w);
     }
     if (info.contradicts_vehicle) {
-      parts.push(el('div', { class: 'message error', role: 'alert', id: 'calibration-contradiction' },
-        el('strong', {}, 'This run contradicts its vehicle\u2019s calibration'),
-        el('div', { class: 'detail' }, 'A phone moved to another car, or a different load? The run is left out of the vehicle\u2019s pooled calibration.')));
+      const x = errorBox('This run contradicts its vehicle\u2019s calibration',
+        'A phone moved to another car, or a different load? The run is left out of the vehicle\u2019s pooled calibration.');
+      x.id = 'calibration-contradiction';
+      parts.push(x);
     }
     parts.push(el('p', { id: 'calibration-status' },
       c.used ? `Analysed with the calibrated vehicle (${c.mode || 'preset'} prior).` : 'Analysed with the vehicle as named.',

@@ -12,9 +12,10 @@ from fastapi import HTTPException
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from trackscope.api.deps import MAX_ABS_M
 from trackscope.db import arrays
 from trackscope.db import models as m
-from trackscope.pipeline import PROFILE_COLUMNS
+from trackscope.results import PROFILE_COLUMNS
 
 #: (kind, channel) -> stored column.
 CHANNEL_COLUMNS = {("profile", "vertical"): "vertical_mm", ("profile", "lateral"): "lateral_mm",
@@ -27,10 +28,10 @@ def channels_of(channel: str) -> list[str]:
 
 
 def check_range(from_m: float | None, to_m: float | None) -> None:
-    """422 for a non-finite bound or ``to_m < from_m``."""
+    """422 for a non-finite bound, one beyond ``MAX_ABS_M`` or ``to_m < from_m``."""
     for name, v in (("from_m", from_m), ("to_m", to_m)):
-        if v is not None and not math.isfinite(v):
-            raise HTTPException(422, f"{name} must be a finite number of metres")
+        if v is not None and not (math.isfinite(v) and abs(v) <= MAX_ABS_M):
+            raise HTTPException(422, f"{name} must be a finite number of metres within ±{MAX_ABS_M:.0e}")
     if from_m is not None and to_m is not None and to_m < from_m:
         raise HTTPException(422, "to_m must not be smaller than from_m")
 
@@ -127,17 +128,25 @@ def reference_profile(db: Session, ref: m.ReferenceRecording, from_m: float | No
 
 def profile_frame(db: Session, an: m.Analysis, from_m: float | None = None, to_m: float | None = None
                   ) -> pd.DataFrame:
-    """The analysis' profile as a frame with the spec section-3 columns (optionally a chainage range)."""
-    rows = dict(db.execute(select(A.name, A.data).where(A.analysis_id == an.id,
-                                                        A.name.in_(PROFILE_COLUMNS))).all())
-    if "distance_m" in rows:
-        dist = arrays.decode(rows["distance_m"], "<f8")
-    else:
-        dist = (an.grid_start_m or 0.0) + (an.grid_m or 0.25) * np.arange(an.n_points, dtype=float)
+    """The analysis' profile as a frame with the spec section-3 columns (optionally a chainage range).
+
+    On the regular grid only the range's bytes are read (``substr`` in the database), so a 1 km slice of
+    an 80 km run costs the same as one of a 1 km run."""
+    owner = A.analysis_id == an.id
+    columns = [c for c in PROFILE_COLUMNS if c != "distance_m"]
+    has_distance = db.scalar(select(func.count()).select_from(A).where(owner, A.name == "distance_m"))
+    if not has_distance:
+        start, grid = an.grid_start_m or 0.0, an.grid_m or 0.25
+        i0, i1 = arrays.index_range(start, grid, an.n_points, from_m, to_m)
+        cols = slice_arrays(db, owner, columns, i0, i1)
+        data = {"distance_m": start + grid * np.arange(i0, i1, dtype=float)}
+        data.update({c: cols[c].astype(float) for c in columns})
+        return pd.DataFrame(data)
+    rows = dict(db.execute(select(A.name, A.data).where(owner, A.name.in_(PROFILE_COLUMNS))).all())
+    dist = arrays.decode(rows["distance_m"], "<f8")
     data = {"distance_m": dist}
-    for c in PROFILE_COLUMNS:
-        if c != "distance_m":
-            data[c] = arrays.decode(rows[c]).astype(float) if c in rows else np.full(dist.size, np.nan)
+    for c in columns:
+        data[c] = arrays.decode(rows[c]).astype(float) if c in rows else np.full(dist.size, np.nan)
     frame = pd.DataFrame(data)
     if from_m is not None or to_m is not None:
         pos = frame["distance_m"]
