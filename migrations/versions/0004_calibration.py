@@ -1,7 +1,7 @@
 """Per-vehicle calibration memory (issue 14): vehicle_calibrations, run_calibrations, calibration_settings.
 
-Revision ID: 0003_calibration
-Revises: 0002_service_profile_arrays
+Revision ID: 0004_calibration
+Revises: 0003_hardening
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0003_calibration"
-down_revision = "0002_service_profile_arrays"
+revision = "0004_calibration"
+down_revision = "0003_hardening"
 branch_labels = None
 depends_on = None
 
