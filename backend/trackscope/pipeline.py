@@ -37,6 +37,7 @@ from trackscope.track.psd import profile_psd
 from trackscope.track.runs import finite_runs
 from trackscope.track.stats import segment_sd
 from trackscope.track.versine import versine
+from trackscope.vehicle_calibration import calibration_step
 
 GRID_M = 0.25
 CHANNELS = ("vertical", "lateral")
@@ -67,6 +68,12 @@ class AnalysisOptions:
         stops, gaps) are left empty: the smoother's and the band-pass's start-up transients put
         errors of several mm there (measured up to 15 mm in the first 20 m), which would otherwise
         show as false exceedances.
+    calibrate : bool
+        Calibrate the vehicle from the run's own measurements and use the calibration whenever the
+        data contradict the named preset (likelihood-ratio test; docs/calibration.md). Default on.
+    calibration : dict or None
+        A stored calibration of this vehicle (``{"mode": "pinned", "vehicle": ...}`` or
+        ``{"mode": "prior", "priors": ...}``, see :mod:`trackscope.vehicle_calibration`).
     """
 
     formulation: str = "a"
@@ -76,9 +83,13 @@ class AnalysisOptions:
     method: str = "fast"
     fs_hz: float = 100.0
     edge_trim_m: float = 30.0
+    calibrate: bool = True
+    calibration: Any = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "calibrate": self.calibrate,
+            "calibration": self.calibration,
             "formulation": self.formulation,
             "model": self.model,
             "band_m": list(self.band_m),
@@ -398,7 +409,8 @@ def analyze_run(
     pieces: list[PieceAnalysis] = []
     unplaced = False
     n_pieces = len(prepared.pieces)
-    for i, piece in enumerate(prepared.pieces):
+    inputs = []
+    for piece in prepared.pieces:
         placement, chainage = None, None
         if line is not None:
             placement, chainage = place_piece(piece, line, reference, setup, direction)
@@ -408,6 +420,11 @@ def analyze_run(
             else:
                 direction = placement.direction or direction
         channels, curving = estimation_inputs(piece, chainage, line, direction, setup)
+        inputs.append((piece, chainage, placement, channels, curving))
+    # the vehicle that ran, when its own data contradict the named preset (docs/calibration.md)
+    setup, calibration, calibration_warnings = calibration_step(inputs, setup, options)
+    warnings.extend(calibration_warnings)
+    for i, (piece, chainage, placement, channels, curving) in enumerate(inputs):
         est = estimate_piece(piece, channels, setup, options.edge_trim_m,
                              report=lambda f, i=i: watch.report((i + f) / max(n_pieces, 1)))
         pieces.append(PieceAnalysis(piece, est, chainage, placement, curving))
@@ -431,6 +448,7 @@ def analyze_run(
         "algorithm_version": ALGORITHM_VERSION,
         "options": options.to_dict(),
         "vehicle": setup.vehicle.name,
+        "calibration": calibration,
         "direction": direction,
         "referenced": referenced,
         "n_pieces": n_pieces,

@@ -3,6 +3,7 @@
 // section view over the whole run.
 
 import { api, hasRole } from './api.js';
+import { calibrationPanel } from './calibration.js';
 import { el, replace } from './dom.js';
 import { chartFigure, loadPlotly } from './charts.js';
 import { km, length, stationNamer } from './format.js';
@@ -182,7 +183,8 @@ startPage('runs', async (user, main) => {
         el('span', { class: 'plot-note' }, 'profiles in mm, band-limited 6–60 m wavelength; speed in km/h; zoom is linked with the versine chart')), profile.figure),
       channels.panel,
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Power spectral density (whole run)'),
-        el('span', { class: 'plot-note' }, 'grey: FRA class curves 1–6, the assigned class solid')), psdFig.figure));
+        el('span', { class: 'plot-note' }, 'grey: FRA class curves 1–6, the assigned class solid')), psdFig.figure),
+      calibrationPanel(id, user));
     const viewer = new ChainageViewer({
       versineEl: versine.plot, profileEl: profile.plot, statusEl: status, extent: null, tolerances: tol.flat, order: tol.order,
       exceedances: exc, axisTitle,

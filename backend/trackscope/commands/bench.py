@@ -83,6 +83,10 @@ def add_parser(subparsers) -> None:
                         help="multi-run fusion: accuracy, bad run, coverage, change detection, scale (issue 9; "
                              "options: trackscope bench fusion --help)")
     fu.set_defaults(func=_fusion, forward_args=True)
+    c = sub.add_parser("calibration", add_help=False,
+                       help="vehicle calibration: cars far from their preset, parameter recovery, cost "
+                            "(options: trackscope bench calibration --help)")
+    c.set_defaults(func=_calibration, forward_args=True)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -154,6 +158,10 @@ def _service_alert(args) -> int:
     print(f"  {r['n_received']} webhook bodies ({', '.join(r['kinds'])}): first {r['first_s']:.2f} s, last "
           f"{r['last_s']:.2f} s after the analysis finished (target < 10 s: {'met' if r['last_s'] < 10 else 'NOT met'})")
     return 0
+def _calibration(args) -> int:
+    from trackscope.bench import calibration
+
+    return calibration.main(list(args.extra_args))
 
 
 def _robustness(args) -> int:

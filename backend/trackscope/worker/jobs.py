@@ -31,6 +31,7 @@ from sqlalchemy import delete, or_, select, update
 from trackscope import ALGORITHM_VERSION
 from trackscope.config import get_settings, reset_settings
 from trackscope.db import arrays, blobstore, repo, reporting
+from trackscope.db import calibration as calibration_db
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
 from trackscope.estimation.params import PRESETS, load_vehicle
@@ -93,7 +94,8 @@ def analysis_inputs(db, run: m.Run) -> dict[str, Any]:
     ref = repo.current_reference(db, line.id) if line is not None else None
     metadata = run.metadata_json or {}
     vehicle = resolve_vehicle(db, metadata)
-    options = AnalysisOptions(vehicle=vehicle)
+    # the vehicle's stored calibration and the calibration on/off settings are inputs too (issue 14)
+    options = AnalysisOptions(vehicle=vehicle, **calibration_db.calibration_options(db, run))
     digest = repo.sha256_json({
         "vehicle": _vehicle_params(vehicle),
         "line": line.definition_sha256 if line else None,
@@ -323,6 +325,7 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
                                  progress=rep.progress, limits=get_settings().log_limits())
         analysis_id = write_results(run_id, token, result, inputs_hash=inputs_hash, options=options,
                                     reference_id=ref_id, started_at=started, trigger=trigger, url=url)
+        calibration_db.record_run(run_id, analysis_id, result.summary, options, url=url)
         _update_condition(run_id, trigger, url)  # the line's fused condition (issue 9), before the report uses it
         after_analysis(run_id, analysis_id, trigger=trigger, url=url, t_ready=time.monotonic())  # report, alerts
         return m.DONE

@@ -20,6 +20,7 @@ from sqlalchemy.exc import IntegrityError
 
 from trackscope import ALGORITHM_VERSION
 from trackscope.config import get_settings
+from trackscope.db import calibration as calibration_db
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
 from trackscope.worker import condition, jobs, reporting
@@ -104,6 +105,8 @@ def nightly(url: str | None = None, now: dt.datetime | None = None) -> dict[str,
     """The scheduled job: re-analyse stale runs once per local calendar day."""
     now = now or dt.datetime.now()
     slot = f"nightly-{now:%Y-%m-%d}"
+    # vehicles with new runs get a new calibration version first: their runs' inputs change with it
+    calibration_db.recalibrate_all(url)
     job = reanalyze(stale_runs(url), parallelism=get_settings().nightly_parallelism, kind="nightly", slot=slot,
                     url=url)
     if job is not None:  # re-analysed runs got their reports from the worker hook; the rest are refreshed here
