@@ -4,9 +4,16 @@
 // part in the fusion. Hooked into the existing pages with one call each (lines.js, section.js, run.js).
 
 import { api, hasRole } from './api.js';
-import { el, table, emptyRow, errorBox, replace } from './dom.js';
-import { chainage, date, dateTime, mm, num, pct } from './format.js';
-import { PLOT_CONFIG, chainageAxis, plotText } from './plots.js';
+import { el, table, emptyRow, replace } from './dom.js';
+import { chainage, mm, num, pct } from './format.js';
+import { PLOT_CONFIG, chainageAxis, plotText } from './charts.js';
+import { errorBox } from './notices.js';
+import { dateText, timeText } from './times.js';
+
+/** A calendar date as given ("2026-12-01" stays that day in every zone); a date-time in the browser's zone. */
+function dayText(value) {
+  return typeof value === 'string' && /^\d{4}-\d{2}-\d{2}$/.test(value) ? value : dateText(value);
+}
 
 const P = () => window.Plotly;
 const CH = ['vertical', 'lateral'];
@@ -40,7 +47,7 @@ function flagRow(f) {
       f.significant ? 'significant' : 'candidate'),
       f.confirmed_by && f.confirmed_by.length ? el('span', { class: 'muted' }, ` confirmed by ${f.confirmed_by.map((x) => `#${x}`).join(', ')}`) : null),
     el('td', {}, f.kind === 'step_change'
-      ? `${date(f.details && f.details.before)} → ${date(f.details && f.details.after)}` : runLink(f.run_id)));
+      ? `${dayText(f.details && f.details.before)} → ${dayText(f.details && f.details.after)}` : runLink(f.run_id)));
 }
 
 /** Table of change flags (departures of a run from the fused state, step changes of a section). */
@@ -64,7 +71,7 @@ function runsTable(runs, id) {
     const status = r.excluded ? 'excluded' : (!r.included.vertical || !r.included.lateral) ? 'partly excluded'
       : (Object.values(r.inflation || {}).some((v) => v > 1.5) ? 'down-weighted' : (r.checked ? 'included' : 'included (not checked)'));
     t.tbody.appendChild(el('tr', { dataset: { run: String(r.run_id), status } },
-      el('td', {}, runLink(r.run_id)), el('td', {}, dateTime(r.started_at)),
+      el('td', {}, runLink(r.run_id)), el('td', {}, timeText(r.started_at)),
       el('td', {}, el('span', { class: `chip ${r.excluded ? 'urgent' : status === 'included' ? 'ok' : 'target'}` }, status)),
       el('td', { class: 'num' }, `${pct(r.weight_share.vertical)} / ${pct(r.weight_share.lateral)}`),
       el('td', { class: 'num' }, `${num(r.warp.offset_m, 2)} m / ${num(r.warp.stretch_m_per_km, 2)} m/km`),
@@ -99,7 +106,7 @@ export function lineConditionBlock(line) {
         el('td', { class: 'num' }, `${num(v.peak_versine_mm, 1)} / ${num(l.peak_versine_mm, 1)}`),
         el('td', { class: 'num' }, peak.peak_m !== undefined ? chainage(peak.peak_m) : '–'),
         el('td', { class: 'num' }, String(s.n_flags)),
-        el('td', {}, s.step_change ? `${date(s.step_change.details && s.step_change.details.after)} (p ${pValue(s.step_change.p_value)})` : '–')));
+        el('td', {}, s.step_change ? `${dayText(s.step_change.details && s.step_change.details.after)} (p ${pValue(s.step_change.p_value)})` : '–')));
     }
     const excluded = c.runs.filter((r) => r.excluded || !r.included.vertical || !r.included.lateral);
     replace(box,
@@ -165,7 +172,7 @@ function forecastText(ch, f) {
   let when = f.reason || '';
   if (f.forecast) {
     const fc = f.forecast;
-    when = fc.crossing_date ? `reaches ${lvl} on ${date(fc.crossing_date)} (90 %: ${date(fc.lower_date) || '–'} – ${fc.upper_date ? date(fc.upper_date) : 'not bounded'})`
+    when = fc.crossing_date ? `reaches ${lvl} on ${dayText(fc.crossing_date)} (90 %: ${dayText(fc.lower_date) || '–'} – ${fc.upper_date ? dayText(fc.upper_date) : 'not bounded'})`
       : `does not reach ${lvl} within the horizon`;
   }
   return `${ch}: ${slope >= 0 ? '+' : ''}${num(slope, 3)} mm/year (90 %: ${num(ci[0], 3)} – ${num(ci[1], 3)}); ${when}`;
@@ -240,7 +247,7 @@ function eventsPanel(lineCode, sec, user, onChange) {
           try { await api(`${lineBase(lineCode)}/maintenance-events/${e.id}`, { method: 'DELETE' }); await load(); onChange(); } catch (err) { list.appendChild(errorBox('Could not delete the event.', err.message)); }
         });
       }
-      t.tbody.appendChild(el('tr', {}, el('td', {}, date(e.performed_at)), el('td', {}, e.kind),
+      t.tbody.appendChild(el('tr', {}, el('td', {}, dayText(e.performed_at)), el('td', {}, e.kind),
         el('td', {}, `${chainage(e.start_m)} – ${chainage(e.end_m)}`), el('td', {}, e.note || ''), el('td', {}, e.created_by || '–'), el('td', {}, del)));
     }
     replace(list, t.wrap);
@@ -310,7 +317,7 @@ export async function mountSectionCondition(node, lineCode, sec, user) {
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Trend and forecast'),
         el('a', { class: 'button', href: `${lineBase(lineCode)}/condition/forecast.csv`, download: '' }, 'Forecast CSV')),
         fplot, el('div', { id: 'forecast-text' }, CH.map((ch) => el('p', { class: 'plot-note' }, forecastText(ch, detail.forecast[ch])))),
-        detail.epoch_start ? el('p', { class: 'muted' }, `series since the maintenance event of ${date(detail.epoch_start)}`) : null),
+        detail.epoch_start ? el('p', { class: 'muted' }, `series since the maintenance event of ${dayText(detail.epoch_start)}`) : null),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Repeatability')), repeatabilityTable(detail.repeatability))),
     el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Runs in the fusion'),
       el('span', { class: 'muted' }, 'weights from each run\'s uncertainty; runs that disagree with the others are excluded with the reason')),
