@@ -32,7 +32,7 @@ import pytest
 from accuracy import record
 from trackscope.estimation.params import load_vehicle
 from trackscope.ingest.metadata import read_sidecar
-from trackscope.pipeline import analyze_run
+from trackscope.pipeline import AnalysisOptions, analyze_run
 from trackscope.simulate.run import simulate_run
 from trackscope.track.earth import EARTH_RADIUS_M
 from trackscope.track.filters import bandpass_distance
@@ -67,6 +67,13 @@ def _relative_difference(a: pd.DataFrame, b: pd.DataFrame, column: str) -> float
     rel = float(np.sqrt(np.mean((va[ok] - vb[ok]) ** 2)) / np.sqrt(np.mean(va[ok] ** 2)))
     record(f"relative difference {column}", {"rel": rel}, {})
     return rel
+
+
+#: The hand-built car body follows the track rigidly, which no suspension model reproduces: the default
+#: output-only calibration rightly finds the preset contradicted (likelihood ratio ~1000) and fits a
+#: model to the non-physical response, moving the kink by 2-3 m. These tests check signs and
+#: positions of the conventions, so they analyse with the named preset as it is.
+RIGID_BODY = AnalysisOptions(calibrate=False)
 
 
 def _hand_built_log(
@@ -260,7 +267,7 @@ HAND_BUILT_MIN_RATIO = (0.80, 0.73)
 @pytest.mark.parametrize("convention", ["ios", "android"])
 def test_hand_built_log_dip_negative_kink_positive(convention):
     log, meta = _hand_built_log(convention=convention)
-    profile = analyze_run(log, meta).profile
+    profile = analyze_run(log, meta, options=RIGID_BODY).profile
     truth = (_bandpassed_bump_extreme(300.0, 24.0, -15.0), _bandpassed_bump_extreme(450.0, 24.0, 10.0))
     _assert_defect_signs(profile, 300.0, 450.0, HAND_BUILT_TOL_M, truth, HAND_BUILT_MIN_RATIO)
 
@@ -271,7 +278,7 @@ def test_hand_built_log_convention_inferred_from_gravity():
     for convention in ("ios", "android"):
         log, meta = _hand_built_log(convention=convention)
         del meta["sensor"]["acc_convention"]
-        results[convention] = analyze_run(log, meta).profile
+        results[convention] = analyze_run(log, meta, options=RIGID_BODY).profile
         _assert_defect_signs(results[convention], 300.0, 450.0, HAND_BUILT_TOL_M)
     for ch in ("vertical_mm", "lateral_mm"):
         assert _relative_difference(results["ios"], results["android"], ch) < SAME_MOTION_REL  # measured 0

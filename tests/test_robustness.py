@@ -52,6 +52,11 @@ MEASURED = {
     ("stiffness x0.8", 1): ((19.33, 0.9815, 0.99), (23.46, 0.9736, 1.0009)),
     ("damping x0.8", 1): ((21.36, 0.9773, 0.929), (22.09, 0.976, 0.9174)),
     ("car-body mass x1.2", 1): ((24.11, 0.9707, 0.9593), (27.17, 0.9628, 0.954)),
+    # the same four with the default output-only calibration (issue 14), measured 2026-12-17
+    ("stiffness x1.2, calibrated", 1): ((11.01, 0.9941, 0.9709), (15.06, 0.989, 0.9495)),
+    ("stiffness x0.8, calibrated", 1): ((11.94, 0.993, 0.9713), (15.25, 0.9887, 0.9491)),
+    ("damping x0.8, calibrated", 1): ((11.48, 0.9936, 0.9678), (22.09, 0.976, 0.9174)),
+    ("car-body mass x1.2, calibrated", 1): ((11.3, 0.9937, 0.9715), (15.13, 0.9889, 0.9493)),
     ("nominal", 1): ((11.73, 0.9934, 0.9635), (12.63, 0.9923, 0.9615)),
     ("DEMO down", 1): ((15.46, 0.9881, 0.9618), (17.77, 0.9841, 0.9597)),
     ("front bogie", 1): ((21.49, 0.9782, 1.0103), (21.42, 0.9776, 0.9934)),
@@ -97,17 +102,27 @@ def _scaled(fields, factor):
     return {"scale": {f: factor for f in fields}}
 
 
-PARAMETER_ERRORS = [
-    Case("stiffness x1.2", "param", estimate_vehicle=_scaled(STIFFNESS, 1.2)),
-    Case("stiffness x0.8", "param", estimate_vehicle=_scaled(STIFFNESS, 0.8)),
-    Case("damping x0.8", "param", estimate_vehicle=_scaled(DAMPING, 0.8)),
-    Case("car-body mass x1.2", "param", estimate_vehicle=_scaled(MASS, 1.2)),
-]
+_WRONG_MODELS = (("stiffness x1.2", STIFFNESS, 1.2), ("stiffness x0.8", STIFFNESS, 0.8), ("damping x0.8", DAMPING, 0.8),
+                 ("car-body mass x1.2", MASS, 1.2))
+#: The named vehicle used as it is: the estimator's own sensitivity to a 20 % wrong model.
+PARAMETER_ERRORS = [Case(name, "param", estimate_vehicle=_scaled(fields, f), calibrate=False)
+                    for name, fields, f in _WRONG_MODELS]
+#: The same runs analysed by default, i.e. with the output-only calibration correcting the model.
+PARAMETER_ERRORS_CALIBRATED = [Case(f"{name}, calibrated", "param", estimate_vehicle=_scaled(fields, f))
+                               for name, fields, f in _WRONG_MODELS]
 
 
 @pytest.mark.parametrize("case", PARAMETER_ERRORS, ids=lambda c: c.name)
 def test_20_percent_parameter_errors_do_not_destroy_the_estimate(case):
     _check(run_case(case, seed=1))
+
+
+@pytest.mark.parametrize("case", PARAMETER_ERRORS_CALIBRATED, ids=lambda c: c.name)
+def test_calibration_recovers_from_20_percent_parameter_errors(case):
+    row = run_case(case, seed=1)
+    _check(row)
+    # the default analysis says that it calibrated the car (measured: all four cases do)
+    assert any("calibration:" in w and "contradicts the preset" in w for w in row["warnings"]), row["warnings"]
 
 
 def test_uniform_scaling_of_all_parameters_changes_nothing():

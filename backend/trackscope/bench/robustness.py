@@ -39,7 +39,7 @@ import pandas as pd
 
 from trackscope.estimation.params import load_vehicle
 from trackscope.ingest.metadata import read_sidecar
-from trackscope.pipeline import analyze_run
+from trackscope.pipeline import AnalysisOptions, analyze_run
 from trackscope.simulate.line_run import simulate_line_run
 from trackscope.simulate.run import simulate_run
 from trackscope.track.filters import bandpass_distance
@@ -79,6 +79,9 @@ class Case:
         simulated preset with these fields scaled.
     line : str, optional
         ``"up"`` / ``"down"``: a DEMO-line run S1 <-> S2 (two curves, 60 km/h limit).
+    calibrate : bool
+        Analyse with the default output-only vehicle calibration (True), or with the named vehicle
+        as it is (False: the estimator's own sensitivity to a wrong model).
     """
 
     name: str
@@ -86,6 +89,7 @@ class Case:
     sim: dict = field(default_factory=dict)
     estimate_vehicle: dict | None = None
     line: str | None = None
+    calibrate: bool = True
 
 
 def _stop_profile_kmh(fs_hz: float = 100.0) -> np.ndarray:
@@ -240,7 +244,7 @@ def _run_straight(case: Case, workdir: Path, seed: int, length_m: float):
     if case.estimate_vehicle is not None:
         meta["vehicle"] = _estimate_vehicle(case.estimate_vehicle, kw.get("vehicle", PRESET))
     t0 = time.perf_counter()
-    res = analyze_run(run["log"], meta)
+    res = analyze_run(run["log"], meta, options=AnalysisOptions(calibrate=case.calibrate))
     t_an = time.perf_counter() - t0
     truth = pd.read_csv(run["truth"], comment="#")
     prof = res.profile
@@ -261,7 +265,7 @@ def _run_line(case: Case, workdir: Path, seed: int):
                             seed=seed, **case.sim)
     meta = read_sidecar(run["log"])
     t0 = time.perf_counter()
-    res = analyze_run(run["log"], meta, line=line)
+    res = analyze_run(run["log"], meta, line=line, options=AnalysisOptions(calibrate=case.calibrate))
     t_an = time.perf_counter() - t0
     true = pd.read_csv(run["profile"])  # true track, up frame, chainage grid
     grid = np.arange(true["chainage_m"].iloc[0], true["chainage_m"].iloc[-1] + 1e-9, GRID_M)
