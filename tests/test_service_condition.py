@@ -39,7 +39,7 @@ def sim_runs(tmp_path_factory):
             ("down", 90.0, "android", "2026-11-01T12:00:00+09:00", ()),
             ("up", 80.0, "android", "2026-11-01T17:00:00+09:00", ()),
             ("down", 85.0, "ios", "2026-12-01T09:00:00+09:00",
-             (Defect("dip", DIP_AT_M - 3.0, DIP_AT_M + 3.0, amplitude_mm=6.0),)))
+             (Defect("dip", DIP_AT_M - 3.0, DIP_AT_M + 3.0, amplitude_mm=-6.0),)))
     for i, (d, v, c, when, defects) in enumerate(plan):
         sp = RunSpec(f"c{i}", d, v, c, seed=600 + i, car_scale={f: float(1 + rng.uniform(-0.05, 0.05))
                                                                   for f in CAR_FIELDS})
