@@ -219,3 +219,22 @@ def test_wrong_content_length_and_bad_multipart_are_4xx(client):
     body = json.dumps({"username": "a" * 101, "password": "x"})
     client_error(client.post("/api/v1/auth/login", content=body, headers={"content-type": "application/json"}),
                  status=422)
+
+
+def test_the_same_recording_recompressed_or_plain_is_the_same_run(client, service_db):
+    import gzip
+
+    h = {"X-API-Key": client.eng_key}
+    plain = make_log(12, seed=75)
+    first = client.post("/api/v1/runs", files={"file": ("a.csv.gz", gzip.compress(plain, 9))}, headers=h)
+    assert first.status_code == 201, first.text
+    crlf = b"\xef\xbb\xbf" + plain.replace(b"\n", b"\r\n") + b"\r\n\r\n"
+    for name, data in (("a.csv", plain), ("b.csv.gz", gzip.compress(plain, 1)), ("c.csv", crlf),
+                       ("d.csv.gz", gzip.compress(plain[:5000]) + gzip.compress(plain[5000:]))):
+        r = client.post("/api/v1/runs", files={"file": (name, data)}, headers=h)
+        assert r.status_code == 200 and r.json()["duplicate"] is True and r.json()["id"] == first.json()["id"], name
+        assert "same recording" in r.json()["message"]
+    other = client.post("/api/v1/runs", files={"file": ("e.csv", plain.replace(b"test-phone", b"test-phone-2"))},
+                        headers=h)
+    assert other.status_code == 201  # another content is another run
+    assert n_rows(service_db, m.Run) == 2

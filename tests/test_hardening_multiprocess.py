@@ -5,8 +5,10 @@ stored later (the documented upload semantics)."""
 
 from __future__ import annotations
 
+import stat
 import threading
 import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -54,6 +56,13 @@ def test_two_web_processes_share_sessions_throttles_and_runs(service_db, service
                         in ("done", "failed") and on_a.get(f"/api/v1/runs/{run_id}", headers={"X-API-Key": key}).json(),
                         240, 1.0, "the run to be analysed")
         assert done["status"] == "done", done
+        # the service's files are its user's only (umask 077 + modes fixed at start)
+        data_dir = Path(service_env["TRACKSCOPE_DATA_DIR"])
+        assert stat.S_IMODE(data_dir.stat().st_mode) == 0o700
+        files = [p for p in data_dir.rglob("*")]
+        assert any(p.parent.parent.name == "raw" for p in files if p.is_file())  # the upload's raw file
+        loose = [(str(p), oct(stat.S_IMODE(p.stat().st_mode))) for p in files if stat.S_IMODE(p.stat().st_mode) & 0o077]
+        assert loose == []
         # logging out on B ends the session on A too
         assert on_b.post("/api/v1/auth/logout", headers={"X-CSRF-Token": me.json()["csrf_token"]}).status_code == 204
         assert on_a.get("/api/v1/auth/me").status_code == 401
