@@ -37,6 +37,8 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from trackscope.config import get_settings
 from trackscope.db.content import Content, ContentLimitError, scan_limited
 from trackscope.ingest.limits import ReadLimits
+from trackscope.ingest.reader import LogError
+from trackscope.ingest.validation import load_and_validate
 
 log = logging.getLogger("trackscope.api")
 
@@ -234,6 +236,27 @@ def inspect(rec: ReceivedFile, limits: ReadLimits) -> Content:
         return scan_limited(rec.path, limits)
     except ContentLimitError as exc:
         raise HTTPException(413, f"{rec.filename}: {exc}") from None
+
+
+def validate_log_file(path: Path, metadata: dict | None, name: str, limits: ReadLimits | None = None) -> None:
+    """:func:`trackscope.ingest.validation.load_and_validate`, keeping nothing of the parsed log.
+
+    The error is raised anew outside the handler, so that neither it nor the worker thread, which holds
+    on to the last result or exception of its call until the next one, keeps the reader's frames (and
+    with them the parsed arrays, hundreds of MB for a log at the caps) alive after the request.
+
+    Raises
+    ------
+    LogError
+        The validator's one-line message.
+    """
+    message = None
+    try:
+        load_and_validate(path, metadata, name=name, **({"limits": limits} if limits else {}))
+    except LogError as exc:
+        message = str(exc)
+    if message is not None:
+        raise LogError(message)
 
 
 async def client_gone(request: Request, rec: ReceivedFile) -> bool:

@@ -24,13 +24,19 @@ from trackscope.api.schemas import (
     err,
     multipart_body,
 )
-from trackscope.api.upload import client_gone, inspect, read_small_body, receive_multipart, validation_slot
+from trackscope.api.upload import (
+    client_gone,
+    inspect,
+    read_small_body,
+    receive_multipart,
+    validate_log_file,
+    validation_slot,
+)
 from trackscope.config import get_settings
 from trackscope.db import models as m
 from trackscope.db import blobstore, repo
 from trackscope.ingest.metadata import MAX_BYTES, parse_metadata_text
 from trackscope.ingest.reader import LogError
-from trackscope.ingest.validation import load_and_validate
 from trackscope.worker import jobs, queue
 
 router = APIRouter(prefix="/runs", tags=["runs"])
@@ -79,8 +85,7 @@ async def upload_run(request: Request, p: EngineerKey, db: DbSession):
             if existing is not None:
                 return JSONResponse(RunCreated(**_duplicate_body(existing, None if sent is None else metadata))
                                     .model_dump(), status_code=200)
-            await run_in_threadpool(load_and_validate, rec.path, metadata, name=rec.filename,
-                                    limits=s.log_limits())
+            await run_in_threadpool(validate_log_file, rec.path, metadata, rec.filename, s.log_limits())
         if await client_gone(request, rec):
             return Response(status_code=CLIENT_CLOSED)
         run, duplicate = await run_in_threadpool(
@@ -152,23 +157,44 @@ def reanalyze_run(run_id: RunId, p: EngineerKey, db: DbSession):
 async def patch_run(run_id: RunId, request: Request, p: EngineerKey, db: DbSession):
     """Correct a run's metadata: the merged metadata is validated like an upload's (and the stored log with
     it), stored, and the run is queued for analysis again. The previous results stay served until then."""
-    run = views.get_run(db, run_id)
+    body = await read_small_body(request, MAX_BYTES)
     try:
-        patch = parse_metadata_text(await read_small_body(request, MAX_BYTES), "request body")
-        if run.status == m.RUNNING:
-            raise HTTPException(409, f"run {run_id} is being analysed; correct it when the analysis has finished")
-        metadata = {k: v for k, v in {**(run.metadata_json or {}), **patch}.items() if v is not None}
-        meta = repo.check_run_metadata(db, metadata)
-        await run_in_threadpool(load_and_validate, blobstore.path_for(run.sha256), metadata, name=run.filename)
+        patch = parse_metadata_text(body, "request body")
+        path, filename, metadata, meta = await run_in_threadpool(_merged_metadata, db, run_id, patch)
+        async with validation_slot(request):
+            await run_in_threadpool(validate_log_file, path, metadata, filename, get_settings().log_limits())
     except LogError as exc:
         raise HTTPException(422, str(exc)) from None
+    detail = await run_in_threadpool(_apply_patch, db, run_id, meta)
+    await run_in_threadpool(queue.enqueue, run_id, "edit")
+    return detail
+
+
+def _refuse_running(run: m.Run) -> None:
+    if run.status == m.RUNNING:
+        raise HTTPException(409, f"run {run.id} is being analysed; correct it when the analysis has finished")
+
+
+def _merged_metadata(db, run_id: int, patch: dict[str, Any]):
+    """The run's metadata with the patch applied, checked against the database (ends the transaction)."""
+    try:
+        run = views.get_run(db, run_id)
+        _refuse_running(run)
+        metadata = {k: v for k, v in {**(run.metadata_json or {}), **patch}.items() if v is not None}
+        return blobstore.path_for(run.sha256), run.filename, metadata, repo.check_run_metadata(db, metadata)
+    finally:
+        db.rollback()
+
+
+def _apply_patch(db, run_id: int, meta) -> dict[str, Any]:
+    run = views.get_run(db, run_id)
+    _refuse_running(run)
     repo.apply_metadata(db, run, meta)
     db.flush()
     if run.status != m.QUEUED and not jobs.request_reanalysis(db, run_id):
         db.rollback()
         raise HTTPException(409, f"run {run_id} is being analysed; correct it when the analysis has finished")
     db.commit()
-    queue.enqueue(run_id, "edit")
     db.refresh(run)
     return views.run_detail(run)
 
