@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import stat
 import threading
-import time
 from pathlib import Path
 
 import httpx
@@ -73,6 +72,7 @@ def test_an_upload_whose_client_left_is_not_stored(database_url, service_db, ser
         pytest.skip("upload semantics do not depend on the database: tested on SQLite")
     with session_scope(service_db) as db:
         key = create_api_key(db, "logger", "engineer")[1]
+        admin_key = create_api_key(db, "admin", "admin")[1]
     env = dict(service_env, TRACKSCOPE_UPLOAD_CONCURRENCY="1")
     base, proc = _serve(spawn, env, "web", "--log-level", "info")
     wait_http(base, proc)
@@ -86,7 +86,9 @@ def test_an_upload_whose_client_left_is_not_stored(database_url, service_db, ser
 
     th = threading.Thread(target=upload_blocker)
     th.start()
-    time.sleep(3.0)  # its 100 MB body is received: it holds the only validation slot now
+    admin = {"X-API-Key": admin_key}
+    wait_for(lambda: httpx.get(base + "/api/v1/admin/load", headers=admin).json()["validating"] == 1, 120, 0.1,
+             "the blocker to hold the only validation slot")
     with pytest.raises(httpx.ReadTimeout):  # this client gives up while its upload waits for the slot
         httpx.post(base + "/api/v1/runs", files={"file": ("left.csv", left)}, headers={"X-API-Key": key}, timeout=2.0)
     th.join(timeout=300)

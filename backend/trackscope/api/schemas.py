@@ -373,6 +373,22 @@ class JobOut(Closed):
     runs_per_min: float | None
 
 
+class LaneLoad(Closed):
+    active: int = Field(description="requests being served")
+    waiting: int = Field(description="requests waiting for a slot")
+    served: int = Field(description="requests served since start")
+    shed: int = Field(description="requests answered 503 (queue full or expected wait too long)")
+
+
+class ServerLoad(Closed):
+    lanes: dict[str, LaneLoad] = Field(description="admission lanes of this web process")
+    clients_in_flight: int
+    refused_429: int = Field(description="requests refused for their client's concurrency limit since start")
+    validating: int = Field(description="uploads being inspected / validated now")
+    db_pool_checked_out: int | None = Field(description="database connections in use (None: not pooled)")
+    db_pool_size: int
+
+
 class ErrorOut(Closed):
     detail: str
 

@@ -217,9 +217,12 @@ async def validation_slot(request: Request):
     if slots is None:  # app used without its lifespan (e.g. a TestClient outside ``with``)
         slots = request.app.state.validation_slots = asyncio.Semaphore(get_settings().upload_concurrency)
     async with slots:
+        state = request.app.state
+        state.validating = getattr(state, "validating", 0) + 1
         try:
             yield
         finally:
+            state.validating -= 1
             await run_in_threadpool(release_memory)
 
 

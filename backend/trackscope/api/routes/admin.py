@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Query, Response
+from fastapi import APIRouter, HTTPException, Query, Request, Response
 from sqlalchemy import select
 
 from trackscope.api import views
 from trackscope.api.deps import AdminKey, DbSession, RowId
-from trackscope.api.schemas import ERRORS, ApiKeyCreated, ApiKeyIn, ApiKeyOut, JobOut, UserCreated, UserIn, UserOut, \
-    err
+from trackscope.api.schemas import ERRORS, ApiKeyCreated, ApiKeyIn, ApiKeyOut, JobOut, ServerLoad, UserCreated, UserIn, \
+    UserOut, err
 from trackscope.auth import accounts
+from trackscope.config import get_settings
 from trackscope.db import models as m
+from trackscope.db.session import get_engine
 
 router = APIRouter(prefix="/admin", tags=["admin"], responses=ERRORS)
 
@@ -67,3 +69,16 @@ def revoke_key(key_id: RowId, p: AdminKey, db: DbSession):
 def list_jobs(p: AdminKey, db: DbSession, limit: int = Query(20, ge=1, le=200)):
     """Recent re-analysis jobs (nightly / manual) with their counts and runs per minute."""
     return [views.job_dict(j) for j in db.scalars(select(m.JobRecord).order_by(m.JobRecord.id.desc()).limit(limit))]
+
+
+@router.get("/load", response_model=ServerLoad)
+def server_load(request: Request, p: AdminKey):
+    """What this web process is doing now: its admission lanes (served, waiting, shed), the clients' 429s,
+    uploads being validated and database connections in use."""
+    stats = request.app.state.admission.stats()
+    clients = stats.pop("clients")
+    pool = get_engine(request.app.state.db_url).pool
+    checked_out = pool.checkedout() if hasattr(pool, "checkedout") else None
+    return {"lanes": stats, "clients_in_flight": clients["in_flight"], "refused_429": clients["refused_429"],
+            "validating": getattr(request.app.state, "validating", 0), "db_pool_checked_out": checked_out,
+            "db_pool_size": get_settings().db_pool_size}
