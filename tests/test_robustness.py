@@ -179,7 +179,7 @@ def test_a_stop_does_not_lose_distance(tmp_path, dwell_s):
     (15 s) and -0.0072 m (15.75 s); bound 0.03 m (before the fix of docs/robustness.md finding 2
     a stop lost up to 1.1 m)."""
     from trackscope.ingest.prepare import prepare_run
-    from trackscope.pipeline import read_sidecar
+    from trackscope.ingest.metadata import read_sidecar
     from trackscope.simulate.run import simulate_run
 
     run = simulate_run(tmp_path / "stop.csv", speed_kmh=_one_stop_kmh(dwell_s), seed=1, gnss_speed_noise_mps=0.0)
