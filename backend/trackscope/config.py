@@ -45,6 +45,8 @@ Capacity and limits of one web process (docs/service.md, "Capacity, limits and h
 ``TRACKSCOPE_QUEUE_WAIT_S``            longest wait in a queue before 503 + Retry-After, s      5
 ``TRACKSCOPE_CLIENT_CONCURRENCY``      requests in flight per API key / session / address       0: see below
 ``TRACKSCOPE_UPLOAD_STREAMS``          uploads received at once (streamed to disk)              16
+``TRACKSCOPE_UPLOAD_QUEUE``            uploads waiting to be received at most                   32
+``TRACKSCOPE_UPLOAD_WAIT_S``           longest wait of an upload in that queue, s               120
 ``TRACKSCOPE_UPLOAD_CONCURRENCY``      uploads inspected and validated at once (memory bound)   2
 ``TRACKSCOPE_LOGIN_CONCURRENCY``       password hashes computed at once (argon2id 64 MiB each)  2
 ``TRACKSCOPE_DB_POOL_TIMEOUT_S``       wait for a database connection before 503, s             10
