@@ -87,7 +87,7 @@ CurrentUser = Annotated[Principal, Depends(current_principal)]
 def require(role: str):
     """Dependency: the authenticated caller must have at least ``role`` (403 otherwise)."""
 
-    def _dep(p: CurrentUser) -> Principal:
+    async def _dep(p: CurrentUser) -> Principal:  # async: a pure check needs no worker thread hop
         if not p.has(role):
             raise HTTPException(403, f"requires role {role}")
         return p
