@@ -93,6 +93,14 @@ class Lane:
     service_s: float = 0.05
     served: int = 0
     shed: int = 0
+    #: Recent (finished at, seconds from arrival to answer, shed?) of this lane, for :meth:`latency_ms`.
+    recent: deque = field(default_factory=lambda: deque(maxlen=20_000))
+
+    def latency_ms(self, window_s: float, shed: bool, q: float) -> float | None:
+        """Quantile ``q`` of the server-side time from arrival to answer over the last ``window_s``, ms."""
+        since = time.monotonic() - window_s
+        values = sorted(d for t, d, s in self.recent if t >= since and s == shed)
+        return round(values[min(len(values) - 1, int(q * len(values)))] * 1000, 1) if values else None
 
     async def acquire(self) -> bool:
         """Take a slot, waiting in the queue when all are busy. False: queue full or waited ``wait_s``."""
@@ -156,9 +164,15 @@ class Admission:
         self.in_flight: dict[str, int] = {}
         self.too_many = 0
 
-    def stats(self) -> dict[str, dict[str, int]]:
-        """Per lane: served at once, waiting, served in all, shed (503); and the clients' 429 count."""
-        out = {name: {"active": ln.active, "waiting": len(ln.waiters), "served": ln.served, "shed": ln.shed}
+    def stats(self, window_s: float = 60.0) -> dict[str, dict]:
+        """Per lane: served at once, waiting, served in all, shed (503), and the server-side time from
+        arrival to answer (p50/p99 over the last ``window_s``) of served and of shed requests; and the
+        clients' 429 count."""
+        out = {name: {"active": ln.active, "waiting": len(ln.waiters), "served": ln.served, "shed": ln.shed,
+                      "served_p50_ms": ln.latency_ms(window_s, False, 0.5),
+                      "served_p99_ms": ln.latency_ms(window_s, False, 0.99),
+                      "shed_p50_ms": ln.latency_ms(window_s, True, 0.5),
+                      "shed_p99_ms": ln.latency_ms(window_s, True, 0.99)}
                for name, ln in self.lanes.items()}
         out["clients"] = {"in_flight": sum(self.in_flight.values()), "refused_429": self.too_many}
         return out
@@ -177,6 +191,7 @@ class AdmissionControl:
             return
         adm = self.admission
         lane = adm.lanes[lane_of(scope)]
+        arrived = time.monotonic()
         who = None if lane.name in UNCOUNTED_LANES else client_key(scope)
         if who is not None:
             n = adm.in_flight.get(who, 0)
@@ -190,12 +205,16 @@ class AdmissionControl:
             if not await lane.acquire():
                 await _refuse(send, 503, f"the server is busy ({lane.name}: {lane.active} requests in progress, "
                                          f"{len(lane.waiters)} waiting); retry later", lane.retry_after_s())
+                now = time.monotonic()
+                lane.recent.append((now, now - arrived, True))
                 return
             t0 = time.monotonic()
             try:
                 await self.app(scope, receive, send)
             finally:
-                lane.release(time.monotonic() - t0)
+                now = time.monotonic()
+                lane.release(now - t0)
+                lane.recent.append((now, now - arrived, False))
         finally:
             if who is not None:
                 left = adm.in_flight[who] - 1

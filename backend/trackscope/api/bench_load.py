@@ -383,10 +383,12 @@ def load_bench(database_url: str | None = None, duration_s: float = 30.0, client
         peak = run_phase(server.base, keys, peak_clients, peak_s, paths_for, honour_retry_after=honour_retry_after)
         load = run_phase(server.base, keys, clients, duration_s, paths_for, admin_key=admin, upload_key=engineer,
                          uploads=uploads, honour_retry_after=honour_retry_after)
+        server_side = httpx.get(server.base + "/api/v1/admin/load", params={"window_s": duration_s},
+                                headers={"X-API-Key": admin}, timeout=30).json()
         ids = [i for _, i in load.uploads if i is not None]
         t0 = time.monotonic()
         analysed = wait_analysed(server.base, admin, ids, timeout_s=900)
-        return {"peak": peak, "load": load, "uploaded_ids": ids, "analysed": analysed,
+        return {"peak": peak, "load": load, "uploaded_ids": ids, "analysed": analysed, "server_side": server_side,
                 "analysis_wait_s": time.monotonic() - t0, "server_log_500": server.output().count(" 500 "),
                 "database": "PostgreSQL" if database_url else "SQLite"}
     finally:
@@ -455,6 +457,11 @@ def print_load(r: dict) -> bool:
     print(f"    statuses {dict(sorted(st.items()))}; 503 share {st.get(503, 0) / max(1, sum(st.values())):.0%}, "
           f"503 answered in p95 {_fmt_ms(load.latency_ms('read', 0.95, 503))}; "
           f"200 in p50 {_fmt_ms(load.latency_ms('read', 0.5, 200))}, p95 {_fmt_ms(load.latency_ms('read', 0.95, 200))}")
+    api = r["server_side"]["lanes"]["api"]
+    print(f"    server side (arrival to answer, api lane): served p50 {api['served_p50_ms']} ms, p99 "
+          f"{api['served_p99_ms']} ms; shed p50 {api['shed_p50_ms']} ms, p99 {api['shed_p99_ms']} ms "
+          f"(the rest of the client-side times is the load generator's own queueing on the shared cores)")
+    print(f"    client transport errors / time-outs (status 0): {st.get(0, 0)}")
     print(f"    responses 500 (or other 5xx but 503), all kinds: {n500} (target 0: {'met' if n500 == 0 else 'NOT met'})")
     print(f"    health p50 {_fmt_ms(load.latency_ms('health', 0.5))}, p99 {_fmt_ms(p99)} "
           f"(target < 200 ms: {'met' if p99 is not None and p99 < 200 else 'NOT met'}); statuses "

@@ -386,6 +386,11 @@ class LaneLoad(Closed):
     waiting: int = Field(description="requests waiting for a slot")
     served: int = Field(description="requests served since start")
     shed: int = Field(description="requests answered 503 (queue full or expected wait too long)")
+    served_p50_ms: float | None = Field(description="server-side arrival-to-answer time of served requests, median "
+                                                    "over the window")
+    served_p99_ms: float | None
+    shed_p50_ms: float | None = Field(description="the same for requests answered 503")
+    shed_p99_ms: float | None
 
 
 class ServerLoad(Closed):

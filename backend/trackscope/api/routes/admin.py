@@ -72,10 +72,11 @@ def list_jobs(p: AdminKey, db: DbSession, limit: int = Query(20, ge=1, le=200)):
 
 
 @router.get("/load", response_model=ServerLoad)
-def server_load(request: Request, p: AdminKey):
-    """What this web process is doing now: its admission lanes (served, waiting, shed), the clients' 429s,
-    uploads being validated and database connections in use."""
-    stats = request.app.state.admission.stats()
+def server_load(request: Request, p: AdminKey, window_s: float = Query(60.0, gt=0, le=3600)):
+    """What this web process is doing now: its admission lanes (served, waiting, shed, and their server-side
+    latencies over the last ``window_s``), the clients' 429s, uploads being validated and database
+    connections in use."""
+    stats = request.app.state.admission.stats(window_s)
     clients = stats.pop("clients")
     pool = get_engine(request.app.state.db_url).pool
     checked_out = pool.checkedout() if hasattr(pool, "checkedout") else None
