@@ -49,6 +49,8 @@ from trackscope.worker import jobs
 TRACKSCOPE = str(Path(sys.executable).with_name("trackscope"))
 #: Readers per API key.
 CLIENTS_PER_KEY = 10
+#: Readers per load-generator process.
+READERS_PER_PROCESS = 50
 
 
 # ---------------------------------------------------------------------------------------------- data
@@ -191,19 +193,24 @@ async def _uploader(http, key, files, start, duration_s, out, results):
         results.append((status, run_id))
 
 
-async def _phase(base, keys, n_clients, duration_s, paths_for, upload_key, uploads, honour_retry_after, timeout_s,
+async def _phase(base, keys, clients, duration_s, paths_for, upload_key, uploads, honour_retry_after, timeout_s,
                  clients_per_key):
-    res = PhaseResult(n_clients, duration_s)
-    limits = httpx.Limits(max_connections=n_clients + 16, max_keepalive_connections=n_clients + 16)
+    res = PhaseResult(len(clients), duration_s)
+    limits = httpx.Limits(max_connections=len(clients) + 16, max_keepalive_connections=len(clients) + 16)
     async with httpx.AsyncClient(base_url=base, limits=limits, timeout=timeout_s) as http:
         start = time.monotonic()
         deadline = start + duration_s
         tasks = [_reader(http, keys[i // clients_per_key % len(keys)], paths_for(i), start, deadline, res.samples,
-                         honour_retry_after) for i in range(n_clients)]
+                         honour_retry_after) for i in clients]
         if uploads:
             tasks.append(_uploader(http, upload_key, uploads, start, duration_s * 0.9, res.samples, res.uploads))
         await asyncio.gather(*tasks)
     return res
+
+
+def _reader_group(conn, *args) -> None:
+    conn.send(asyncio.run(_phase(*args)).samples)
+    conn.close()
 
 
 def run_phase(base: str, keys: list[str], n_clients: int, duration_s: float, paths_for, *, health: bool = True,
@@ -211,7 +218,10 @@ def run_phase(base: str, keys: list[str], n_clients: int, duration_s: float, pat
               honour_retry_after: bool = True, timeout_s: float = 60.0,
               clients_per_key: int = CLIENTS_PER_KEY) -> PhaseResult:
     """Run ``n_clients`` readers (``paths_for(i)`` yields client i's paths) for ``duration_s`` against
-    ``base``, with the optional health / admin probers and uploads; returns every sample."""
+    ``base``, with the optional health / admin probers and uploads; returns every sample.
+
+    The readers run in groups of :data:`READERS_PER_PROCESS`, one event loop per process (forked), so that
+    the load generator's own queueing stays small."""
     before = os.getloadavg()[0]
     probes = []
     if health:
@@ -219,8 +229,17 @@ def run_phase(base: str, keys: list[str], n_clients: int, duration_s: float, pat
     if admin_key:
         probes.append(_start_probe(base, "admin", "/api/v1/admin/jobs?limit=5", {"X-API-Key": admin_key}, 1.0,
                                    duration_s))
-    res = asyncio.run(_phase(base, keys, n_clients, duration_s, paths_for, upload_key, uploads or [],
-                             honour_retry_after, timeout_s, clients_per_key))
+    groups = [range(i, min(n_clients, i + READERS_PER_PROCESS)) for i in range(0, n_clients, READERS_PER_PROCESS)]
+    ctx = multiprocessing.get_context("fork")
+    for group in groups[1:]:
+        here, there = ctx.Pipe()
+        proc = ctx.Process(target=_reader_group, daemon=True, args=(
+            there, base, keys, group, duration_s, paths_for, None, [], honour_retry_after, timeout_s, clients_per_key))
+        proc.start()
+        probes.append((proc, here))
+    res = asyncio.run(_phase(base, keys, groups[0] if groups else range(0), duration_s, paths_for, upload_key,
+                             uploads or [], honour_retry_after, timeout_s, clients_per_key))
+    res.clients = n_clients
     for proc, conn in probes:
         res.samples += conn.recv()
         proc.join(timeout=30)

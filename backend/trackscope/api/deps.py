@@ -15,10 +15,11 @@ Typed parameters refuse what the database could not take, at the door with a 422
 from __future__ import annotations
 
 import hmac
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Query, Request
+from fastapi.concurrency import run_in_threadpool
 from sqlalchemy.orm import Session
 
 from trackscope.auth.accounts import Principal, apikey_principal, session_principal
@@ -43,13 +44,16 @@ Metres = Annotated[float | None, Query(ge=-MAX_ABS_M, le=MAX_ABS_M, allow_inf_na
                                        description="chainage / distance bound, m (finite)")]
 
 
-def get_db(request: Request) -> Iterator[Session]:
-    """Request-scoped database session on the app's database."""
+async def get_db(request: Request) -> AsyncIterator[Session]:
+    """Request-scoped database session on the app's database.
+
+    Created in the event loop (a session connects only at its first query, so this does no I/O: one worker
+    thread hop fewer per request); closed in a worker thread (closing may roll back over the network)."""
     db = get_sessionmaker(request.app.state.db_url)()
     try:
         yield db
     finally:
-        db.close()
+        await run_in_threadpool(db.close)
 
 
 DbSession = Annotated[Session, Depends(get_db)]
