@@ -6,6 +6,7 @@ from alembic import context
 from sqlalchemy import create_engine
 
 from trackscope.config import get_settings
+from trackscope.db import fusion_models  # noqa: F401  (registers the fused-condition tables on Base.metadata)
 from trackscope.db.models import Base
 
 config = context.config

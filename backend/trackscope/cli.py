@@ -15,6 +15,7 @@ import sys
 COMMAND_MODULES = (
     "simulate",
     "analyze",
+    "calibrate",
     "validate",
     "observability",
     "bench",
@@ -25,6 +26,7 @@ COMMAND_MODULES = (
     "reanalyze",
     "report",
     "alert",
+    "fuse",
 )
 
 

@@ -3,6 +3,7 @@
 // section view over the whole run.
 
 import { api, hasRole } from './api.js';
+import { calibrationPanel } from './calibration.js';
 import { el, replace } from './dom.js';
 import { chartFigure, loadPlotly } from './charts.js';
 import { km, length, stationNamer } from './format.js';
@@ -12,10 +13,12 @@ import { Notices, errorBox, requestErrorBox, warnBox } from './notices.js';
 import { ChainageViewer, renderPsd } from './plots.js';
 import { Poller } from './poll.js';
 import { recordedEl, timeEl } from './times.js';
+import { measureChannelsPanel, reportLinks } from './reports.js';
 import {
   checkState, exceedanceCount, exceedanceTable, exportLinks, facts, runProgress, runSectionsTable, runSummaryPanel,
   stageList, toleranceNote,
 } from './widgets.js';
+import { runConditionBlock } from './condition.js';
 
 const POLL_MS = 1000;
 
@@ -107,7 +110,8 @@ startPage('runs', async (user, main) => {
         el('div', { class: 'muted' }, el('a', { href: '/runs' }, 'Runs'), ' / ', `#${run.id}`),
         el('h1', {}, `Run #${run.id} `, statusChip(run.status, run.stage)),
         el('div', { class: 'filename', id: 'run-filename', title: run.filename || '' }, run.filename || '')),
-      el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id) : null, reanalyze));
+      el('div', { class: 'actions' }, run.status === 'done' ? exportLinks(run.id) : null,
+        run.status === 'done' ? reportLinks({ runId: run.id }) : null, reanalyze));
     const warnings = run.warnings || [];
     const running = run.status === 'queued' || run.status === 'running';
     replace(progressBox,
@@ -148,7 +152,7 @@ startPage('runs', async (user, main) => {
       }
     }
     const tol = parseTolerances(line && line.tolerances);
-    const state = checkState(run, line ? tol : parseTolerances(null));
+    const state = checkState(run, line ? tol : parseTolerances(null), (exceedances || []).length);
     const placed = !!(run.analysis && run.analysis.referenced);
     const axisTitle = placed ? 'chainage (km+m)' : 'distance travelled (km+m)';
     const versine = chartFigure({ id: 'versine-plot', cls: 'plot plot-versine', label: '10 m chord versine of the whole run' });
@@ -158,8 +162,10 @@ startPage('runs', async (user, main) => {
     const sectionsEmpty = !run.line ? 'Not on a line: the results are along the distance travelled, without sections.'
       : !placed ? `The run could not be placed on line ${run.line} (see the warnings): no sections.` : 'The run covers no section of its line.';
     const exc = exceedances || [];
+    const channels = measureChannelsPanel(id, null);
     replace(body,
       el('section', { class: 'panel', id: 'summary-panel' }, el('h2', {}, 'Analysis summary'), runSummaryPanel(run, stationName)),
+      run.line ? runConditionBlock(id) : null, // its part in the line's fused condition (issue 9)
       el('section', { class: 'panel', id: 'sections-panel' }, el('h2', {}, 'Sections'), (sections || []).length
         ? runSectionsTable(sections, run.line, tol.order, stationName, sectionsEmpty)
         : el('p', { class: 'muted', id: 'no-sections' }, sectionsEmpty)),
@@ -175,8 +181,10 @@ startPage('runs', async (user, main) => {
       }, { showSection: true, ...state })),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Estimated profile and speed'),
         el('span', { class: 'plot-note' }, 'profiles in mm, band-limited 6–60 m wavelength; speed in km/h; zoom is linked with the versine chart')), profile.figure),
+      channels.panel,
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Power spectral density (whole run)'),
-        el('span', { class: 'plot-note' }, 'grey: FRA class curves 1–6, the assigned class solid')), psdFig.figure));
+        el('span', { class: 'plot-note' }, 'grey: FRA class curves 1–6, the assigned class solid')), psdFig.figure),
+      calibrationPanel(id, user));
     const viewer = new ChainageViewer({
       versineEl: versine.plot, profileEl: profile.plot, statusEl: status, extent: null, tolerances: tol.flat, order: tol.order,
       exceedances: exc, axisTitle,
@@ -188,7 +196,7 @@ startPage('runs', async (user, main) => {
     });
     await viewer.load();
     performance.mark('trackscope:run-first-render'); // tests/browser/bench_first_render.py reads these marks
-    await renderPsd(psdFig.plot, psd);
+    await Promise.all([renderPsd(psdFig.plot, psd), channels.draw()]);
     performance.mark('trackscope:run-complete');
     const m = location.hash.match(/at=(-?[\d.]+)/);
     if (m) {

@@ -8,12 +8,14 @@ import { chartFigure, loadPlotly } from './charts.js';
 import { chainage, length, stationNamer } from './format.js';
 import { parseTolerances } from './levels.js';
 import { startPage } from './layout.js';
-import { Notices, infoBox, requestErrorBox, warnBox } from './notices.js';
+import { Notices, errorBox, infoBox, requestErrorBox, warnBox } from './notices.js';
 import { ChainageViewer, renderPsd, renderHistory } from './plots.js';
 import { itemTimeText, recordedEl, timeEl } from './times.js';
+import { measureChannelsPanel, reportLinks } from './reports.js';
 import {
   checkState, exceedanceCount, exceedanceTable, scoresTable, sectionFacts, sectionExports, toleranceNote,
 } from './widgets.js';
+import { mountSectionCondition } from './condition.js';
 
 function parsePath() {
   const m = location.pathname.match(/^\/lines\/([^/]+)\/sections\/([^/]+)\/?$/);
@@ -71,7 +73,7 @@ startPage('lines', async (user, main) => {
   const sec = data.section;
   const tol = parseTolerances(line && line.tolerances);
   const order = tol.order;
-  const state = checkState({ line: lineCode }, tol);
+  const tableState = checkState({ line: lineCode }, tol);
   const history = data.history || [];
   const stationName = stationNamer(line && line.stations);
   const title = `${stationName(sec.from_station)} → ${stationName(sec.to_station)}`;
@@ -94,7 +96,9 @@ startPage('lines', async (user, main) => {
         el('div', { class: 'muted', id: 'section-range' }, `Section ${sec.code} · ${chainage(sec.start_m)} – ${chainage(sec.end_m)} · ${length(sec.end_m - sec.start_m)}`)),
       el('div', { class: 'actions' }, sortedHistory.length ? el('div', {}, el('label', { for: 'run-select' }, 'Run shown (recorded)'), runSel) : null)),
     notices.node,
+    el('div', { id: 'section-condition' }), // the fused condition first (issue 9); the single run below
     el('div', { id: 'section-body' }));
+  mountSectionCondition(byId('section-condition'), lineCode, sec, user).catch((err) => byId('section-condition').appendChild(errorBox('The fused condition could not be shown.', err.message)));
 
   if (!data.latest) {
     byId('section-body').appendChild(infoBox('No analysed run covers this section yet.', null,
@@ -130,6 +134,7 @@ startPage('lines', async (user, main) => {
       if (!result) throw new Error(`run ${runId} has no result for section ${sec.code}`);
     }
     const exceedances = result.exceedances || [];
+    const state = checkState({ line: lineCode }, tol, exceedances.length);
     const fetchRun = (kind, params) => api(`/api/v1/runs/${encodeURIComponent(runId)}/profile`, { params: { ...params, kind } });
     const extent = [sec.start_m, sec.end_m];
 
@@ -140,10 +145,11 @@ startPage('lines', async (user, main) => {
     const status = el('div', { class: 'plot-note', id: 'window-status' });
     // Scores belong to the run shown (the API's reference.scores are the newest run's).
     const scores = result.scores || null;
+    const channels = measureChannelsPanel(runId, extent);
 
     replace(body,
       el('section', { class: 'panel' },
-        el('div', { class: 'panel-head' }, el('h2', {}, 'Condition'), runShown(runId, null), sectionExports(runId, sec)),
+        el('div', { class: 'panel-head' }, el('h2', {}, 'Condition'), runShown(runId, null), sectionExports(runId, sec), reportLinks({ runId })),
         sectionFacts(result, order, state)),
       el('section', { class: 'panel' },
         el('div', { class: 'panel-head' }, el('h2', {}, '10 m chord versine'),
@@ -155,6 +161,7 @@ startPage('lines', async (user, main) => {
       exceedanceTable(exceedances, order, (e) => zoomAround(viewer, e.peak_m, extent).then(() => versine.plot.scrollIntoView({ behavior: 'smooth', block: 'center' })), state)),
       el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'Estimated profile and speed'),
         el('span', { class: 'plot-note' }, 'profiles in mm, band-limited 6–60 m wavelength; speed in km/h; zoom is linked with the versine chart')), profile.figure),
+      channels.panel,
       el('div', { class: 'grid-history' },
         el('section', { class: 'panel' }, el('div', { class: 'panel-head' }, el('h2', {}, 'History of this section'),
           el('span', { class: 'plot-note' }, 'per run: largest 200 m SD and largest |10 m versine| (mm), worst level as a square; click a point to show that run')), hist.figure),
@@ -173,6 +180,7 @@ startPage('lines', async (user, main) => {
     await runP.catch(() => null);
     performance.mark('trackscope:section-first-render'); // read by tests/browser/bench_first_render.py
     await Promise.all([
+      channels.draw(),
       renderPsd(psd.plot, result.psd),
       renderHistory(hist.plot, history, order, (id) => { runSel.value = String(id); runSel.dispatchEvent(new Event('change')); }),
     ]);

@@ -17,6 +17,7 @@ The load generator (:func:`run_phase`) is also what ``tests/test_load.py`` drive
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import gzip
 import hashlib
 import multiprocessing
@@ -208,8 +209,15 @@ async def _phase(base, keys, clients, duration_s, paths_for, upload_key, uploads
     return res
 
 
+def _run_loop(coro):
+    # Its own thread and event loop: the caller may already run one (pytest after Playwright's sync API; a
+    # forked reader process inherits that state).
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        return pool.submit(asyncio.run, coro).result()
+
+
 def _reader_group(conn, *args) -> None:
-    conn.send(asyncio.run(_phase(*args)).samples)
+    conn.send(_run_loop(_phase(*args)).samples)
     conn.close()
 
 
@@ -237,8 +245,8 @@ def run_phase(base: str, keys: list[str], n_clients: int, duration_s: float, pat
             there, base, keys, group, duration_s, paths_for, None, [], honour_retry_after, timeout_s, clients_per_key))
         proc.start()
         probes.append((proc, here))
-    res = asyncio.run(_phase(base, keys, groups[0] if groups else range(0), duration_s, paths_for, upload_key,
-                             uploads or [], honour_retry_after, timeout_s, clients_per_key))
+    res = _run_loop(_phase(base, keys, groups[0] if groups else range(0), duration_s, paths_for, upload_key,
+                           uploads or [], honour_retry_after, timeout_s, clients_per_key))
     res.clients = n_clients
     for proc, conn in probes:
         res.samples += conn.recv()

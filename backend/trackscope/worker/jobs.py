@@ -30,13 +30,16 @@ from sqlalchemy import delete, or_, select, update
 
 from trackscope import ALGORITHM_VERSION
 from trackscope.config import get_settings, reset_settings
-from trackscope.db import arrays, blobstore, repo
+from trackscope.db import arrays, blobstore, repo, reporting
+from trackscope.db import calibration as calibration_db
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
 from trackscope.estimation.params import PRESETS, load_vehicle
 from trackscope.ingest.reader import LogError
 from trackscope.pipeline import AnalysisOptions, analyze_run
 from trackscope.results import PROFILE_COLUMNS
+from trackscope.worker.reporting import after_analysis
+from trackscope.worker import condition
 
 log = logging.getLogger("trackscope.worker")
 STAGES = ("parse", "orient", "distance", "filter", "sections")
@@ -91,7 +94,8 @@ def analysis_inputs(db, run: m.Run) -> dict[str, Any]:
     ref = repo.current_reference(db, line.id) if line is not None else None
     metadata = run.metadata_json or {}
     vehicle = resolve_vehicle(db, metadata)
-    options = AnalysisOptions(vehicle=vehicle)
+    # the vehicle's stored calibration and the calibration on/off settings are inputs too (issue 14)
+    options = AnalysisOptions(vehicle=vehicle, **calibration_db.calibration_options(db, run))
     digest = repo.sha256_json({
         "vehicle": _vehicle_params(vehicle),
         "line": line.definition_sha256 if line else None,
@@ -237,8 +241,13 @@ def write_results(run_id: int, token: str, result: Any, *, inputs_hash: str, opt
                 # 4 m envelope level: long-range requests read 16x less and keep the spikes.
                 for stat, level in zip(("mean", "min", "max"), arrays.envelope_level(values)):
                     an.arrays.append(m.ProfileArray(name=f"{col}:{stat}{arrays.LEVEL}", data=arrays.encode(level)))
+        extra_arrays, measures = reporting.analysis_extras(result, grid is not None)  # issue 12 channels
+        an.arrays.extend(extra_arrays)
         db.add(an)
         db.flush()
+        if measures is not None:
+            measures.analysis_id = an.id
+            db.add(measures)
         for sec in result.sections:
             an.sections.append(_section_row(run, sec, run.line_code if result.referenced else None))
         for e in result.exceedances:
@@ -264,7 +273,7 @@ def _supersede(db, run_id: int, keep_id: int | None) -> None:
     ids = list(db.scalars(others))
     if not ids:
         return
-    for table in (m.SectionResultRow, m.ExceedanceRow, m.ProfileArray):
+    for table in (m.SectionResultRow, m.ExceedanceRow, m.ProfileArray, m.AnalysisMeasures):
         db.execute(delete(table).where(table.analysis_id.in_(ids)).execution_options(synchronize_session=False))
     db.execute(update(m.Analysis).where(m.Analysis.id.in_(ids), m.Analysis.status == m.DONE)
                .values(status="superseded").execution_options(synchronize_session=False))
@@ -314,8 +323,11 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
         with _Reporter(run_id, token, url) as rep:
             result = analyze_run(raw_path, metadata, line=line_obj, reference=ref_obj, options=options,
                                  progress=rep.progress, limits=get_settings().log_limits())
-        write_results(run_id, token, result, inputs_hash=inputs_hash, options=options, reference_id=ref_id,
-                      started_at=started, trigger=trigger, url=url)
+        analysis_id = write_results(run_id, token, result, inputs_hash=inputs_hash, options=options,
+                                    reference_id=ref_id, started_at=started, trigger=trigger, url=url)
+        calibration_db.record_run(run_id, analysis_id, result.summary, options, url=url)
+        _update_condition(run_id, trigger, url)  # the line's fused condition (issue 9), before the report uses it
+        after_analysis(run_id, analysis_id, trigger=trigger, url=url, t_ready=time.monotonic())  # report, alerts
         return m.DONE
     except LostClaim as exc:
         log.warning("%s", exc)
@@ -332,6 +344,15 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
     except LostClaim:
         return "skipped"
     return m.FAILED
+
+
+def _update_condition(run_id: int, trigger: str, url: str | None) -> None:
+    """Fold the new analysis into its line's fused condition (issue 9); never fails the analysis."""
+    try:
+        # a re-analysis job marks the line stale and recomputes it once at its end (nightly)
+        condition.update_after_analysis(run_id, url, recompute=trigger == "upload")
+    except Exception:
+        log.exception("updating the fused condition after run %s failed", run_id)
 
 
 def execute_in_child(run_id: int, trigger: str, allow_from: tuple[str, ...], env: dict[str, str]) -> str:

@@ -20,9 +20,10 @@ from sqlalchemy.exc import IntegrityError
 
 from trackscope import ALGORITHM_VERSION
 from trackscope.config import get_settings
+from trackscope.db import calibration as calibration_db
 from trackscope.db import models as m
 from trackscope.db.session import session_scope
-from trackscope.worker import jobs
+from trackscope.worker import condition, jobs, reporting
 
 log = logging.getLogger("trackscope.nightly")
 
@@ -94,6 +95,8 @@ def reanalyze(run_ids: list[int], *, parallelism: int = 2, kind: str = "manual",
         out = {"id": job.id, "kind": kind, "slot": slot, "n_selected": len(run_ids), "n_done": job.n_done,
                "n_failed": job.n_failed, "n_skipped": job.n_skipped, "parallelism": job.parallelism,
                "elapsed_s": round(elapsed_s, 3), "runs_per_min": rpm}
+    # fused line conditions with re-analysed runs, or built by another fusion version, are rebuilt once
+    out["conditions_recomputed"] = condition.recompute_stale(url)
     log.info("re-analysis job %s", out)
     return out
 
@@ -102,5 +105,10 @@ def nightly(url: str | None = None, now: dt.datetime | None = None) -> dict[str,
     """The scheduled job: re-analyse stale runs once per local calendar day."""
     now = now or dt.datetime.now()
     slot = f"nightly-{now:%Y-%m-%d}"
-    return reanalyze(stale_runs(url), parallelism=get_settings().nightly_parallelism, kind="nightly", slot=slot,
-                     url=url)
+    # vehicles with new runs get a new calibration version first: their runs' inputs change with it
+    calibration_db.recalibrate_all(url)
+    job = reanalyze(stale_runs(url), parallelism=get_settings().nightly_parallelism, kind="nightly", slot=slot,
+                    url=url)
+    if job is not None:  # re-analysed runs got their reports from the worker hook; the rest are refreshed here
+        job["reports"] = reporting.refresh_reports(url)
+    return job
