@@ -52,13 +52,19 @@ def admin_key(service_db):
 
 
 def _routes_with_id_params(app) -> list[tuple[str, str]]:
-    """(method, path) of every documented API operation with an integer id in its path."""
+    """(method, path) of every documented API operation with an integer in its path (BIG there, the stored
+    line T1 for the other path parameters, so that they do not answer 404 first)."""
     out = []
     for path, ops in app.openapi()["paths"].items():
-        if not re.search(r"\{\w*_id\}", path):
-            continue
-        for method in ops:
-            out.append((method.upper(), re.sub(r"\{\w*_id\}", BIG, re.sub(r"\{(?!\w*_id\})\w+\}", "X", path))))
+        for method, op in ops.items():
+            params = {p["name"]: p.get("schema", {}) for p in op.get("parameters", []) if p.get("in") == "path"}
+            ints = [name for name, schema in params.items() if schema.get("type") == "integer"]
+            if not ints:
+                continue
+            url = path
+            for name in params:
+                url = url.replace("{" + name + "}", BIG if name in ints else "T1")
+            out.append((method.upper(), url))
     return out
 
 
@@ -71,8 +77,13 @@ def test_integers_beyond_64_bits_in_every_id_route_and_offset(client, admin_key,
         assert must in paths, must
     for method, path in routes:
         kwargs = {"json": {}} if method in ("POST", "PATCH", "PUT") else {}
-        detail = client_error(client.request(method, path, headers=h, **kwargs))
-        assert "2147483647" in detail or "not found" in detail, (method, path, detail)
+        r = client.request(method, path, headers=h, **kwargs)
+        detail = client_error(r)
+        # a typed id says its range; a route that types it loosely still answers 4xx (404, or 422 from the
+        # database's own refusal)
+        assert r.status_code == 404 or "2147483647" in detail or "out of range" in detail, (method, path, detail)
+        if path.startswith(("/api/v1/runs/", "/api/v1/admin/apikeys/")):
+            assert r.status_code == 422, (method, path, detail)
     msg = client_error(client.get("/api/v1/runs?offset=9223372036854775808", headers=h), status=422)
     assert "offset" in msg
     assert client.get("/api/v1/runs?offset=9223372036854775807", headers=h).json()["items"] == []
@@ -238,3 +249,19 @@ def test_the_same_recording_recompressed_or_plain_is_the_same_run(client, servic
                         headers=h)
     assert other.status_code == 201  # another content is another run
     assert n_rows(service_db, m.Run) == 2
+
+
+def test_every_range_route_refuses_non_finite_and_absurd_bounds(client, result_run):
+    """Routes with from_m/to_m that other modules add (channels, condition, ...) answer 4xx too."""
+    h = {"X-API-Key": client.view_key}
+    routes = []
+    for path, ops in client.app.openapi()["paths"].items():
+        op = ops.get("get")
+        if op and any(p["name"] == "from_m" for p in op.get("parameters", [])):
+            routes.append(path.replace("{run_id}", str(result_run)).replace("{code}", "T1"))
+    assert f"/api/v1/runs/{result_run}/profile" in routes and len(routes) >= 4, routes
+    for path in routes:
+        for query in ("from_m=nan", "to_m=inf", "from_m=-1e308", "from_m=1e308&to_m=1e308"):
+            r = client.get(f"{path}?{query}", headers=h)
+            client_error(r)
+            assert r.status_code in (404, 409, 422), (path, query, r.status_code, r.text[:200])
