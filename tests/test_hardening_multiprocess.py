@@ -5,8 +5,9 @@ stored later (the documented upload semantics)."""
 
 from __future__ import annotations
 
+import stat
 import threading
-import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -54,6 +55,13 @@ def test_two_web_processes_share_sessions_throttles_and_runs(service_db, service
                         in ("done", "failed") and on_a.get(f"/api/v1/runs/{run_id}", headers={"X-API-Key": key}).json(),
                         240, 1.0, "the run to be analysed")
         assert done["status"] == "done", done
+        # the service's files are its user's only (umask 077 + modes fixed at start)
+        data_dir = Path(service_env["TRACKSCOPE_DATA_DIR"])
+        assert stat.S_IMODE(data_dir.stat().st_mode) == 0o700
+        files = [p for p in data_dir.rglob("*")]
+        assert any(p.parent.parent.name == "raw" for p in files if p.is_file())  # the upload's raw file
+        loose = [(str(p), oct(stat.S_IMODE(p.stat().st_mode))) for p in files if stat.S_IMODE(p.stat().st_mode) & 0o077]
+        assert loose == []
         # logging out on B ends the session on A too
         assert on_b.post("/api/v1/auth/logout", headers={"X-CSRF-Token": me.json()["csrf_token"]}).status_code == 204
         assert on_a.get("/api/v1/auth/me").status_code == 401
@@ -64,6 +72,7 @@ def test_an_upload_whose_client_left_is_not_stored(database_url, service_db, ser
         pytest.skip("upload semantics do not depend on the database: tested on SQLite")
     with session_scope(service_db) as db:
         key = create_api_key(db, "logger", "engineer")[1]
+        admin_key = create_api_key(db, "admin", "admin")[1]
     env = dict(service_env, TRACKSCOPE_UPLOAD_CONCURRENCY="1")
     base, proc = _serve(spawn, env, "web", "--log-level", "info")
     wait_http(base, proc)
@@ -77,7 +86,9 @@ def test_an_upload_whose_client_left_is_not_stored(database_url, service_db, ser
 
     th = threading.Thread(target=upload_blocker)
     th.start()
-    time.sleep(3.0)  # its 100 MB body is received: it holds the only validation slot now
+    admin = {"X-API-Key": admin_key}
+    wait_for(lambda: httpx.get(base + "/api/v1/admin/load", headers=admin).json()["validating"] == 1, 120, 0.1,
+             "the blocker to hold the only validation slot")
     with pytest.raises(httpx.ReadTimeout):  # this client gives up while its upload waits for the slot
         httpx.post(base + "/api/v1/runs", files={"file": ("left.csv", left)}, headers={"X-API-Key": key}, timeout=2.0)
     th.join(timeout=300)

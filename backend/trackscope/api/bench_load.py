@@ -50,6 +50,8 @@ from trackscope.worker import jobs
 TRACKSCOPE = str(Path(sys.executable).with_name("trackscope"))
 #: Readers per API key.
 CLIENTS_PER_KEY = 10
+#: Readers per load-generator process.
+READERS_PER_PROCESS = 50
 
 
 # ---------------------------------------------------------------------------------------------- data
@@ -192,19 +194,31 @@ async def _uploader(http, key, files, start, duration_s, out, results):
         results.append((status, run_id))
 
 
-async def _phase(base, keys, n_clients, duration_s, paths_for, upload_key, uploads, honour_retry_after, timeout_s,
+async def _phase(base, keys, clients, duration_s, paths_for, upload_key, uploads, honour_retry_after, timeout_s,
                  clients_per_key):
-    res = PhaseResult(n_clients, duration_s)
-    limits = httpx.Limits(max_connections=n_clients + 16, max_keepalive_connections=n_clients + 16)
+    res = PhaseResult(len(clients), duration_s)
+    limits = httpx.Limits(max_connections=len(clients) + 16, max_keepalive_connections=len(clients) + 16)
     async with httpx.AsyncClient(base_url=base, limits=limits, timeout=timeout_s) as http:
         start = time.monotonic()
         deadline = start + duration_s
         tasks = [_reader(http, keys[i // clients_per_key % len(keys)], paths_for(i), start, deadline, res.samples,
-                         honour_retry_after) for i in range(n_clients)]
+                         honour_retry_after) for i in clients]
         if uploads:
             tasks.append(_uploader(http, upload_key, uploads, start, duration_s * 0.9, res.samples, res.uploads))
         await asyncio.gather(*tasks)
     return res
+
+
+def _run_loop(coro):
+    # Its own thread and event loop: the caller may already run one (pytest after Playwright's sync API; a
+    # forked reader process inherits that state).
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        return pool.submit(asyncio.run, coro).result()
+
+
+def _reader_group(conn, *args) -> None:
+    conn.send(_run_loop(_phase(*args)).samples)
+    conn.close()
 
 
 def run_phase(base: str, keys: list[str], n_clients: int, duration_s: float, paths_for, *, health: bool = True,
@@ -212,7 +226,10 @@ def run_phase(base: str, keys: list[str], n_clients: int, duration_s: float, pat
               honour_retry_after: bool = True, timeout_s: float = 60.0,
               clients_per_key: int = CLIENTS_PER_KEY) -> PhaseResult:
     """Run ``n_clients`` readers (``paths_for(i)`` yields client i's paths) for ``duration_s`` against
-    ``base``, with the optional health / admin probers and uploads; returns every sample."""
+    ``base``, with the optional health / admin probers and uploads; returns every sample.
+
+    The readers run in groups of :data:`READERS_PER_PROCESS`, one event loop per process (forked), so that
+    the load generator's own queueing stays small."""
     before = os.getloadavg()[0]
     probes = []
     if health:
@@ -220,11 +237,17 @@ def run_phase(base: str, keys: list[str], n_clients: int, duration_s: float, pat
     if admin_key:
         probes.append(_start_probe(base, "admin", "/api/v1/admin/jobs?limit=5", {"X-API-Key": admin_key}, 1.0,
                                    duration_s))
-    phase = _phase(base, keys, n_clients, duration_s, paths_for, upload_key, uploads or [], honour_retry_after,
-                   timeout_s, clients_per_key)
-    # Its own thread and event loop: the caller may already run one (pytest after Playwright's sync API).
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-        res = pool.submit(asyncio.run, phase).result()
+    groups = [range(i, min(n_clients, i + READERS_PER_PROCESS)) for i in range(0, n_clients, READERS_PER_PROCESS)]
+    ctx = multiprocessing.get_context("fork")
+    for group in groups[1:]:
+        here, there = ctx.Pipe()
+        proc = ctx.Process(target=_reader_group, daemon=True, args=(
+            there, base, keys, group, duration_s, paths_for, None, [], honour_retry_after, timeout_s, clients_per_key))
+        proc.start()
+        probes.append((proc, here))
+    res = _run_loop(_phase(base, keys, groups[0] if groups else range(0), duration_s, paths_for, upload_key,
+                           uploads or [], honour_retry_after, timeout_s, clients_per_key))
+    res.clients = n_clients
     for proc, conn in probes:
         res.samples += conn.recv()
         proc.join(timeout=30)
@@ -387,10 +410,12 @@ def load_bench(database_url: str | None = None, duration_s: float = 30.0, client
         peak = run_phase(server.base, keys, peak_clients, peak_s, paths_for, honour_retry_after=honour_retry_after)
         load = run_phase(server.base, keys, clients, duration_s, paths_for, admin_key=admin, upload_key=engineer,
                          uploads=uploads, honour_retry_after=honour_retry_after)
+        server_side = httpx.get(server.base + "/api/v1/admin/load", params={"window_s": duration_s},
+                                headers={"X-API-Key": admin}, timeout=30).json()
         ids = [i for _, i in load.uploads if i is not None]
         t0 = time.monotonic()
         analysed = wait_analysed(server.base, admin, ids, timeout_s=900)
-        return {"peak": peak, "load": load, "uploaded_ids": ids, "analysed": analysed,
+        return {"peak": peak, "load": load, "uploaded_ids": ids, "analysed": analysed, "server_side": server_side,
                 "analysis_wait_s": time.monotonic() - t0, "server_log_500": server.output().count(" 500 "),
                 "database": "PostgreSQL" if database_url else "SQLite"}
     finally:
@@ -459,6 +484,11 @@ def print_load(r: dict) -> bool:
     print(f"    statuses {dict(sorted(st.items()))}; 503 share {st.get(503, 0) / max(1, sum(st.values())):.0%}, "
           f"503 answered in p95 {_fmt_ms(load.latency_ms('read', 0.95, 503))}; "
           f"200 in p50 {_fmt_ms(load.latency_ms('read', 0.5, 200))}, p95 {_fmt_ms(load.latency_ms('read', 0.95, 200))}")
+    api = r["server_side"]["lanes"]["api"]
+    print(f"    server side (arrival to answer, api lane): served p50 {api['served_p50_ms']} ms, p99 "
+          f"{api['served_p99_ms']} ms; shed p50 {api['shed_p50_ms']} ms, p99 {api['shed_p99_ms']} ms "
+          f"(the rest of the client-side times is the load generator's own queueing on the shared cores)")
+    print(f"    client transport errors / time-outs (status 0): {st.get(0, 0)}")
     print(f"    responses 500 (or other 5xx but 503), all kinds: {n500} (target 0: {'met' if n500 == 0 else 'NOT met'})")
     print(f"    health p50 {_fmt_ms(load.latency_ms('health', 0.5))}, p99 {_fmt_ms(p99)} "
           f"(target < 200 ms: {'met' if p99 is not None and p99 < 200 else 'NOT met'}); statuses "
