@@ -47,6 +47,26 @@ def _pg_schema_url(base: str, schema: str) -> str:
     return f"{base}{sep}options=-csearch_path%3D{schema}"
 
 
+def _pg_worker_base(base: str) -> str:
+    """Under pytest-xdist, a database of the worker's own (``test_gw0``, ...): some tests terminate every
+    connection of the service in their database, which must not hit another worker's service."""
+    from sqlalchemy import create_engine, make_url, text
+
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if not worker:
+        return base
+    url = make_url(base)
+    name = f"{url.database}_{worker}"
+    admin = create_engine(base, isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as c:
+            if not c.scalar(text("SELECT 1 FROM pg_database WHERE datname = :n"), {"n": name}):
+                c.execute(text(f'CREATE DATABASE "{name}"'))
+    finally:
+        admin.dispose()
+    return url.set(database=name).render_as_string(hide_password=False)
+
+
 @pytest.fixture(scope="session")
 def pg_base_url():
     url = os.environ.get("TEST_DATABASE_URL")
@@ -76,7 +96,7 @@ def database_url(request):
         yield url
         dispose_engines()
         return
-    base = os.environ["TEST_DATABASE_URL"]
+    base = _pg_worker_base(os.environ["TEST_DATABASE_URL"])
     schema = f"ts_test_{os.getpid()}_{secrets.token_hex(3)}"
     admin = create_engine(base, isolation_level="AUTOCOMMIT")
     with admin.connect() as c:

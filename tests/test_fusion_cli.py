@@ -3,6 +3,11 @@
 Four station-to-station runs over a 2.5 km line (two up, two down, iOS and Android, 60-100 km/h,
 cars +-5 %) and one bad run (a car far from its preset with a loose, knocking device).  Bounds are
 measured values plus a margin (figures in the comments).
+
+Each run is analysed with its vehicle calibration (the default), which corrects most of the bad
+run's wrong car; what is left, the knocking, puts its residual at about 3x its stated uncertainty,
+the exclusion limit. So the bad run is either excluded or down-weighted to a few per cent of the
+weight; both are a flagged run with its reason, and either way it must not move the fused profile.
 """
 
 from __future__ import annotations
@@ -44,7 +49,8 @@ def test_fuse_writes_the_spec_columns(fused):
     d = df["distance_m"].to_numpy()
     assert d[0] == 0.0 and np.allclose(np.diff(d), 0.25) and d[-1] == 2500.0
     inner = df[(df["distance_m"] > 300) & (df["distance_m"] < 2200)]
-    assert (inner["n_runs"] == 4).all()  # the bad run contributes nowhere
+    n_bad = 0 if fused["summary"]["n_excluded"] else 1  # an excluded bad run is counted nowhere
+    assert (inner["n_runs"] == 4 + n_bad).all()
     assert inner[["vertical_sd_mm", "lateral_sd_mm", "speed_kmh"]].notna().all().all()
     assert inner["speed_kmh"].between(55, 105).all()
     empty = df[df["n_runs"].isna()]
@@ -59,19 +65,26 @@ def test_fused_profile_matches_the_truth(fused):
         est, t = df[f"{ch}_mm"].to_numpy()[m], tr[ch][m]
         cc = np.corrcoef(est, t)[0, 1]
         gain = np.polyfit(t, est, 1)[0]
-        # measured (as placed: the consensus frame's chainage error is in it): CC 0.985 / 0.989,
-        # gain 0.961 / 0.963
-        assert cc > 0.98, ch
-        assert 0.93 < gain < 1.0, ch
+        # measured (as placed: the consensus frame's chainage error is in it; runs calibrated):
+        # CC 0.9886 / 0.9883, gain 0.962 / 0.957
+        assert cc > 0.983, ch
+        assert 0.94 < gain < 0.99, ch
 
 
-def test_summary_has_weights_warps_and_the_excluded_run(fused):
+def test_summary_has_weights_warps_and_the_flagged_bad_run(fused):
     s = fused["summary"]
-    assert s["n_runs"] == 5 and s["n_excluded"] == 1 and s["rejected"] == []
+    assert s["n_runs"] == 5 and s["rejected"] == []
     rows = {r["run_id"]: r for r in s["runs"]}
     bad = rows[fused["bad"]]
-    assert bad["excluded"] and any("uncertainty" in x or "gain" in x for x in bad["reasons"])
-    assert [e["run_id"] for e in s["excluded"]] == [fused["bad"]]
+    assert any("uncertainty" in x or "gain" in x for x in bad["reasons"])
+    assert [e["run_id"] for e in s["excluded"]] == ([fused["bad"]] if bad["excluded"] else [])
+    assert s["n_excluded"] == len(s["excluded"])
+    if not bad["excluded"]:
+        # measured with the calibration: residual 2.97 / 2.88x its sigma, down-weighted x0.11 / x0.12,
+        # weight share 2.8 / 2.6 % (the good runs 21-26 %)
+        for ch in ("vertical", "lateral"):
+            assert bad["inflation"][ch] > 5.0, ch
+            assert bad["weight_share"][ch] < 0.05, ch
     for rid, r in rows.items():
         assert set(r["warp"]) >= {"offset_m", "stretch_m_per_km", "knots_m", "shift_m"}
         assert abs(r["warp"]["offset_m"]) < 3.0
@@ -81,8 +94,13 @@ def test_summary_has_weights_warps_and_the_excluded_run(fused):
     assert "weighted mean speed" in s["columns_note"]
     sec = s["sections"][0]
     assert sec["code"] == "A-B" and sec["vertical"]["mean_sd_mm"] > 0
-    # measured 0.21 mm (track SD 2.8 mm)
-    assert sec["repeatability"]["vertical"]["pooled_rms_diff_mm"] < 0.3
+    # each run against the others, measured (track SD 2.8 mm): the good runs 0.20-0.24 mm, the bad
+    # run 0.67 mm (vertical; lateral 0.16-0.24 / 0.66); it is in the pooled figure when it is included
+    for ch in ("vertical", "lateral"):
+        rep = {r["run_id"]: r["rms_diff_mm"] for r in sec["repeatability"][ch]["runs"]}
+        assert max(v for k, v in rep.items() if k != fused["bad"]) < 0.27, (ch, rep)
+        if not bad["excluded"]:
+            assert rep[fused["bad"]] > 0.5, (ch, rep)
 
 
 def test_fuse_rejects_a_bad_line(tmp_path, capsys):

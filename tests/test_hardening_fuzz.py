@@ -3,6 +3,7 @@ operation against a real server, authenticated, uploads included. ``trackscope b
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -14,6 +15,10 @@ from trackscope.api.bench_fuzz import SCHEMATHESIS, fuzz
 def test_schemathesis_finds_no_server_error():
     if not Path(SCHEMATHESIS).exists() and not shutil.which("schemathesis"):
         pytest.skip("schemathesis is not installed (pip install -e '.[test]')")
-    r = fuzz(max_examples=3, seed=7, phases="fuzzing", max_time_s=45)
-    assert "Tested: 32" in r.output or "Tested:" in r.output, r.output[-2000:]
+    # 2 cases per operation reach every operation in about 25 s (measured: 66 of 66, 123 cases)
+    r = fuzz(max_examples=2, seed=7, phases="fuzzing", max_time_s=120)
+    selected = re.search(r"Selected: (\d+)/(\d+)", r.output)
+    tested = re.search(r"Tested: (\d+)", r.output)
+    assert selected and tested, r.output[-2000:]
+    assert int(tested.group(1)) == int(selected.group(2)) >= 60, r.output[-2000:]  # every operation
     assert r.server_errors == 0 and r.exit_code == 0, r.output[-4000:] + r.server_log[-3000:]

@@ -73,11 +73,13 @@ def test_an_upload_whose_client_left_is_not_stored(database_url, service_db, ser
     with session_scope(service_db) as db:
         key = create_api_key(db, "logger", "engineer")[1]
         admin_key = create_api_key(db, "admin", "admin")[1]
-    env = dict(service_env, TRACKSCOPE_UPLOAD_CONCURRENCY="1")
+    # caps raised for this server so that the blocker holds the slot for seconds even on an idle machine
+    env = dict(service_env, TRACKSCOPE_UPLOAD_CONCURRENCY="1", TRACKSCOPE_MAX_LOG_ROWS="3500000",
+               TRACKSCOPE_MAX_LOG_TEXT_MB="512")
     base, proc = _serve(spawn, env, "web", "--log-level", "info")
     wait_http(base, proc)
-    # 1.5 M rows of one time stamp: seconds of inspection and parsing before the validator refuses it
-    blocker, left = RUN_HEADER + RUN_ROW * 1_500_000, make_log(12, seed=502)
+    # 3 M rows of one time stamp: seconds of inspection and parsing before the validator refuses it
+    blocker, left = RUN_HEADER + RUN_ROW * 3_000_000, make_log(12, seed=502)
     results = {}
 
     def upload_blocker():
@@ -90,7 +92,7 @@ def test_an_upload_whose_client_left_is_not_stored(database_url, service_db, ser
     wait_for(lambda: httpx.get(base + "/api/v1/admin/load", headers=admin).json()["validating"] == 1, 120, 0.1,
              "the blocker to hold the only validation slot")
     with pytest.raises(httpx.ReadTimeout):  # this client gives up while its upload waits for the slot
-        httpx.post(base + "/api/v1/runs", files={"file": ("left.csv", left)}, headers={"X-API-Key": key}, timeout=2.0)
+        httpx.post(base + "/api/v1/runs", files={"file": ("left.csv", left)}, headers={"X-API-Key": key}, timeout=1.0)
     th.join(timeout=300)
     assert results["blocker"] == 422
     wait_for(lambda: "discarded: the client disconnected" in proc.output(), 60, 0.5, "the discarded upload")

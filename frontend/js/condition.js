@@ -108,15 +108,17 @@ export function lineConditionBlock(line) {
         el('td', { class: 'num' }, String(s.n_flags)),
         el('td', {}, s.step_change ? `${dayText(s.step_change.details && s.step_change.details.after)} (p ${pValue(s.step_change.p_value)})` : '–')));
     }
-    const excluded = c.runs.filter((r) => r.excluded || !r.included.vertical || !r.included.lateral);
+    // excluded and down-weighted runs both carry a reason the engineer should see
+    const flagged = c.runs.filter((r) => r.excluded || !r.included.vertical || !r.included.lateral
+      || Object.values(r.inflation || {}).some((v) => v > 1.5));
     replace(box,
       el('div', { class: 'panel-head' }, el('h3', {}, 'Fused condition (all runs)'),
-        el('span', { class: 'muted' }, `${c.n_runs} runs, ${c.n_excluded} excluded${c.stale ? ' · being recomputed' : ''} · ${c.speed_note}`),
+        el('span', { class: 'muted' }, `${c.n_runs} runs, ${c.n_excluded} excluded${c.stale ? ' · stale: runs were re-analysed since; recomputed tonight or on request' : ''} · ${c.speed_note}`),
         el('div', { class: 'actions' },
           el('a', { class: 'button', href: `${lineBase(line.code)}/condition/profile.csv`, download: '', id: `condition-csv-${line.code}` }, 'Fused CSV'),
           el('a', { class: 'button', href: `${lineBase(line.code)}/condition/forecast.csv`, download: '' }, 'Forecast CSV'))),
       t.wrap,
-      excluded.length ? el('div', { class: 'excluded-runs' }, el('h4', {}, 'Excluded runs'), runsTable(excluded, `condition-excluded-${line.code}`)) : null,
+      flagged.length ? el('div', { class: 'excluded-runs' }, el('h4', {}, 'Excluded or down-weighted runs'), runsTable(flagged, `condition-flagged-${line.code}`)) : null,
       el('h4', {}, 'Change flags'), flagsTable(c.flags.filter((f) => f.significant || f.kind === 'step_change'), `condition-flags-${line.code}`));
   }).catch((err) => replace(box, errorBox('The fused condition could not be loaded.', err.message)));
   return box;

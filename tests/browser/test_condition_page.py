@@ -3,7 +3,8 @@
 A 2.5 km line gets three simulated runs and one bad run (a car far from its preset with a loose,
 knocking device). The lines page shows the fused condition by default; the section page draws the
 fused profile with its 1-sigma band and the runs contributing, lists the runs with the bad one
-excluded and its reason, the trend panel, and lets an engineer record and delete a maintenance
+flagged (excluded, or down-weighted to a few per cent when its calibration corrected the car) and its
+reason, the trend panel, and lets an engineer record and delete a maintenance
 event; the run page shows a run's part in the fusion. The single-run view stays below.
 """
 
@@ -57,10 +58,16 @@ def test_lines_page_shows_the_fused_condition(page, server, fused_line):
     page.goto(server.base_url + "/")
     block = page.wait_for_selector(f"#condition-sections-{LINE} tbody tr[data-section='A-B']")
     cells = block.query_selector_all("td")
-    assert cells[1].inner_text() == "3"  # median runs per point: the bad run is excluded
+    section = next(x for x in fused_line["condition"]["sections"] if x["code"] == "A-B")
+    assert cells[1].inner_text() == str(section["n_runs"])  # median runs per point, as the API says
     assert page.query_selector(f"#condition-csv-{LINE}").get_attribute("href").endswith("/condition/profile.csv")
-    excluded = page.wait_for_selector(f"#condition-excluded-{LINE}")
-    assert "stated uncertainty" in excluded.inner_text() or "gain" in excluded.inner_text()
+    flagged = page.wait_for_selector(f"#condition-flagged-{LINE}")
+    bad_id = str(fused_line["ids"][fused_line["bad"]])
+    bad_row = flagged.query_selector(f"tbody tr[data-run='{bad_id}']")
+    assert bad_row.get_attribute("data-status") in ("excluded", "down-weighted")
+    assert "stated uncertainty" in bad_row.inner_text() or "gain" in bad_row.inner_text()
+    # only the bad run is flagged
+    assert len(flagged.query_selector_all("tbody tr")) == 1
     screenshot(page, "condition-lines")
 
 
@@ -76,10 +83,10 @@ def test_section_page_draws_sigma_band_runs_and_forecast(page, server, fused_lin
     status = {r.get_attribute("data-run"): r.get_attribute("data-status") for r in rows}
     assert len(status) == 4
     bad_id = str(fused_line["ids"][fused_line["bad"]])
-    assert status[bad_id] == "excluded"
+    assert status[bad_id] in ("excluded", "down-weighted")
     bad_row = page.query_selector(f"#condition-runs tbody tr[data-run='{bad_id}']").inner_text()
     assert "uncertainty" in bad_row or "gain" in bad_row
-    assert sum(1 for v in status.values() if v.startswith("included") or v == "down-weighted") == 3
+    assert sum(1 for v in status.values() if v.startswith("included")) == 3
     assert page.query_selector("#condition-forecast-plot") is not None
     assert page.query_selector("#forecast-text").inner_text().startswith("vertical")
     assert page.query_selector("#condition-repeatability tbody tr") is not None
@@ -90,6 +97,7 @@ def test_section_page_draws_sigma_band_runs_and_forecast(page, server, fused_lin
 
 
 def test_engineer_records_and_deletes_a_maintenance_event(page, server, fused_line):
+    n_runs = next(x for x in fused_line["condition"]["sections"] if x["code"] == "A-B")["n_runs"]
     login(page, server.base_url, ENGINEER)
     page.goto(f"{server.base_url}/lines/{LINE}/sections/A-B")
     page.wait_for_selector("#maintenance-form")
@@ -102,7 +110,7 @@ def test_engineer_records_and_deletes_a_maintenance_event(page, server, fused_li
     page.wait_for_selector("#maintenance-table tbody tr button")
     page.click("#maintenance-table tbody tr button")
     page.wait_for_function("document.getElementById('condition-facts') && "
-                           "document.getElementById('condition-facts').textContent.includes('median 3 runs')")
+                           f"document.getElementById('condition-facts').textContent.includes('median {n_runs} runs')")
     st, events = server.request("GET", f"/api/v1/lines/{LINE}/maintenance-events")
     assert st == 200 and events == []
 
@@ -112,7 +120,8 @@ def test_run_page_shows_its_part_in_the_fusion(page, server, fused_line):
     bad_id = fused_line["ids"][fused_line["bad"]]
     page.goto(f"{server.base_url}/runs/{bad_id}")
     row = page.wait_for_selector("#run-condition-decision tbody tr")
-    assert row.get_attribute("data-status") == "excluded"
+    assert row.get_attribute("data-status") in ("excluded", "down-weighted")
+    assert "uncertainty" in row.inner_text() or "gain" in row.inner_text()
     good = fused_line["ids"]["b0"]
     page.goto(f"{server.base_url}/runs/{good}")
     row = page.wait_for_selector("#run-condition-decision tbody tr")

@@ -45,9 +45,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
-import scipy.signal
-import scipy.stats
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.estimation.models import build_model
 from trackscope.estimation.params import VehicleParams

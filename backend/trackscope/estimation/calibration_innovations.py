@@ -18,8 +18,7 @@ import time
 from typing import Sequence
 
 import numpy as np
-import scipy.optimize
-import scipy.signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.estimation import kalman
 from trackscope.estimation.calibration import CHANNEL_PARAMETERS, DEFAULT_KEYS, apply_multipliers

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import Mapping
 
 import numpy as np
-import scipy.signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.estimation import kalman
 from trackscope.estimation.models import MechanicalModel, build_model

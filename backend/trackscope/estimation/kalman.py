@@ -37,7 +37,6 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import scipy.linalg
-from filterpy.kalman import KalmanFilter, rts_smoother
 
 __all__ = [
     "SteadyStateError",
@@ -399,6 +398,9 @@ def kalman_rts_reference(F, H, Q, R, z, x0, P0) -> tuple[np.ndarray, np.ndarray]
     Qs = Q if Q.ndim == 3 else np.broadcast_to(Q, (n, nx, nx))
     if Qs.shape[0] != n:
         raise ValueError("a per-sample Q must have one matrix per sample")
+
+    # imported here: filterpy (with scipy.stats) costs 0.6 s at start, and only this reference uses it
+    from filterpy.kalman import KalmanFilter, rts_smoother
 
     kf = KalmanFilter(dim_x=nx, dim_z=nz)
     kf.F = F.copy()

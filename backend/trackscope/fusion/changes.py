@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
-from scipy import stats
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.fusion.core import CHANNELS, FusionState, RunEstimate, RunRecord
 
@@ -365,7 +365,7 @@ def find_step_change(state: FusionState, runs: Sequence[RunEstimate], start_m: f
     D, k, size, n_pts = best
     n_eff = max(n_pts * g.grid_m / correlation_length_m, 1.0)
     # mean of n_eff independent chi2_1 values: chi2_{n_eff} / n_eff
-    p = min(1.0, n_splits * float(stats.chi2.sf(D * n_eff, n_eff)))
+    p = min(1.0, n_splits * float(scipy.stats.chi2.sf(D * n_eff, n_eff)))
     before, after = use[k - 1].time_days, use[k].time_days
     return StepChange(k, 0.5 * (before + after), before, after, float(D), p, float(size),
                       bool(p < alpha and size >= min_size_mm), ",".join(channels))
@@ -414,6 +414,6 @@ def step_change(t, y, sigma=None, *, min_segment: int = 2, alpha: float = 0.01) 
     dof = n - 2
     F = (rss0 - rss1) / max(rss1 / dof, 1e-300)
     n_splits = n - 2 * min_segment + 1
-    p = min(1.0, n_splits * float(stats.f.sf(F, 1, dof)))
+    p = min(1.0, n_splits * float(scipy.stats.f.sf(F, 1, dof)))
     return StepChange(k, 0.5 * (t[k - 1] + t[k]), float(t[k - 1]), float(t[k]), float(F), p, float(delta),
                       bool(p < alpha))

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from scipy import signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 __all__ = ["Warp", "window_shifts", "fit_warp", "register", "apply_warp", "global_lag", "xcorr_lag"]
 
@@ -160,14 +160,14 @@ def global_lag(run, ref, grid_m: float, search_m: float) -> tuple[float, float]:
         x0 = np.where(mx, xc, 0.0)
         y0 = np.where(my, yc, 0.0)
         # full correlation: c[k] = sum_j x[j + k] y[j]; lags -K..K sit at n - 1 + k
-        num = signal.correlate(x0, y0, mode="full", method="fft")[n - 1 - K:n + K]
+        num = scipy.signal.correlate(x0, y0, mode="full", method="fft")[n - 1 - K:n + K]
         both = mx & my
         if both.sum() > 20 * max(K, 1):
             # long overlap: the overlapping energies hardly change with the lag; normalise once
             den = np.full(2 * K + 1, math.sqrt(float(np.sum(x0[both] ** 2) * np.sum(y0[both] ** 2))))
         else:
-            ex = signal.correlate(x0**2, my.astype(float), mode="full", method="fft")[n - 1 - K:n + K]
-            ey = signal.correlate(mx.astype(float), y0**2, mode="full", method="fft")[n - 1 - K:n + K]
+            ex = scipy.signal.correlate(x0**2, my.astype(float), mode="full", method="fft")[n - 1 - K:n + K]
+            ey = scipy.signal.correlate(mx.astype(float), y0**2, mode="full", method="fft")[n - 1 - K:n + K]
             den = np.sqrt(np.maximum(ex, 0) * np.maximum(ey, 0))
         total += np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
         n_ch += 1

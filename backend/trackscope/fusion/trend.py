@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 __all__ = ["Trend", "fit_trend", "forecast_crossing"]
 
@@ -56,11 +56,11 @@ class Trend:
     def band(self, t_days, confidence: float = 0.9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Mean line with the lower and upper limits of its confidence band."""
         mean, sd = self.predict(t_days)
-        q = float(stats.t.ppf(0.5 + confidence / 2, max(self.dof, 1)))
+        q = float(scipy.stats.t.ppf(0.5 + confidence / 2, max(self.dof, 1)))
         return mean, mean - q * sd, mean + q * sd
 
     def to_dict(self) -> dict:
-        q = float(stats.t.ppf(0.95, max(self.dof, 1)))
+        q = float(scipy.stats.t.ppf(0.95, max(self.dof, 1)))
         s = math.sqrt(max(self.cov[1, 1], 0.0))
         return {"t0_days": self.t0_days, "intercept": self.intercept, "slope_per_day": self.slope_per_day,
                 "slope_per_year": 365.25 * self.slope_per_day,
@@ -140,7 +140,7 @@ def forecast_crossing(trend: Trend, level: float, *, confidence: float = 0.9, ho
     """
     a, b = trend.intercept, trend.slope_per_day
     va, vb, cab = trend.cov[0, 0], trend.cov[1, 1], trend.cov[0, 1]
-    q = float(stats.t.ppf(0.5 + confidence / 2, max(trend.dof, 1)))
+    q = float(scipy.stats.t.ppf(0.5 + confidence / 2, max(trend.dof, 1)))
     d = a - level
     out = {"level": float(level), "confidence": confidence, "crossing_days": None, "lower_days": None,
            "upper_days": None, "already_reached": bool(d >= 0 if b >= 0 else d <= 0),

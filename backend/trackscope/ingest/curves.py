@@ -29,7 +29,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy import optimize, signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.ingest.placement import measured_curvature
 from trackscope.track.curving import CurvingVehicle, quasi_static_curving
@@ -78,8 +78,8 @@ class _MeasuredLine:
 
 
 def _lowpass_time(x, fs_hz, cutoff_hz, order=2):
-    b, a = signal.butter(order, cutoff_hz / (0.5 * fs_hz))
-    return signal.filtfilt(b, a, x) if len(x) > 3 * max(len(a), len(b)) else np.asarray(x, dtype=float)
+    b, a = scipy.signal.butter(order, cutoff_hz / (0.5 * fs_hz))
+    return scipy.signal.filtfilt(b, a, x) if len(x) > 3 * max(len(a), len(b)) else np.asarray(x, dtype=float)
 
 
 def _distance(t, v):
@@ -114,8 +114,8 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
     k = np.asarray(curvature_1pm, dtype=float)
     if len(d) < 50:
         return []
-    b_, a_ = signal.butter(4, (1.0 / lowpass_m) / (0.5 / step_m))
-    k_lp = signal.filtfilt(b_, a_, k)
+    b_, a_ = scipy.signal.butter(4, (1.0 / lowpass_m) / (0.5 / step_m))
+    k_lp = scipy.signal.filtfilt(b_, a_, k)
     on = np.abs(k_lp) > threshold_1pm
     out = []
     # A curve cut by a run end (the run starts or stops inside it): its ramps may lie before the
@@ -133,8 +133,8 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
         j1 = min(len(d), i1 + int(200 / step_m))
         x = d[j0:j1]
         y = k[j0:j1]
-        b2, a2 = signal.butter(2, (1.0 / 20.0) / (0.5 / step_m))
-        y = signal.filtfilt(b2, a2, y) if len(y) > 20 else y
+        b2, a2 = scipy.signal.butter(2, (1.0 / 20.0) / (0.5 / step_m))
+        y = scipy.signal.filtfilt(b2, a2, y) if len(y) > 20 else y
         if not x[-1] > x[0]:
             continue
         lo = x[0] - (beyond * step_m if cut_start else 0.0)
@@ -163,7 +163,7 @@ def detect_curves(distance_m, curvature_1pm, *, step_m: float = 0.5, lowpass_m: 
 
         def fit(p_start, lower, upper):
             p_start = np.clip(p_start, lower, upper)
-            r = optimize.least_squares(lambda p: model(p) - y, p_start, x_scale=[20, 20, 20, 20, abs(kap0)],
+            r = scipy.optimize.least_squares(lambda p: model(p) - y, p_start, x_scale=[20, 20, 20, 20, abs(kap0)],
                                        bounds=(lower, upper))
             return r.x, float(np.sum(r.fun**2))
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import savgol_filter
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.ingest.validation import GAP_SPLIT_S, GNSS_OUTAGE_MAX_S, GNSS_OUTAGE_WARN_S, STOP_SPEED_MPS
 from trackscope.track.earth import haversine_m
@@ -199,7 +199,7 @@ def estimate_gnss_lag(
         total = 0.0
         for r in runs:
             res = gv[r] - np.interp(gt[r] - tau, t, A)
-            res = res - savgol_filter(res, window, 1, mode="interp")
+            res = res - scipy.signal.savgol_filter(res, window, 1, mode="interp")
             total += float(np.sum(res * res))
         var[k] = total / n_fix
     k0 = int(np.argmin(np.abs(lags)))

@@ -14,8 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import signal
-from scipy.spatial import cKDTree
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.track.earth import latlon_to_local
 from trackscope.track.line import Line
@@ -88,7 +87,7 @@ class Placement:
 def _project_to_polyline(east, north, poly_e, poly_n, poly_c):
     """Nearest-point chainage and signed cross-track offset of points on a polyline."""
     pts = np.column_stack([poly_e, poly_n])
-    tree = cKDTree(pts)
+    tree = scipy.spatial.cKDTree(pts)
     _, idx = tree.query(np.column_stack([east, north]))
     out_c = np.empty(len(east))
     out_x = np.empty(len(east))
@@ -167,8 +166,8 @@ def _mapping_sigma(x, knots, cov):
 
 
 def _lowpass_distance(x: np.ndarray, step_m: float, cutoff_wavelength_m: float) -> np.ndarray:
-    b, a = signal.butter(2, (1.0 / cutoff_wavelength_m) / (0.5 / step_m))
-    return signal.filtfilt(b, a, x)
+    b, a = scipy.signal.butter(2, (1.0 / cutoff_wavelength_m) / (0.5 / step_m))
+    return scipy.signal.filtfilt(b, a, x)
 
 
 def measured_curvature(t_s, distance_m, yaw_rate_rps, speed_mps, grid_d, v_min_mps):

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any, BinaryIO, Callable
 
 import numpy as np
-from scipy import signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.ingest.kinematics import (
     GNSS_SIGMA_MPS,
@@ -150,9 +150,9 @@ def _resample(t: np.ndarray, x: np.ndarray, t_grid: np.ndarray, fs_in: float, fs
     """Columns of ``x`` (n, k) sampled at ``t`` -> ``t_grid``; anti-alias low-pass if downsampling."""
     x = np.asarray(x, dtype=np.float64)
     if fs_in > 1.2 * fs_out:
-        sos = signal.butter(6, 0.45 * fs_out, fs=fs_in, output="sos")
+        sos = scipy.signal.butter(6, 0.45 * fs_out, fs=fs_in, output="sos")
         if x.shape[0] > 3 * 6 * 2 + 1:
-            x = signal.sosfiltfilt(sos, x, axis=0)
+            x = scipy.signal.sosfiltfilt(sos, x, axis=0)
     return np.column_stack([np.interp(t_grid, t, x[:, j]) for j in range(x.shape[1])])
 
 

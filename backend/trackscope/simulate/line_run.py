@@ -25,7 +25,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
-from scipy import signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.estimation.models import build_model
 from trackscope.estimation.params import load_vehicle
@@ -212,7 +212,7 @@ def _gnss_errors_m(n_fix: int, sigma_m: float, correlation_s: float, fix_rate_hz
     if n_fix == 0 or sigma_m <= 0:
         return np.zeros(n_fix)
     a = math.exp(-1.0 / max(correlation_s * fix_rate_hz, 1e-9))
-    x = signal.lfilter([math.sqrt(1 - a * a)], [1.0, -a], rng.normal(0.0, 1.0, n_fix))
+    x = scipy.signal.lfilter([math.sqrt(1 - a * a)], [1.0, -a], rng.normal(0.0, 1.0, n_fix))
     return sigma_m * x
 
 

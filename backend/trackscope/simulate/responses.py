@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.interpolate
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 import scipy.linalg
 
 __all__ = ["integrate_speed", "simulate_responses", "add_noise"]

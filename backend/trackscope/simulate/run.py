@@ -18,7 +18,7 @@ import math
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from ..estimation.models import build_model
 from ..estimation.params import load_vehicle
@@ -231,14 +231,14 @@ def simulate_run(out_path, *, vehicle="narrow-gauge-local", length_m=1000.0, spe
     cols = {"distance_m": d, "speed_kmh": speed_at_d}
     bp = {}
     # the same cubic-spline reading of the profile grid as the simulator's
-    splines = {ch: CubicSpline(xp, pp) for ch, xp, pp in (("vertical", xv, pv), ("lateral", xl, pl))}
+    splines = {ch: scipy.interpolate.CubicSpline(xp, pp) for ch, xp, pp in (("vertical", xv, pv), ("lateral", xl, pl))}
     for ch in ("vertical", "lateral"):
         cols[f"{ch}_mm"] = splines[ch](sensor0 + d) * 1e3
     for ch in ("vertical", "lateral"):
         cols[f"{ch}_leading_wheel_mm"] = splines[ch](lead0 + d) * 1e3
     for ch, xp, pp in (("vertical", xv, pv), ("lateral", xl, pl)):
         # filter the whole generated profile (longer than the run) so the run has no edge effects
-        bp[ch] = CubicSpline(xp, bandpass_distance(pp, float(xp[1] - xp[0])))(sensor0 + d) * 1e3
+        bp[ch] = scipy.interpolate.CubicSpline(xp, bandpass_distance(pp, float(xp[1] - xp[0])))(sensor0 + d) * 1e3
         cols[f"{ch}_bandpassed_mm"] = bp[ch]
     for ch in ("vertical", "lateral"):
         cols[f"{ch}_versine_mm"] = versine(bp[ch], GRID_M, 10.0)

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from trackscope.track.earth import G0_MPS2
 from trackscope.track.versine import mid_chord_offset
@@ -131,9 +131,9 @@ def quasi_static_curving(
     if dynamic_roll and len(t) > 10:
         fs = 1.0 / float(np.median(np.diff(t)))
         wn = 2 * np.pi * veh.roll_frequency_hz
-        b, a = signal.bilinear([wn**2], [1.0, 2 * veh.roll_damping_ratio * wn, wn**2], fs=fs)
-        zi = signal.lfilter_zi(b, a) * phi_s[0]
-        phi_s, _ = signal.lfilter(b, a, phi_s, zi=zi)
+        b, a = scipy.signal.bilinear([wn**2], [1.0, 2 * veh.roll_damping_ratio * wn, wn**2], fs=fs)
+        zi = scipy.signal.lfilter_zi(b, a) * phi_s[0]
+        phi_s, _ = scipy.signal.lfilter(b, a, phi_s, zi=zi)
     phi = phi_c + phi_s
     r = v * kappa
     r_dot = np.gradient(r, t) if len(t) > 1 else np.zeros_like(r)

@@ -18,7 +18,7 @@ that close to a run end are less reliable than the interior.  Callers that need 
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from .runs import finite_runs
 
@@ -62,7 +62,7 @@ def bandpass_coefficients(grid_m=DEFAULT_GRID_M, band_m=DEFAULT_BAND_M, order=4)
         raise ValueError(
             f"shortest wavelength {short_m} m is not above the grid's Nyquist wavelength {2 * grid_m} m"
         )
-    return signal.butter(order, [1.0 / long_m, 1.0 / short_m], btype="bandpass", fs=fs_cpm)
+    return scipy.signal.butter(order, [1.0 / long_m, 1.0 / short_m], btype="bandpass", fs=fs_cpm)
 
 
 def bandpass_distance(values, grid_m=DEFAULT_GRID_M, band_m=DEFAULT_BAND_M, order=4):
@@ -97,7 +97,7 @@ def bandpass_distance(values, grid_m=DEFAULT_GRID_M, band_m=DEFAULT_BAND_M, orde
     for start, stop in finite_runs(x):
         if stop - start <= padlen:
             continue
-        out[start:stop] = signal.filtfilt(b, a, x[start:stop])
+        out[start:stop] = scipy.signal.filtfilt(b, a, x[start:stop])
     return out
 
 

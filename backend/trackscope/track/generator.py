@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import integrate
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from .psd import fra_psd
 
@@ -57,7 +57,7 @@ def profile_variance_m2(fra_class=4, kind="vertical", convention="dissertation",
     """
     lo, hi = sorted(wavelength_range_m)
     om_l, om_u = 2 * math.pi / hi, 2 * math.pi / lo
-    val, _ = integrate.quad(lambda om: float(fra_psd(om, fra_class, kind, convention)), om_l, om_u,
+    val, _ = scipy.integrate.quad(lambda om: float(fra_psd(om, fra_class, kind, convention)), om_l, om_u,
                             limit=200, epsabs=0, epsrel=1e-10)
     return val
 

@@ -39,7 +39,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from .filters import DEFAULT_BAND_M, bandpass_coefficients
 from .runs import finite_runs
@@ -237,7 +237,7 @@ def welch_psd(values, grid_m, nperseg=None):
         if n < nperseg:
             continue
         nseg = 1 + (n - nperseg) // (nperseg // 2)
-        f, p = signal.welch(x[a:b], fs=fs_cpm, nperseg=nperseg, scaling="density", detrend="constant")
+        f, p = scipy.signal.welch(x[a:b], fs=fs_cpm, nperseg=nperseg, scaling="density", detrend="constant")
         total = p * nseg if total is None else total + p * nseg
         weight += nseg
     if total is None:
@@ -332,7 +332,7 @@ def bandpass_power_gain(freq_cpm, grid_m, band_m=DEFAULT_BAND_M, order=4):
         PSD ratio output/input, in [0, 1].
     """
     b, a = bandpass_coefficients(grid_m, band_m, order)
-    _, h = signal.freqz(b, a, worN=np.asarray(freq_cpm, dtype=float), fs=1.0 / grid_m)
+    _, h = scipy.signal.freqz(b, a, worN=np.asarray(freq_cpm, dtype=float), fs=1.0 / grid_m)
     return np.abs(h) ** 4
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from ..results import Exceedance
 from .runs import finite_runs
@@ -66,13 +66,13 @@ def ride_filter(acc_mps2, fs_hz, band_hz=RIDE_BAND_HZ, order=4):
     lo, hi = sorted(float(b) for b in band_hz)
     if not (0 < lo < hi) or hi >= 0.45 * float(fs_hz):
         raise ValueError(f"ride band {band_hz} Hz needs a sample rate above {hi / 0.45:.0f} Hz (got {fs_hz} Hz)")
-    sos = signal.butter(order, [lo, hi], btype="bandpass", fs=float(fs_hz), output="sos")
+    sos = scipy.signal.butter(order, [lo, hi], btype="bandpass", fs=float(fs_hz), output="sos")
     out = np.full(x.shape, np.nan)
     pad = int(3 * fs_hz / lo)  # a few periods of the lowest frequency: the transient dies out in the pad
     for a, b in finite_runs(x):
         if b - a <= 3 * (2 * order + 1):
             continue
-        out[a:b] = signal.sosfiltfilt(sos, x[a:b], padlen=min(pad, b - a - 1))
+        out[a:b] = scipy.signal.sosfiltfilt(sos, x[a:b], padlen=min(pad, b - a - 1))
     return out
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import signal
+import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to import
 
 from .runs import finite_runs
 
@@ -228,8 +228,8 @@ def hilbert_phase_corrected_DIAGNOSTIC(reference, estimate):  # noqa: N802 -- th
     if not runs:
         raise ValueError("no common finite stretch")
     a, b = max(runs, key=lambda ab: ab[1] - ab[0])
-    h_true = signal.hilbert(r[a:b])
-    h_est = signal.hilbert(e[a:b])
+    h_true = scipy.signal.hilbert(r[a:b])
+    h_est = scipy.signal.hilbert(e[a:b])
     theta_true = np.angle(h_true)  # eq. 3.36, four-quadrant
     updated = np.real(np.abs(h_est) * np.exp(1j * theta_true))  # eq. 3.39-3.40
     return {

@@ -325,7 +325,7 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
                                  progress=rep.progress, limits=get_settings().log_limits())
         analysis_id = write_results(run_id, token, result, inputs_hash=inputs_hash, options=options,
                                     reference_id=ref_id, started_at=started, trigger=trigger, url=url)
-        calibration_db.record_run(run_id, analysis_id, result.summary, options, url=url)
+        _record_calibration(run_id, analysis_id, result.summary, options, url)
         _update_condition(run_id, trigger, url)  # the line's fused condition (issue 9), before the report uses it
         after_analysis(run_id, analysis_id, trigger=trigger, url=url, t_ready=time.monotonic())  # report, alerts
         return m.DONE
@@ -344,6 +344,15 @@ def execute(run_id: int, *, trigger: str = "upload", allow_from: tuple[str, ...]
     except LostClaim:
         return "skipped"
     return m.FAILED
+
+
+def _record_calibration(run_id: int, analysis_id: int, summary: dict, options, url: str | None) -> None:
+    """Store the run's vehicle calibration for the fleet view (issue 14); never fails the analysis, whose
+    results are committed already: the condition update and the report must still follow."""
+    try:
+        calibration_db.record_run(run_id, analysis_id, summary, options, url=url)
+    except Exception:
+        log.exception("recording the calibration of run %s failed", run_id)
 
 
 def _update_condition(run_id: int, trigger: str, url: str | None) -> None:

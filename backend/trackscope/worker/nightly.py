@@ -82,7 +82,8 @@ def reanalyze(run_ids: list[int], *, parallelism: int = 2, kind: str = "manual",
                 except Exception as exc:  # a child died: the run's heartbeat stops, the sweep takes it over
                     counts[m.FAILED] += 1
                     errors[str(futures[fut])] = f"{type(exc).__name__}: {exc}"
-    elapsed_s = time.perf_counter() - t0
+    # rounded once, so that the stored rate, the stored time and the printed ones agree exactly
+    elapsed_s = round(time.perf_counter() - t0, 3)
     analysed = counts[m.DONE] + counts[m.FAILED]
     rpm = analysed / (elapsed_s / 60.0) if elapsed_s > 0 and analysed else None
     with session_scope(url) as db:
