@@ -45,11 +45,34 @@ CSV = {200: {"content": {"text/csv": {}}, "description": "CSV file"}}
 
 
 # ---------------------------------------------------------------------------------------------- helpers
+def _version_unchanged(db: Session, row: ConditionState) -> bool:
+    """True when the state's version is still the one ``row`` was read at.
+
+    A worker may commit a new version between the statements of one request (on PostgreSQL each
+    statement of a READ COMMITTED transaction, on SQLite each read outside a write transaction, sees
+    the latest commit), which would mix two versions: the row's run count with the next version's runs.
+    """
+    return db.scalar(select(ConditionState.version).where(ConditionState.id == row.id)) == row.version
+
+
+def _consistent(db: Session, line: m.Line, read=None):
+    """``(row, state, read(row, state))`` all of one version of the line's state (re-read when a worker
+    committed meanwhile); ``(None, None, None)`` without a state. 503 if it keeps changing."""
+    for _attempt in range(5):
+        row = db.scalar(select(ConditionState).where(ConditionState.line_id == line.id))
+        if row is None:
+            return None, None, None
+        state = cond.load_state(db, row)
+        out = read(row, state) if read is not None else None
+        if _version_unchanged(db, row):
+            return row, state, out
+        db.rollback()  # expires the objects read: read the new version
+    raise HTTPException(503, "the fused condition is being updated; try again", headers={"Retry-After": "1"})
+
+
 def _state(db: Session, line: m.Line) -> tuple[ConditionState | None, Any]:
-    row = db.scalar(select(ConditionState).where(ConditionState.line_id == line.id))
-    if row is None:
-        return None, None
-    return row, cond.load_state(db, row)
+    row, state, _ = _consistent(db, line)
+    return row, state
 
 
 def _require_state(db: Session, line: m.Line):
@@ -187,20 +210,24 @@ def line_condition(code: str, p: ViewerKey, db: DbSession):
     """The line's fused condition per section (fused 200 m SD, peaks, exceedances, change flags), every run's
     part in it (weights, warps, exclusions with the reason) and the change flags."""
     line = views.get_line(db, code)
-    row, state = _state(db, line)
+    line_obj = repo.line_object(line)
+
+    def read(row, state):
+        flags = _flags(db, line.id)
+        runs = _runs(db, row)
+        started = _started(db, [r.run_id for r in runs])
+        return {"line_code": line.code, "available": True, "fusion_version": row.fusion_version,
+                "stale": _stale(db, row), "updated_at": views.iso(row.updated_at), "n_runs": len(runs),
+                "n_excluded": sum(1 for r in runs if r.excluded), "speed_note": SPEED_NOTE,
+                "sections": [_section_item(s, state, line_obj, flags) for s in line_obj.sections()],
+                "runs": [_run_out(r, row.grid_start_m, row.grid_m, started) for r in runs],
+                "flags": [_flag_out(f) for f in flags]}
+
+    row, _state_, body = _consistent(db, line, read)
     if row is None:
         return {"line_code": line.code, "available": False, "fusion_version": None, "stale": False, "updated_at": None,
                 "n_runs": 0, "n_excluded": 0, "speed_note": SPEED_NOTE, "sections": [], "runs": [], "flags": []}
-    line_obj = repo.line_object(line)
-    flags = _flags(db, line.id)
-    runs = _runs(db, row)
-    started = _started(db, [r.run_id for r in runs])
-    return {"line_code": line.code, "available": True, "fusion_version": row.fusion_version, "stale": _stale(db, row),
-            "updated_at": views.iso(row.updated_at), "n_runs": len(runs),
-            "n_excluded": sum(1 for r in runs if r.excluded), "speed_note": SPEED_NOTE,
-            "sections": [_section_item(s, state, line_obj, flags) for s in line_obj.sections()],
-            "runs": [_run_out(r, row.grid_start_m, row.grid_m, started) for r in runs],
-            "flags": [_flag_out(f) for f in flags]}
+    return body
 
 
 @router.get("/lines/{code}/condition/profile.csv", response_class=Response, responses={**CSV, 404: err("unknown line"),
