@@ -38,6 +38,7 @@ TRACKSCOPE = str(Path(sys.executable).with_name("trackscope"))
 
 
 def pytest_sessionfinish(session, exitstatus):
+    _drop_databases()
     shutil.rmtree(_SESSION_DIR, ignore_errors=True)
 
 
@@ -82,34 +83,58 @@ def _backends():
     return out
 
 
-@pytest.fixture(scope="session", params=_backends())
-def database_url(request):
-    """A migrated, empty-at-start database of the session: SQLite file, or a private PostgreSQL schema."""
+#: The process' migrated databases by backend, made at first use and kept until the session ends:
+#: pytest tears a parametrised session fixture down whenever the next test has the other parameter
+#: (with tests ordered by file that is at every file), and migrating anew each time costs seconds.
+_DATABASES: dict[str, str] = {}
+_PG_SCHEMAS: list[tuple[str, str]] = []
+
+
+def _database(kind: str) -> str:
     from sqlalchemy import create_engine, text
 
-    from trackscope.db.session import dispose_engines, migrate
+    from trackscope.db.session import migrate
 
-    if request.param == "sqlite":
-        path = _SESSION_DIR / f"db-{secrets.token_hex(4)}.sqlite"
-        url = f"sqlite:///{path}"
-        migrate(url)
-        yield url
-        dispose_engines()
-        return
-    base = _pg_worker_base(os.environ["TEST_DATABASE_URL"])
-    schema = f"ts_test_{os.getpid()}_{secrets.token_hex(3)}"
-    admin = create_engine(base, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(text(f'CREATE SCHEMA "{schema}"'))
-    url = _pg_schema_url(base, schema)
-    try:
-        migrate(url)
-        yield url
-    finally:
-        dispose_engines()
+    if kind in _DATABASES:
+        return _DATABASES[kind]
+    if kind == "sqlite":
+        url = f"sqlite:///{_SESSION_DIR / f'db-{secrets.token_hex(4)}.sqlite'}"
+    else:
+        base = _pg_worker_base(os.environ["TEST_DATABASE_URL"])
+        schema = f"ts_test_{os.getpid()}_{secrets.token_hex(3)}"
+        admin = create_engine(base, isolation_level="AUTOCOMMIT")
         with admin.connect() as c:
-            c.execute(text(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE'))
+            c.execute(text(f'CREATE SCHEMA "{schema}"'))
         admin.dispose()
+        _PG_SCHEMAS.append((base, schema))
+        url = _pg_schema_url(base, schema)
+    migrate(url)
+    _DATABASES[kind] = url
+    return url
+
+
+def _drop_databases() -> None:
+    from sqlalchemy import create_engine, text
+
+    from trackscope.db.session import dispose_engines
+
+    dispose_engines()
+    for base, schema in _PG_SCHEMAS:
+        admin = create_engine(base, isolation_level="AUTOCOMMIT")
+        try:
+            with admin.connect() as c:
+                c.execute(text(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE'))
+        finally:
+            admin.dispose()
+    _PG_SCHEMAS.clear()
+    _DATABASES.clear()
+
+
+@pytest.fixture(scope="session", params=_backends())
+def database_url(request):
+    """A migrated database of the session: SQLite file, or a private PostgreSQL schema (tests that need
+    it empty use ``service_db`` or :func:`wipe`)."""
+    return _database(request.param)
 
 
 def wipe(url: str) -> None:
@@ -309,3 +334,39 @@ def multipart_log(data: bytes, filename: str = "run.csv", metadata: dict | None 
     files = {"file": (filename, io.BytesIO(data), "application/octet-stream")}
     form = {"metadata": json.dumps(metadata)} if metadata is not None else {}
     return files, form
+
+
+# ---------------------------------------------------------------------------------------------- order
+#: Test files whose tests take longest (seconds of one process, measured 2026-12-17 with
+#: ``--durations=0``), dispatched first: pytest-xdist hands out whole files (``--dist loadfile``) in
+#: collection order, so the longest first lets both processes finish together (otherwise one long file
+#: that starts last runs alone at the end). Files not listed keep their order after these.
+LONGEST_FIRST = (
+    "test_service_flow.py",          # 194
+    "browser/test_dashboard.py",     # 158
+    "test_service_commands.py",      # 149
+    "browser/test_map.py",           # 150 (both databases; now one)
+    "test_hardening_fuzz.py",        # 30 alone, more under load
+    "test_calibration.py",           # 74
+    "test_service_reports.py",       # 65
+    "test_service_calibration.py",   # 64
+    "test_hardening_multiprocess.py",  # 62
+    "browser/test_hardening_pages.py",  # 60
+    "test_conventions.py",           # 56
+    "browser/test_condition_page.py",  # 56
+    "test_service_condition.py",     # 53
+    "test_hardening_login.py",       # 47
+    "browser/test_calibration_page.py",  # 46
+    "test_load.py",                  # 39
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    def rank(item) -> int:
+        path = str(item.fspath).replace(os.sep, "/")
+        for k, name in enumerate(LONGEST_FIRST):
+            if path.endswith("/tests/" + name):
+                return k
+        return len(LONGEST_FIRST)
+
+    items.sort(key=rank)  # stable: the order within a file and among the rest is kept

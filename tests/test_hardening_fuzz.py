@@ -15,8 +15,9 @@ from trackscope.api.bench_fuzz import SCHEMATHESIS, fuzz
 def test_schemathesis_finds_no_server_error():
     if not Path(SCHEMATHESIS).exists() and not shutil.which("schemathesis"):
         pytest.skip("schemathesis is not installed (pip install -e '.[test]')")
-    # 2 cases per operation reach every operation in about 25 s (measured: 66 of 66, 123 cases)
-    r = fuzz(max_examples=2, seed=7, phases="fuzzing", max_time_s=120)
+    # 2 cases per operation reach every operation (66 of 66, 123 cases) in about 25 s; `trackscope bench
+    # fuzz` runs the deep search (1358 cases).
+    r = fuzz(max_examples=2, seed=7, phases="fuzzing")  # no --max-time: schemathesis fuzzes for all of it
     selected = re.search(r"Selected: (\d+)/(\d+)", r.output)
     tested = re.search(r"Tested: (\d+)", r.output)
     assert selected and tested, r.output[-2000:]

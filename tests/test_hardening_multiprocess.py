@@ -5,6 +5,7 @@ stored later (the documented upload semantics)."""
 
 from __future__ import annotations
 
+import os
 import stat
 import threading
 from pathlib import Path
@@ -25,6 +26,8 @@ def _serve(spawn, env, name, *extra):
 
 
 def test_two_web_processes_share_sessions_throttles_and_runs(service_db, service_env, spawn, small_log):
+    if service_db.startswith("sqlite") and os.environ.get("TEST_DATABASE_URL"):
+        pytest.skip("several web processes are a PostgreSQL deployment (docs/service.md): tested there")
     with session_scope(service_db) as db:
         create_user(db, "eng", "eng-pass-123", "engineer")
         key = create_api_key(db, "logger", "engineer")[1]

@@ -103,6 +103,10 @@ def e2e(database_url, tmp_path_factory):
     from trackscope.track.line import Line
     from trackscope.simulate.line_run import Defect, simulate_line_run
 
+    if database_url.startswith("sqlite") and os.environ.get("TEST_DATABASE_URL"):
+        # once, on the production database: the pages and the reports' storage are the same on both
+        # (test_service_reports runs the stored reports and the alert routes on both databases)
+        pytest.skip("the end-to-end map/report/alert scenario runs on PostgreSQL when it is available")
     wipe(database_url)
     work = tmp_path_factory.mktemp("map-e2e")
     tiles, hook = TileServer(), WebhookReceiver()
