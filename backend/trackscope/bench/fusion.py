@@ -479,7 +479,7 @@ def change_bench(runs: list[AnalysedRun], state, line: Line, grid, workdir: Path
         f"{len(false_flags) - len(sig)} candidate(s)"
         + "".join(f"\n     {c.run_id} {c.channel} at {c.location}: {c.size_mm:+.2f} mm, z {c.z:+.1f}, p {c.p_value:.2f}"
                   for c in false_flags))
-    dip = Defect("dip", 3298.0, 3304.0, amplitude_mm=3.0)
+    dip = Defect("dip", 3298.0, 3304.0, amplitude_mm=-3.0)  # a 3 mm dip (vertical + = rail higher)
     specs = [RunSpec("later1", "up", 80.0, "ios", seed=4242, car_scale={f: 1.02 for f in CAR_FIELDS}),
              RunSpec("later2", "down", 95.0, "android", seed=4243, car_scale={f: 0.98 for f in CAR_FIELDS})]
     sub = workdir / "later"
