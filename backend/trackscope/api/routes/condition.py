@@ -78,8 +78,12 @@ def _state(db: Session, line: m.Line) -> tuple[ConditionState | None, Any]:
 def _require_state(db: Session, line: m.Line):
     row, state = _state(db, line)
     if row is None:
-        raise HTTPException(404, f"line {line.code!r} has no fused condition yet (no analysed run on it)")
+        raise _no_state(line)
     return row, state
+
+
+def _no_state(line: m.Line) -> HTTPException:
+    return HTTPException(404, f"line {line.code!r} has no fused condition yet (no analysed run on it)")
 
 
 def _flag_out(f: ChangeFlag) -> dict[str, Any]:
@@ -283,7 +287,13 @@ def section_condition_detail(code: str, section: str, p: ViewerKey, db: DbSessio
     line = views.get_line(db, code)
     line_obj = repo.line_object(line)
     sec = _get_section(line_obj, section)
-    row, state = _require_state(db, line)
+    row, state, body = _consistent(db, line, lambda row, state: _section_detail(db, line, line_obj, sec, row, state))
+    if row is None:
+        raise _no_state(line)
+    return body
+
+
+def _section_detail(db: Session, line: m.Line, line_obj, sec, row: ConditionState, state) -> dict[str, Any]:
     flags = _flags(db, line.id, sec.code)
     runs = [r for r in _runs(db, row)
             if row.grid_start_m + r.i0 * row.grid_m < sec.end_m and row.grid_start_m + r.i1 * row.grid_m > sec.start_m]
