@@ -138,7 +138,9 @@ def run_report(db, run: m.Run, *, trigger: str = "request", wait_s: float = 0.0)
     digest = reporting.run_report_digest(an, line_row)
     row = reporting.get_report(db, key)
     deadline = time.monotonic() + (wait_s if _finished_ago_s(an) < HOOK_WINDOW_S else 0.0)
-    while (row is None or row.inputs_digest != digest) and time.monotonic() < deadline:
+    # only the worker's hook for this very analysis is worth waiting for: a report of it that is stale
+    # for another reason (the line's definition or measure set changed since) is rebuilt here at once
+    while (row is None or row.analysis_id != an.id) and time.monotonic() < deadline:
         time.sleep(0.25)
         db.commit()  # end the read transaction: SQLite would otherwise keep showing its snapshot
         db.expire_all()
