@@ -202,6 +202,11 @@ def test_embedded_analysis_process_killed_is_retried(service_env, service_db, sp
     import os
     import signal
 
+    if not service_db.startswith("sqlite") and os.environ.get("TEST_DATABASE_URL"):
+        # the embedded worker is the SQLite set-up's; a killed worker on PostgreSQL (claims, heartbeat,
+        # sweep) is test_worker_killed_mid_analysis_completes_once, on both databases
+        pytest.skip("the embedded analysis pool is the SQLite deployment's: tested there")
+
     base, server = start_server(spawn, service_env)
     key = cli(service_env, "apikey", "create", "--name", "logger").strip()
     r = upload(base, key, make_log(300, seed=26))
