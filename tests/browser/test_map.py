@@ -30,7 +30,7 @@ from pypdf import PdfReader
 
 from trackscope.net import free_port
 
-from .conftest import REPO, Server, _trackscope, login, screenshot
+from .conftest import REPO, Server, _trackscope, login, screenshot, stop_process
 
 pytestmark = pytest.mark.browser
 
@@ -155,12 +155,7 @@ def e2e(database_url, tmp_path_factory):
                 assert run["status"] == "done", f"{run}\n{srv.log()[-3000:]}"
                 yield {"server": srv, "run": run, "hook": hook, "mailbox": mailbox, "tiles": tiles}
             finally:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=15)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(timeout=5)
+                stop_process(proc)
     tiles.close()
     hook.close()
 
