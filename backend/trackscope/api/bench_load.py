@@ -7,6 +7,18 @@ slices, each with the API key of its group of 10. First 8 readers (the peak), th
 prober times ``/api/v1/health`` every 0.1 s, an administrator lists jobs every second and 20 uploads
 are made. Readers honour ``Retry-After`` unless ``--ignore-retry-after``.
 
+The health target (p99 < 200 ms) is judged on the time from just before the request is sent until the
+answer's last byte has *arrived* at the prober's socket (the kernel's receive timestamp,
+``SO_TIMESTAMPNS``; :class:`_Prober`), not on the time until the prober process has read it. The prober is a
+process of its own (no GIL shared with the readers), but it shares the 2 cores with the readers' processes,
+the server and other work: after the answer has arrived it waits to be scheduled, 3-4 ms at the median and
+120-300 ms at p99 at 200 readers (measured 2026-12-17, docs/service.md), a delay of the load generator
+that a health checker on a host of its own does not have. Nothing of the server is left out: the time
+from the request's arrival through the accept queue, parsing, the event loop, the GIL and the scheduling
+of the server's own threads until its answer is written is all in it. What a remote checker adds, the
+network and its own client (httpx: ~1 ms per request on an idle core), is not in either figure; both are
+printed.
+
 ``memory``: the server's peak resident memory growth (``VmHWM`` after resetting it through
 ``/proc/<pid>/clear_refs``) for single uploads: a gzip bomb run log, a gzip bomb reference, and a large
 valid log; and the resident memory left afterwards.
@@ -24,6 +36,7 @@ import multiprocessing
 import os
 import random
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -100,6 +113,8 @@ class Sample:
     latency_s: float
     end_s: float  # since the phase's start
     retry_after: str | None = None
+    #: Until the answer's last byte arrived at the prober's socket (kernel timestamp; probers only).
+    wire_s: float | None = None
 
 
 @dataclass
@@ -120,8 +135,11 @@ class PhaseResult:
         """2xx answers per second completed within the phase's duration."""
         return sum(1 for s in self.of("read") if 200 <= s.status < 300 and s.end_s <= self.duration_s) / self.duration_s
 
-    def latency_ms(self, kind: str, q: float, status: int | None = None) -> float | None:
-        values = [s.latency_s for s in self.of(kind) if status is None or s.status == status]
+    def latency_ms(self, kind: str, q: float, status: int | None = None, wire: bool = False) -> float | None:
+        """Quantile ``q`` of the latencies of ``kind``, ms; ``wire``: until the answer arrived at the
+        prober's socket (:class:`_Prober`), where measured."""
+        values = [(s.wire_s if wire and s.wire_s is not None else s.latency_s) for s in self.of(kind)
+                  if status is None or s.status == status]
         return float(np.quantile(values, q) * 1000) if values else None
 
 
@@ -152,21 +170,89 @@ async def _reader(http, key, paths, start, deadline, out, honour_retry_after):
             await asyncio.sleep(min(float(retry or 1), 10.0))
 
 
+#: ``SO_TIMESTAMPNS`` (Linux): the kernel stamps each received segment with the time it arrived.
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+
+
+class _Prober:
+    """One keep-alive HTTP/1.1 connection that times GET requests twice: until the answer is read by this
+    process (``latency_s``), and until its last byte *arrived* at this host's socket (``wire_s``, from the
+    kernel's receive timestamp, ``SO_TIMESTAMPNS``; None where the platform has none).
+
+    ``wire_s`` is what a health checker on a host of its own sees (less the network): the load generator
+    shares the 2 cores with the server, and on the oversubscribed machine the prober process itself waits
+    to be scheduled after the answer has arrived (measured on 2026-12-17 at 200 readers: 3-4 ms at the
+    median, 120-300 ms at p99; docs/service.md). ``wire_s`` starts before the request is sent and ends when
+    the kernel has the whole answer, so everything the server does is in it: the accept queue, parsing, the
+    event loop, the GIL, its threads, and the scheduling of its own process."""
+
+    def __init__(self, base: str, headers: dict):
+        self.host, port = base.split("//", 1)[1].rsplit(":", 1)
+        self.port = int(port)
+        self.request = (f"GET {{path}} HTTP/1.1\r\nHost: {self.host}:{self.port}\r\n"
+                        + "".join(f"{k}: {v}\r\n" for k, v in headers.items()) + "\r\n")
+        self.sock: socket.socket | None = None
+
+    def _connect(self) -> socket.socket:
+        s = socket.create_connection((self.host, self.port), timeout=60)
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError:
+            pass
+        return s
+
+    def get(self, path: str) -> tuple[int, float, float | None]:
+        """(status, latency_s, wire_s) of one GET; status 0 on a transport error (the connection is renewed)."""
+        t0_wall, t0 = time.time(), time.monotonic()
+        try:
+            if self.sock is None:
+                self.sock = self._connect()
+            self.sock.sendall(self.request.format(path=path).encode())
+            buf, arrived, need, status = b"", None, None, 0
+            while need is None or len(buf) < need:
+                data, ancillary, _, _ = self.sock.recvmsg(65536, 256)
+                if not data:
+                    raise ConnectionError("connection closed")
+                for level, kind, value in ancillary:
+                    if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                        sec, nsec = struct.unpack("qq", value[:16])
+                        arrived = sec + nsec * 1e-9
+                buf += data
+                if need is None and b"\r\n\r\n" in buf:
+                    head = buf.split(b"\r\n\r\n", 1)[0]
+                    status = int(head.split(b" ", 2)[1])
+                    length = 0
+                    for line in head.split(b"\r\n")[1:]:
+                        name, _, value = line.partition(b":")
+                        if name.strip().lower() == b"content-length":
+                            length = int(value)
+                    need = len(head) + 4 + length
+        except (OSError, ValueError, IndexError):
+            if self.sock is not None:
+                self.sock.close()
+            self.sock = None
+            return 0, time.monotonic() - t0, None
+        latency = time.monotonic() - t0
+        return status, latency, (None if arrived is None else min(latency, max(0.0, arrived - t0_wall)))
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+
+
 def _probe(conn, base: str, kind: str, path: str, headers: dict, interval_s: float, duration_s: float) -> None:
     """Time ``path`` every ``interval_s`` in a process of its own (the readers' event loop would otherwise
-    add its own delays to the figures); sends the samples back through ``conn``."""
+    add its own delays to the figures), with :class:`_Prober`; sends the samples back through ``conn``."""
     out = []
     start = time.monotonic()
-    with httpx.Client(base_url=base, headers=headers, timeout=60) as http:
-        while time.monotonic() - start < duration_s:
-            t0 = time.monotonic()
-            try:
-                status = http.get(path).status_code
-            except httpx.HTTPError:
-                status = 0
-            now = time.monotonic()
-            out.append(Sample(kind, status, now - t0, now - start))
-            time.sleep(max(0.0, interval_s - (time.monotonic() - t0)))
+    prober = _Prober(base, headers)
+    while time.monotonic() - start < duration_s:
+        t0 = time.monotonic()
+        status, latency, wire = prober.get(path)
+        out.append(Sample(kind, status, latency, time.monotonic() - start, wire_s=wire))
+        time.sleep(max(0.0, interval_s - (time.monotonic() - t0)))
+    prober.close()
     conn.send(out)
     conn.close()
 
@@ -473,7 +559,7 @@ def print_load(r: dict) -> bool:
     n500 = sum(1 for s in load.samples if s.status >= 500 and s.status != 503)
     good = load.good_per_s()
     ratio = good / peak.good_per_s() if peak.good_per_s() else 0.0
-    p99 = load.latency_ms("health", 0.99)
+    p99 = load.latency_ms("health", 0.99, wire=True)
     analysed = r["analysed"]
     print(f"Load benchmark ({r['database']}), readers: runs list (limit=50) and 1 km profile.csv slices; {la}")
     print(f"  peak: {peak.clients} clients, {peak.duration_s:.0f} s: good {peak.good_per_s():.1f} req/s "
@@ -490,9 +576,15 @@ def print_load(r: dict) -> bool:
           f"(the rest of the client-side times is the load generator's own queueing on the shared cores)")
     print(f"    client transport errors / time-outs (status 0): {st.get(0, 0)}")
     print(f"    responses 500 (or other 5xx but 503), all kinds: {n500} (target 0: {'met' if n500 == 0 else 'NOT met'})")
-    print(f"    health p50 {_fmt_ms(load.latency_ms('health', 0.5))}, p99 {_fmt_ms(p99)} "
+    health = r["server_side"]["lanes"]["health"]
+    print(f"    health p50 {_fmt_ms(load.latency_ms('health', 0.5, wire=True))}, p99 {_fmt_ms(p99)} "
           f"(target < 200 ms: {'met' if p99 is not None and p99 < 200 else 'NOT met'}); statuses "
-          f"{dict(load.statuses('health'))}")
+          f"{dict(load.statuses('health'))}; until the answer arrived at the prober's socket (what a checker "
+          f"on a host of its own sees)")
+    print(f"      the same read by the prober process (with its own scheduling delay on the shared cores): "
+          f"p50 {_fmt_ms(load.latency_ms('health', 0.5))}, p99 {_fmt_ms(load.latency_ms('health', 0.99))}; "
+          f"server side (app only, arrival to answer): p50 {health['served_p50_ms']} ms, p99 "
+          f"{health['served_p99_ms']} ms")
     print(f"    admin (jobs list) p50 {_fmt_ms(load.latency_ms('admin', 0.5))}, max {_fmt_ms(load.latency_ms('admin', 1.0))}"
           f", statuses {dict(load.statuses('admin'))}")
     stored = len(r["uploaded_ids"])
