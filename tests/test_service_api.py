@@ -27,6 +27,39 @@ def test_health_is_anonymous_and_everything_else_needs_credentials(client):
     assert client.get("/api/v1/runs", headers={"X-API-Key": "ts_nope_nope"}).status_code == 401
 
 
+def test_health_answers_from_the_last_check_without_waiting_for_the_next(client, monkeypatch):
+    """Health waits for no database check while the last one is fresh enough: a slow check runs in the
+    background; only a result older than STALE_AFTER_S makes the request wait, and then reports it."""
+    import threading
+    import time
+
+    from trackscope.api.routes import health
+
+    assert client.get("/api/v1/health").status_code == 200  # the first check (waited for)
+    monkeypatch.setattr(health, "CHECK_EVERY_S", 0.05)
+    monkeypatch.setattr(health, "STALE_AFTER_S", 0.6)
+    release, answer = threading.Event(), {"ok": True}
+
+    def slow_check(self):
+        release.wait(10)
+        return answer["ok"]
+
+    monkeypatch.setattr(health.DbProbe, "_check", slow_check)
+    time.sleep(0.1)
+    threading.Timer(2.0, release.set).start()  # (a version that waits would answer after 2 s)
+    t0 = time.monotonic()
+    r = client.get("/api/v1/health")
+    assert r.status_code == 200 and time.monotonic() - t0 < 1.0  # the last result, the check still running
+    time.sleep(0.7)  # now older than STALE_AFTER_S: the next request waits for the running check
+    release.clear()
+    answer["ok"] = False
+    threading.Timer(0.3, release.set).start()
+    t0 = time.monotonic()
+    r = client.get("/api/v1/health")
+    assert time.monotonic() - t0 >= 0.2
+    assert r.status_code == 503 and r.json()["database"] is False
+
+
 def test_pages_redirect_to_login_without_session(client):
     r = client.get("/runs/5", follow_redirects=False)
     assert r.status_code == 302

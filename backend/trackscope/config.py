@@ -63,10 +63,21 @@ Capacity and limits of one web process (docs/service.md, "Capacity, limits and h
 ``TRACKSCOPE_LOGIN_FREE_FAILURES_ADDR`` failed logins per client address before it grows        20
 ``TRACKSCOPE_LOGIN_LOCKOUT_MAX_S``     longest lockout, s                                       900
 ``TRACKSCOPE_CSP_EXTRA``               sources added to the Content-Security-Policy             (none)
+``TRACKSCOPE_KEEP_ALIVE_S``            an idle keep-alive connection is kept open this long, s   65
+``TRACKSCOPE_SWITCH_INTERVAL_MS``      the web process' GIL switch interval, ms (Python: 5)     1
+``TRACKSCOPE_ANALYSIS_NICE``           niceness added to the embedded worker's analysis         10
+                                       processes (0: none)
 =====================================  ======================================================  ==================
 
 ``TRACKSCOPE_CLIENT_CONCURRENCY`` 0 means half of concurrency + queue: one client can fill at most half
 of the queue, so the others still get in.
+
+The last three keep the event loop, which answers health checks and sheds the excess, responsive while
+the worker threads and the analyses keep the cores busy (docs/service.md, "Under load"): the keep-alive time
+is longer than the longest ``Retry-After`` (60 s) and than a proxy's usual idle time-out (60 s), so neither a
+client that honours ``Retry-After`` nor a proxy re-uses a connection the server is just closing; with a
+1 ms switch interval the loop thread gets the GIL from a busy worker thread within ~1 ms instead of 5 ms;
+and the analyses, batch work of the same process group, give way to the web process when both want a core.
 """
 
 from __future__ import annotations
@@ -190,6 +201,9 @@ class Settings(BaseSettings):
     login_free_failures_addr: int = 20
     login_lockout_max_s: float = 900.0
     csp_extra: str = ""
+    keep_alive_s: float = 65.0
+    switch_interval_ms: float = 1.0
+    analysis_nice: int = 10
 
     # -- derived -------------------------------------------------------------------------------------
     @property

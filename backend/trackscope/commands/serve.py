@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import threading
 
 import uvicorn
@@ -59,11 +60,15 @@ def run(args: argparse.Namespace) -> int:
 
         threading.Thread(target=_demo, name="demo-loader", daemon=True).start()
 
+    # The loop thread answers health checks and sheds the excess: it gets the GIL from a busy worker thread
+    # after this long (Python's default is 5 ms; docs/service.md, "Under load").
+    sys.setswitchinterval(settings.switch_interval_ms / 1000)
     app = create_app()
     where = "configured database" if settings.database_url else f"SQLite in {settings.data_path}"
     print(f"TrackScope at http://{args.host}:{args.port}/ ({where}); API docs at /api/docs", flush=True)
     try:
-        uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level.lower())
+        uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level.lower(),
+                    timeout_keep_alive=settings.keep_alive_s)
     finally:
         if worker is not None:
             worker.stop()

@@ -53,13 +53,28 @@ _pool: ProcessPoolExecutor | None = None
 _pool_lock = threading.Lock()
 
 
+def _start_child(parent_pid: int, nice: int) -> None:
+    """Initializer of the analysis processes: lower their priority by ``nice`` (batch work: the web
+    process of the same service gets a core first) and watch the parent."""
+    if nice > 0:
+        try:
+            os.nice(nice)
+        except (AttributeError, OSError):  # no nice() on this platform
+            pass
+    jobs.watch_parent(parent_pid)
+
+
+def _new_pool(n: int) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_start_child, initargs=(os.getpid(), get_settings().analysis_nice))
+
+
 def use_process_pool(n: int) -> None:
     """Make tasks run analyses in a pool of ``n`` spawned processes (embedded worker)."""
     global _pool
     with _pool_lock:
         if _pool is None and n > 0:
-            _pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=jobs.watch_parent, initargs=(os.getpid(),))
+            _pool = _new_pool(n)
             # Start the children now and let them import the numerics, so the first upload does not wait.
             with jobs.threads_per_process(n):
                 for _ in range(n):
@@ -89,8 +104,7 @@ def _replace_broken_pool(broken: ProcessPoolExecutor) -> None:
         if _pool is broken:
             n = broken._max_workers
             broken.shutdown(wait=False, cancel_futures=True)
-            _pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=jobs.watch_parent, initargs=(os.getpid(),))
+            _pool = _new_pool(n)
 
 
 def _analyze(run_id: int, trigger: str = "upload") -> str:

@@ -1,8 +1,14 @@
 """``GET /api/v1/health``: liveness and database check (anonymous).
 
-The handler runs in the event loop and needs no worker thread, so it answers at once while the API is
-saturated. The database check (``SELECT 1``) runs at most once per :data:`CHECK_EVERY_S` in a thread of
-its own limiter (never queued behind API requests); concurrent health requests share it.
+The handler runs in the event loop and waits for no worker thread, so it answers at once while the API
+is saturated. The database check (``SELECT 1``) runs in the background, at most once per
+:data:`CHECK_EVERY_S`, in a thread of its own limiter (never queued behind API requests): a health request
+starts the next check when the last is older than that and answers with the last result, waiting for the
+running check only when no check has finished within :data:`STALE_AFTER_S` (the first request, or a check
+that hangs on an unreachable database), so a database that is down turns the answer to 503 within about
+:data:`CHECK_EVERY_S` plus the check's own time-out. Answering from the last result keeps the thread hop,
+its wait for the GIL and the database round trip off the answer path of every tenth health request
+(at one check per 0.1 s).
 """
 
 from __future__ import annotations
@@ -21,8 +27,10 @@ from trackscope.api.schemas import Health
 from trackscope.db.session import get_engine
 
 router = APIRouter(tags=["service"])
-#: A database check is reused for this long, s.
+#: A database check is reused for this long, s (then the next one starts in the background).
 CHECK_EVERY_S = 1.0
+#: A result older than this is not used: the request waits for the running check, s.
+STALE_AFTER_S = 3.0
 
 
 class DbProbe:
@@ -43,18 +51,24 @@ class DbProbe:
         except SQLAlchemyError:
             return False
 
+    async def _refresh(self) -> bool:
+        try:
+            self.ok = await anyio.to_thread.run_sync(self._check, limiter=self._limiter)
+            self.checked_at = time.monotonic()
+            return self.ok
+        finally:
+            self._running = None
+
     async def status(self) -> bool:
-        if time.monotonic() - self.checked_at < CHECK_EVERY_S:
+        age = time.monotonic() - self.checked_at
+        if age < CHECK_EVERY_S:
             return self.ok
-        if self._running is None:
-            self._running = asyncio.ensure_future(anyio.to_thread.run_sync(self._check, limiter=self._limiter))
-            try:
-                self.ok = await self._running
-                self.checked_at = time.monotonic()
-            finally:
-                self._running = None
-            return self.ok
-        return await asyncio.shield(self._running)
+        running = self._running
+        if running is None:
+            running = self._running = asyncio.ensure_future(self._refresh())
+        if age < STALE_AFTER_S:
+            return self.ok  # the last result; the next is on its way
+        return await asyncio.shield(running)
 
 
 @router.get("/health", response_model=Health, responses={503: {"model": Health, "description": "database down"}})
