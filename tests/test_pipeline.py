@@ -18,7 +18,7 @@ import pytest
 from accuracy import check_accuracy, record
 from trackscope.ingest.metadata import read_sidecar
 from trackscope.pipeline import analyze_run
-from trackscope.results import PROFILE_COLUMNS, profile_to_csv
+from trackscope.results import PROFILE_COLUMNS, format_fixed3_rows, profile_to_csv
 from trackscope.simulate.run import simulate_run
 
 #: Measured 2026-12-17 on seed 11 (RMSD %, CC, gain).  Seeds 12 and 13 of the same setting:
@@ -60,6 +60,29 @@ def test_profile_matches_truth(simulated, analysed):
                        rmsd_max_pct=rmsd + 2.0, cc_min=c - 0.003, gain_min=g - 0.02, min_pairs=5500)
     assert set(result.timings_s) >= {"parse", "orient", "distance", "filter", "sections"}
     assert all(v >= 0.0 for v in result.timings_s.values())
+
+
+def _printf_rows(values):
+    return "".join(",".join("%.3f" % v if v == v else "" for v in row) + "\n" for row in values.tolist())
+
+
+def test_fixed3_formatting_is_printf_exactly():
+    # The array formatter must write what "%.3f" writes, character for character: half-way cases
+    # (whose rounding follows the exact binary value), small negatives ("-0.000"), -0.0, carries
+    # (999.9996 -> 1000.000), wide and huge values, infinities and NaN.
+    rng = np.random.default_rng(5)
+    tricky = np.array([[0.0005, -0.0005, 1.0005, 2.5e-4, -0.0, 0.0, 999.9995, -999.9996, 1e11 + 0.0005,
+                        123456.789, 2.675, -1.0015, 0.0015, 4.9999999]])
+    cases = [tricky, rng.normal(0.0, 10.0, (20000, 6)), rng.normal(0.0, 1e-3, (5000, 3)),
+             np.round(rng.normal(0.0, 100.0, (20000, 4)), 3) + 0.0005 * rng.choice([-1.0, 1.0], (20000, 4)),
+             rng.uniform(-1e6, 1e6, (5000, 5)), np.arange(0.0, 5000.0, 0.25).reshape(-1, 4),
+             np.array([[np.inf, 1.0], [-np.inf, np.nan]]), np.array([[1e13, -2.5]])]
+    for k, values in enumerate(cases):
+        values = values.copy()
+        if values.size > 100:
+            values[rng.random(values.shape) < 0.1] = np.nan
+        assert format_fixed3_rows(values) == _printf_rows(values), k
+    assert format_fixed3_rows(np.empty((0, 3))) == ""
 
 
 def test_profile_csv_empty_cells_not_zero(analysed):

@@ -14,6 +14,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import numpy as np
+
 #: Spec section 3: profile result columns, in order.
 PROFILE_COLUMNS = (
     "distance_m",
@@ -44,11 +46,87 @@ def profile_to_csv(profile) -> str:
     str
         CSV text; NaN cells are written empty, never as zero; 3 decimals.
     """
-    # the same text as pandas' to_csv(float_format="%.3f", na_rep=""), about 3x faster: the cells
-    # are formatted column by column from plain floats (an hour's profile has 2 million cells)
-    cells = [["%.3f" % x if x == x else "" for x in profile[c].to_numpy(dtype=float).tolist()]
-             for c in PROFILE_COLUMNS]
-    return ",".join(PROFILE_COLUMNS) + "\n" + "".join(",".join(row) + "\n" for row in zip(*cells))
+    arr = np.column_stack([profile[c].to_numpy(dtype=float) for c in PROFILE_COLUMNS]) if len(profile) \
+        else np.empty((0, len(PROFILE_COLUMNS)))
+    return ",".join(PROFILE_COLUMNS) + "\n" + format_fixed3_rows(arr)
+
+
+#: Above this magnitude ``x * 1000`` is no longer an exact integer in float64: printf formatting.
+_FIXED3_EXACT_LIMIT = 1e12
+
+
+def format_fixed3_rows(values) -> str:
+    """Rows of comma-separated cells, each printed as ``"%.3f" % x`` (NaN: an empty cell).
+
+    The text is the same, character for character, as formatting every cell with ``"%.3f"``
+    (pandas' ``to_csv(float_format="%.3f", na_rep="")``), but built with array operations: an hour's
+    profile has 2 million cells, which printf-style formatting takes about a second to write and
+    this about a tenth of that.
+
+    Parameters
+    ----------
+    values : array_like, shape (n, m)
+        Cells, in any unit.
+
+    Returns
+    -------
+    str
+        ``n`` lines, each ending in ``"\\n"``.
+    """
+    x = np.asarray(values, dtype=float)
+    if x.ndim != 2:
+        raise ValueError("values must be a 2-D array")
+    n, m = x.shape
+    if n == 0:
+        return ""
+    finite = np.isfinite(x)
+    if not (finite | np.isnan(x)).all() or (finite.any() and np.abs(x[finite]).max() >= _FIXED3_EXACT_LIMIT):
+        # infinities or huge values: printf formatting, cell by cell
+        return "".join(",".join("%.3f" % v if v == v else "" for v in row) + "\n" for row in x.tolist())
+    scaled = np.where(finite, np.abs(x) * 1000.0, 0.0)
+    q = np.rint(scaled)
+    # ``abs(x) * 1000`` carries a rounding error of up to half an ulp; where it lies that close to a
+    # half-way point, the decimal rounding of the exact binary value decides: take printf's own digits
+    frac = scaled - np.floor(scaled)
+    near_tie = finite & (np.abs(frac - 0.5) <= scaled * 4.5e-16 + 1e-300)
+    if near_tie.any():
+        q[near_tie] = [round(abs(float("%.3f" % v)) * 1000.0) for v in x[near_tie].tolist()]
+    q = q.astype(np.int64)
+    whole, thousandths = np.divmod(q, 1000)
+    if int(whole.max()) < 2**31:
+        whole = whole.astype(np.int32)  # faster arithmetic
+    thousandths = thousandths.astype(np.int16)
+    negative = finite & np.signbit(x)  # printf writes "-0.000" for small negatives and -0.0
+    widths = [len(str(int(whole[:, j].max()))) for j in range(m)]
+    # Characters in a (character position, line) array, so that each position is written as one
+    # contiguous row; 0 = no character, dropped at the end.  Per cell: sign, digits right-aligned,
+    # point, 3 decimals, then "," or the newline.
+    chars = np.zeros((sum(widths) + 6 * m, n), dtype=np.uint8)
+    start = 0
+    for j in range(m):
+        width = widths[j]
+        w = whole[:, j].copy()
+        first = np.full(n, start + width, dtype=np.int64)  # position of the leading digit
+        for d in range(width):  # digit d of the whole part (0 = units)
+            row = chars[start + width - d]
+            if d == 0:
+                row[:] = w % 10 + 48
+            else:
+                np.multiply(w % 10 + 48, w > 0, out=row, casting="unsafe")
+                first -= w > 0
+            w //= 10
+        neg = np.flatnonzero(negative[:, j])
+        chars[first[neg] - 1, neg] = ord("-")
+        chars[start + width + 1] = ord(".")
+        t = thousandths[:, j]
+        chars[start + width + 2] = t // 100 + 48
+        chars[start + width + 3] = (t // 10) % 10 + 48
+        chars[start + width + 4] = t % 10 + 48
+        chars[start:start + width + 5, ~finite[:, j]] = 0
+        chars[start + width + 5] = ord(",") if j < m - 1 else ord("\n")
+        start += width + 6
+    flat = chars.T.ravel()
+    return np.compress(flat != 0, flat).tobytes().decode("ascii")
 
 
 def exceedances_to_csv(rows: Iterable[Mapping[str, Any]], extra_fields: tuple[str, ...] = ()) -> str:
