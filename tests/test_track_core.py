@@ -193,3 +193,21 @@ def test_hilbert_diagnostic_is_labelled_and_hides_shift():
     assert "DIAGNOSTIC" in diag["label"] and "not an accuracy" in diag["label"]
     assert plain_cc < 0.75
     assert diag["DIAGNOSTIC_metrics"]["cc"] > 0.99  # the phase error has been erased
+
+
+@pytest.mark.parametrize("n, nperseg", [(360_000, 1024), (5000, 1024), (1024, 1024), (3001, 257), (70, 64), (9, 2)])
+def test_welch_density_is_scipy_welch(n, nperseg):
+    # the fast Welch must return what scipy.signal.welch returns with its defaults, bin for bin
+    # (odd and even segment lengths, one segment, a tail shorter than a step, a non-zero mean)
+    import scipy.signal
+
+    x = np.random.default_rng(n).normal(3.0, 2.0, n) + np.sin(np.arange(n) * 0.3)
+    f_ref, p_ref = scipy.signal.welch(x, fs=100.0, nperseg=nperseg)
+    f, p = psd.welch_density(x, 100.0, nperseg)
+    np.testing.assert_allclose(f, f_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(p, p_ref, rtol=1e-10, atol=1e-14 * p_ref.max())
+
+
+def test_welch_density_refuses_short_input():
+    with pytest.raises(ValueError, match="nperseg"):
+        psd.welch_density(np.ones(10), 1.0, 16)

@@ -32,6 +32,7 @@ from trackscope.ingest.placement import Placement, place_run
 from trackscope.ingest.prepare import Piece, prepare_run
 from trackscope.ingest.reference import Reference, align_to_reference, score_against_reference
 from trackscope.results import PROFILE_COLUMNS, Exceedance, SectionResult, profile_to_csv
+from trackscope.threads import map_threads
 from trackscope.track.line import Line
 from trackscope.track.psd import profile_psd
 from trackscope.track.runs import finite_runs
@@ -320,10 +321,9 @@ def estimate_piece(piece: Piece, channels: dict[str, tuple[np.ndarray, np.ndarra
     report : callable(fraction), optional
         Called after each channel with the fraction of this piece done.
     """
-    est = {}
-    for k, channel in enumerate(CHANNELS):
+    def one(channel: str) -> ChannelEstimate:
         acc, rate = channels[channel]
-        est[channel] = estimate_channel(
+        return estimate_channel(
             channel,
             piece.t_s,
             acc,
@@ -335,8 +335,10 @@ def estimate_piece(piece: Piece, channels: dict[str, tuple[np.ndarray, np.ndarra
             sensor_x_m=setup.sensor_x_m,
             options=setup.estimator,
         )
-        if report is not None:
-            report((k + 1) / len(CHANNELS))
+
+    # the channels are independent: side by side on two cores (trackscope.threads)
+    on_done = None if report is None else (lambda k: report(k / len(CHANNELS)))
+    est = dict(zip(CHANNELS, map_threads(one, CHANNELS, on_done)))
     for channel_est in est.values():
         channel_est.profile_mm = trim_edges(channel_est.profile_mm, setup.estimator.grid_m, edge_trim_m)
     return est

@@ -44,7 +44,7 @@ from trackscope.estimation.statespace import (
 )
 from trackscope.track.filters import bandpass_distance, resample_to_grid
 from trackscope.track.runs import finite_runs, mask_runs
-from trackscope.track.psd import fra_psd
+from trackscope.track.psd import fra_psd, welch_density
 
 __all__ = [
     "EstimatorOptions",
@@ -266,7 +266,7 @@ def noise_floor(signal_values, fs_hz: float, band_fraction=(0.7, 0.95)) -> float
     x = x[np.isfinite(x)]
     if x.size < 64:
         return float(np.std(x)) if x.size else math.nan
-    f, p = scipy.signal.welch(x - np.mean(x), fs=fs_hz, nperseg=min(1024, x.size))
+    f, p = welch_density(x - np.mean(x), fs_hz, min(1024, x.size))
     nyq = fs_hz / 2
     m = (f >= band_fraction[0] * nyq) & (f <= band_fraction[1] * nyq)
     level = float(np.median(p[m]))  # one-sided PSD, unit^2/Hz

@@ -55,6 +55,7 @@ __all__ = [
     "fra_psd_published",
     "nearest_fra_class",
     "profile_psd",
+    "welch_density",
     "welch_psd",
 ]
 
@@ -199,6 +200,53 @@ def fra_psd_cpm(freq_cpm, fra_class, kind="vertical", convention="fra-standard")
     return 2.0 * math.pi * fra_psd(2.0 * math.pi * f, fra_class, kind, convention)
 
 
+#: Welch segments transformed at a time (bounds the working memory to ~50 MB at 1024 samples).
+_WELCH_BLOCK_SEGMENTS = 2048
+
+
+def welch_density(values, fs: float, nperseg: int):
+    """One-sided Welch power spectral density: what ``scipy.signal.welch`` returns by default.
+
+    Periodic Hann window of ``nperseg`` samples, 50 % overlap, each segment's mean removed,
+    ``scaling="density"``, segments averaged by their mean; samples after the last whole segment
+    are not used.  The same numbers as ``scipy.signal.welch(values, fs=fs, nperseg=nperseg)`` (to
+    round-off), computed on a strided view of the samples in blocks of segments, which is about
+    three times faster on long records (scipy 1.17 routes ``welch`` through its general
+    short-time-Fourier-transform machinery).
+
+    Parameters
+    ----------
+    values : array_like, shape (n,)
+        Uniformly sampled signal, unit u, no NaN.
+    fs : float
+        Sample rate (Hz, or samples per metre for a distance-sampled profile).
+    nperseg : int
+        Segment length, samples; ``2 <= nperseg <= n``.
+
+    Returns
+    -------
+    freq : ndarray, shape (nperseg // 2 + 1,)
+        Frequency, in the unit of ``fs``.
+    psd : ndarray, same shape
+        One-sided PSD, u^2 per unit of ``fs``.
+    """
+    x = np.asarray(values, dtype=float)
+    nperseg = int(nperseg)
+    if x.ndim != 1 or not 2 <= nperseg <= x.size:
+        raise ValueError(f"need a 1-D signal of at least nperseg = {nperseg} samples, got shape {x.shape}")
+    step = nperseg - nperseg // 2
+    window = 0.5 - 0.5 * np.cos(2.0 * math.pi * np.arange(nperseg) / nperseg)  # periodic Hann
+    segments = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step]
+    total = np.zeros(nperseg // 2 + 1)
+    for a in range(0, segments.shape[0], _WELCH_BLOCK_SEGMENTS):
+        block = segments[a:a + _WELCH_BLOCK_SEGMENTS]
+        spec = np.fft.rfft((block - block.mean(axis=1, keepdims=True)) * window, axis=1)
+        total += (spec.real ** 2 + spec.imag ** 2).sum(axis=0)
+    psd = total / (segments.shape[0] * fs * float(window @ window))
+    psd[1:-1 if nperseg % 2 == 0 else None] *= 2.0  # one-sided: all but DC (and Nyquist) doubled
+    return np.fft.rfftfreq(nperseg, 1.0 / fs), psd
+
+
 def welch_psd(values, grid_m, nperseg=None):
     """Welch PSD of a distance-sampled profile, averaged over its NaN-free runs.
 
@@ -217,8 +265,8 @@ def welch_psd(values, grid_m, nperseg=None):
     freq_cpm : ndarray, shape (nperseg // 2 + 1,)
         Spatial frequency, cycle/m.
     psd : ndarray
-        One-sided PSD, u^2/(cycle/m) (``scipy.signal.welch``, Hann window, 50 % overlap,
-        ``scaling="density"``), averaged over runs weighted by the number of segments in each.
+        One-sided PSD, u^2/(cycle/m) (:func:`welch_density`, i.e. ``scipy.signal.welch``: Hann window,
+        50 % overlap, ``scaling="density"``), averaged over runs weighted by the number of segments in each.
     n_segments : int
         Number of Welch segments used (0 when no run is long enough; then arrays are empty).
     """
@@ -237,7 +285,7 @@ def welch_psd(values, grid_m, nperseg=None):
         if n < nperseg:
             continue
         nseg = 1 + (n - nperseg) // (nperseg // 2)
-        f, p = scipy.signal.welch(x[a:b], fs=fs_cpm, nperseg=nperseg, scaling="density", detrend="constant")
+        f, p = welch_density(x[a:b], fs_cpm, nperseg)
         total = p * nseg if total is None else total + p * nseg
         weight += nseg
     if total is None:
