@@ -161,3 +161,47 @@ def test_run_that_cannot_be_placed_falls_back_to_travelled_distance(simulated, a
     assert any("could not be placed" in w for w in result.warnings)
     # the same analysis as without the line, on travelled distance
     pd.testing.assert_frame_equal(result.profile, analysed.profile)
+
+
+def test_channels_in_threads_give_the_serial_result(simulated, analysed, monkeypatch):
+    # The two channels run side by side by default (trackscope.threads); one thread must give
+    # the same numbers, bit for bit: the channels share no state.
+    from trackscope import threads
+
+    monkeypatch.setenv(threads.THREADS_ENV, "1")
+    assert threads.analysis_threads() == 1
+    serial = analyze_run(simulated, read_sidecar(simulated))
+    pd.testing.assert_frame_equal(serial.profile, analysed.profile, check_exact=True)
+
+    def timeless(x):  # the calibration summary without its elapsed times
+        if isinstance(x, dict):
+            return {k: timeless(v) for k, v in x.items() if k not in ("elapsed_s", "step_s")}
+        return [timeless(v) for v in x] if isinstance(x, list) else x
+
+    assert serial.summary["calibration"]["channels"]  # both fits were made
+    assert timeless(serial.summary["calibration"]) == timeless(analysed.summary["calibration"])
+
+
+def test_map_threads_order_progress_and_errors(monkeypatch):
+    import threading
+
+    from trackscope import threads
+
+    monkeypatch.setenv(threads.THREADS_ENV, "2")
+    caller = threading.get_ident()
+    seen = []
+    out = threads.map_threads(lambda x: (x * x, threading.get_ident()), [3, 1, 2],
+                              on_done=lambda k: seen.append((k, threading.get_ident())))
+    assert [v for v, _ in out] == [9, 1, 4]
+    assert [k for k, _ in seen] == [1, 2, 3] and {t for _, t in seen} == {caller}
+    assert any(t != caller for _, t in out)  # really in worker threads
+
+    def boom(x):
+        if x == 2:
+            raise ValueError("channel 2 failed")
+        return x
+
+    with pytest.raises(ValueError, match="channel 2 failed"):
+        threads.map_threads(boom, [1, 2])
+    monkeypatch.setenv(threads.THREADS_ENV, "not a number")
+    assert threads.analysis_threads() in (1, 2)
