@@ -96,9 +96,26 @@ meta = read_sidecar(path)
 t0 = time.perf_counter()
 res = analyze_run(path, meta)
 wall = time.perf_counter() - t0
-print(json.dumps({"wall_s": wall, "import_s": t_import, "maxrss_mb": peak_rss_mb(),
-                  "baseline_rss_mb": baseline, "timings_s": res.timings_s}))
+first = {"wall_s": wall, "import_s": t_import, "maxrss_mb": peak_rss_mb(), "baseline_rss_mb": baseline,
+         "timings_s": res.timings_s}
+del res
+# the same again in this process: what a long-lived worker spends per run (libraries loaded, numba
+# kernels loaded), and the CSV the command line writes
+t0 = time.perf_counter()
+res = analyze_run(path, meta)
+first["warm_wall_s"] = time.perf_counter() - t0
+first["warm_timings_s"] = res.timings_s
+t0 = time.perf_counter()
+res.profile_csv()
+first["csv_s"] = time.perf_counter() - t0
+print(json.dumps(first))
 """
+
+#: The libraries an analysis cannot do without, and the first call of the compiled kernels (cached).
+_LIBRARIES = ("import numpy, pandas, scipy.signal, scipy.linalg; from trackscope.estimation import kalman; "
+              "import numpy as np; kalman._forward_lti(np.eye(2), np.ones((2, 1)), np.ones((3, 1)), np.zeros(2), "
+              "np.zeros((3, 2)), 1); kalman._backward_lti(np.eye(2), np.eye(2), np.ones((3, 2)), np.zeros(2), "
+              "np.zeros((3, 2)), 2, 0)")
 
 #: The command line entry point, run as ``python -c`` so that the benchmark's interpreter is used.
 _CLI = "import sys; from trackscope.cli import main; sys.exit(main())"
@@ -133,7 +150,9 @@ def cli_start_times(log: Path, workdir: Path, repeats: int = 2) -> dict:
     -------
     dict
         ``cold`` and ``warm`` (``wall_s``, ``cpu_s``), ``imports`` (start-up only: importing the
-        analyze command, warm), ``load_average`` (1-min, before and after).
+        analyze command, warm), ``libraries`` (importing numpy, pandas, scipy.signal and loading the
+        two cached kernels: the floor of any analysis in a fresh process), ``load_average`` (1-min,
+        before and after).
     """
     cache = Path(tempfile.mkdtemp(prefix="numba_cache_", dir=workdir))
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
@@ -143,7 +162,11 @@ def cli_start_times(log: Path, workdir: Path, repeats: int = 2) -> dict:
     warm = min((_timed_child(argv, env) for _ in range(repeats)), key=lambda r: r["wall_s"])
     imports = min((_timed_child([sys.executable, "-c", "import trackscope.commands.analyze"], env)
                    for _ in range(repeats)), key=lambda r: r["wall_s"])
-    return {"cold": cold, "warm": warm, "imports": imports,
+    # the floor that no change of ours can lower: the interpreter and the libraries every analysis
+    # uses (scipy.signal is loaded at first use by the project, but every analysis uses it)
+    libraries = min((_timed_child([sys.executable, "-c", _LIBRARIES], env) for _ in range(repeats)),
+                    key=lambda r: r["wall_s"])
+    return {"cold": cold, "warm": warm, "imports": imports, "libraries": libraries,
             "numba_cache_files": sorted(p.name for p in cache.rglob("*.nbi")),
             "load_average": [load0, os.getloadavg()[0]]}
 

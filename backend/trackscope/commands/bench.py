@@ -296,14 +296,21 @@ def _speed(args) -> int:
         print(f"  pipeline analyze_run (child process): {p['wall_s']:.2f} s wall, peak RSS {p['maxrss_mb']:.0f} MB "
               f"({p['baseline_rss_mb']:.0f} MB after imports), "
               f"stages {json.dumps({k: round(v, 2) for k, v in p['timings_s'].items()})}")
+        if "warm_wall_s" in p:
+            print(f"  same again in that process (libraries and kernels loaded, as in a worker): "
+                  f"{p['warm_wall_s']:.2f} s wall, stages "
+                  f"{json.dumps({k: round(v, 2) for k, v in p['warm_timings_s'].items()})}; "
+                  f"writing the profile CSV {p['csv_s']:.2f} s")
     c = res.get("cli")
     if c:
         print(f"  trackscope analyze ({args.minutes:g}-min log, fresh process each; load average "
               f"{c['load_average'][0]:.1f} -> {c['load_average'][1]:.1f} on {os.cpu_count()} cores):")
         for key, label in (("cold", "cold (empty numba cache)"), ("warm", "warm (best of 2)"),
-                           ("imports", "start-up only (imports, warm)")):
-            print(f"    {label:31}: {c[key]['wall_s']:.2f} s wall, {c[key]['cpu_s']:.2f} s CPU")
-        print("    targets (issue 10): warm < 2 s, cold < 4 s wall on this machine")
+                           ("imports", "start-up only (imports, warm)"),
+                           ("libraries", "numpy+pandas+scipy.signal+kernels")):
+            print(f"    {label:34}: {c[key]['wall_s']:.2f} s wall, {c[key]['cpu_s']:.2f} s CPU")
+        print("    targets (issue 10): warm < 2 s, cold < 4 s wall on this machine; the last line is the floor of a "
+              "fresh process, which no change of the project's own code lowers")
     if args.json_path:
         with open(args.json_path, "w", encoding="utf-8") as fh:
             json.dump(res, fh, indent=1, default=str)
