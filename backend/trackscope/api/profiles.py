@@ -12,7 +12,6 @@ from fastapi import HTTPException
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from trackscope.api.csv_render import csv_fixed3
 from trackscope.api.deps import MAX_ABS_M
 from trackscope.db import arrays
 from trackscope.db import models as m
@@ -127,9 +126,9 @@ def reference_profile(db: Session, ref: m.ReferenceRecording, from_m: float | No
     return profile_payload(full[i0:i1], cols, channels, kind, grid, max_points, with_speed=False)
 
 
-def profile_columns(db: Session, an: m.Analysis, from_m: float | None = None, to_m: float | None = None
-                    ) -> dict[str, np.ndarray]:
-    """The analysis' profile as the spec section-3 columns (float64 arrays; optionally a chainage range).
+def profile_frame(db: Session, an: m.Analysis, from_m: float | None = None, to_m: float | None = None
+                  ) -> pd.DataFrame:
+    """The analysis' profile as a frame with the spec section-3 columns (optionally a chainage range).
 
     On the regular grid only the range's bytes are read (``substr`` in the database), so a 1 km slice of
     an 80 km run costs the same as one of a 1 km run."""
@@ -142,27 +141,15 @@ def profile_columns(db: Session, an: m.Analysis, from_m: float | None = None, to
         cols = slice_arrays(db, owner, columns, i0, i1)
         data = {"distance_m": start + grid * np.arange(i0, i1, dtype=float)}
         data.update({c: cols[c].astype(float) for c in columns})
-        return data
+        return pd.DataFrame(data)
     rows = dict(db.execute(select(A.name, A.data).where(owner, A.name.in_(PROFILE_COLUMNS))).all())
     dist = arrays.decode(rows["distance_m"], "<f8")
     data = {"distance_m": dist}
     for c in columns:
         data[c] = arrays.decode(rows[c]).astype(float) if c in rows else np.full(dist.size, np.nan)
+    frame = pd.DataFrame(data)
     if from_m is not None or to_m is not None:
-        keep = (dist >= (-math.inf if from_m is None else from_m)) & (dist <= (math.inf if to_m is None else to_m))
-        data = {c: v[keep] for c, v in data.items()}
-    return data
-
-
-def profile_frame(db: Session, an: m.Analysis, from_m: float | None = None, to_m: float | None = None
-                  ) -> pd.DataFrame:
-    """:func:`profile_columns` as a frame."""
-    return pd.DataFrame(profile_columns(db, an, from_m, to_m))
-
-
-def profile_csv(db: Session, an: m.Analysis, from_m: float | None = None, to_m: float | None = None) -> bytes:
-    """:func:`profile_columns` as the spec section-3 CSV: the text of
-    :func:`trackscope.results.profile_to_csv`, rendered by :func:`trackscope.api.csv_render.csv_fixed3`
-    (a fraction of the CPU time, which a worker thread would otherwise spend holding the GIL)."""
-    data = profile_columns(db, an, from_m, to_m)
-    return csv_fixed3(PROFILE_COLUMNS, [data[c] for c in PROFILE_COLUMNS])
+        pos = frame["distance_m"]
+        keep = (pos >= (-math.inf if from_m is None else from_m)) & (pos <= (math.inf if to_m is None else to_m))
+        frame = frame[keep]
+    return frame

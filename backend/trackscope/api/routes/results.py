@@ -15,6 +15,7 @@ from trackscope.api import profiles, views
 from trackscope.api.deps import DbSession, Metres, RunId, ViewerKey
 from trackscope.api.schemas import ERRORS, ChannelChoice, ExceedanceOut, Profile, ProfileKind, PsdChannel, \
     SectionResultOut, err
+from trackscope.results import profile_to_csv
 
 router = APIRouter(prefix="/runs/{run_id}", tags=["results"],
                    responses={404: err("unknown run"), 409: err("the run has no results (yet)"), **ERRORS})
@@ -39,7 +40,7 @@ def run_profile_csv(run_id: RunId, p: ViewerKey, db: DbSession, from_m: Metres =
     """The profile in the spec's section-3 CSV format: the whole run, or ``from_m``..``to_m`` (e.g. a section)."""
     profiles.check_range(from_m, to_m)
     run, an = views.current_analysis(db, run_id)
-    text = profiles.profile_csv(db, an, from_m, to_m)
+    text = profile_to_csv(profiles.profile_frame(db, an, from_m, to_m))
     base = run.filename.split(".")[0] or f"run{run_id}"
     return Response(text, media_type="text/csv", headers=views.attachment(f"{base}_profile.csv"))
 
