@@ -359,3 +359,20 @@ def test_static_files_are_served(client):
     assert r.status_code == 200 and "export" in r.text
     r = client.get("/static/vendor/plotly.min.js")
     assert r.status_code == 200 and len(r.content) > 1_000_000
+
+
+def test_web_process_settings_are_bounded(monkeypatch):
+    # a switch interval of 0 would make `serve` die in sys.setswitchinterval; a niceness above 19
+    # or a keep-alive of 0 is a typo: each is refused when the settings are read
+    import pydantic
+
+    from trackscope.config import Settings
+
+    s = Settings()
+    assert (s.switch_interval_ms, s.keep_alive_s, s.analysis_nice) == (1.0, 65.0, 10)
+    for name, value in (("SWITCH_INTERVAL_MS", "0"), ("KEEP_ALIVE_S", "0"), ("ANALYSIS_NICE", "20"),
+                        ("ANALYSIS_NICE", "-1")):
+        monkeypatch.setenv(f"TRACKSCOPE_{name}", value)
+        with pytest.raises(pydantic.ValidationError):
+            Settings()
+        monkeypatch.delenv(f"TRACKSCOPE_{name}")

@@ -89,6 +89,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from pydantic import Field
 from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
@@ -201,9 +202,9 @@ class Settings(BaseSettings):
     login_free_failures_addr: int = 20
     login_lockout_max_s: float = 900.0
     csp_extra: str = ""
-    keep_alive_s: float = 65.0
-    switch_interval_ms: float = 1.0
-    analysis_nice: int = 10
+    keep_alive_s: float = Field(65.0, gt=0)
+    switch_interval_ms: float = Field(1.0, gt=0, le=1000)  # sys.setswitchinterval refuses 0
+    analysis_nice: int = Field(10, ge=0, le=19)
 
     # -- derived -------------------------------------------------------------------------------------
     @property
