@@ -324,5 +324,6 @@ def test_static_files_cannot_leave_the_frontend(client, path):
 def test_static_files_are_served(client):
     r = client.get("/static/js/api.js")
     assert r.status_code == 200 and "export" in r.text
-    r = client.get("/static/vendor/plotly.min.js")
+    r = client.get("/static/vendor/plotly-basic-4.1.1.min.js")  # the chart library (frontend/vendor/vendor.json)
     assert r.status_code == 200 and len(r.content) > 1_000_000
+    assert client.get("/static/vendor/plotly.min.js").status_code == 404  # the full 4.6 MB bundle is not served

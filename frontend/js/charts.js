@@ -1,6 +1,6 @@
 // Chart helpers shared by every page that draws (plots.js and the feature pages' own modules).
 //
-//  loadPlotly()          plotly.js on demand: only pages that draw load its 4.6 MB
+//  loadPlotly()          plotly.js on demand: only pages that draw load it (the 1.2 MB "basic" bundle)
 //  chartFigure(o)        <figure> with the plot <div> and a text alternative (figcaption, for screen readers)
 //  baseLayout, chainageAxis, yAxis, PLOT_CONFIG, FONT   the common look; km+m ticks on chainage axes
 //  plotText(s)           escape server text for plotly's HTML-ish labels
@@ -12,7 +12,10 @@
 import { el } from './dom.js';
 import { chainage, chainageTicks } from './format.js';
 
-export const PLOTLY_SRC = '/static/vendor/plotly.min.js';
+// plotly.js's "basic" partial bundle (trace types bar, pie and scatter; frontend/vendor/vendor.json): every
+// chart here is a `scatter` trace. A trace type outside the bundle is not drawn at all (the test
+// tests/browser/test_charts_bundle.py fails on one): use another type or change the bundle.
+export const PLOTLY_SRC = '/static/vendor/plotly-basic-4.1.1.min.js';
 let plotlyPromise = null;
 
 /** Load plotly.js once (classic script, it sets window.Plotly). */

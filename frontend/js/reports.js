@@ -76,13 +76,13 @@ function channelTraces(body) {
     body.columns.filter(row.pick).forEach((c, k) => {
       const colour = LINE_COLOURS[k % LINE_COLOURS.length];
       if (Array.isArray(c.min) && Array.isArray(c.max)) {
-        traces.push({ x, y: c.min, yaxis: yname, type: 'scattergl', mode: 'lines', line: { width: 0, color: colour },
+        traces.push({ x, y: c.min, yaxis: yname, type: 'scatter', mode: 'lines', line: { width: 0, color: colour },
           hoverinfo: 'skip', showlegend: false, legendgroup: c.column, name: `${c.label} min` });
-        traces.push({ x, y: c.max, yaxis: yname, type: 'scattergl', mode: 'lines', line: { width: 0, color: colour },
+        traces.push({ x, y: c.max, yaxis: yname, type: 'scatter', mode: 'lines', line: { width: 0, color: colour },
           fill: 'tonexty', fillcolor: 'rgba(31,95,168,0.15)', hoverinfo: 'skip', showlegend: false, legendgroup: c.column,
           name: `${c.label} min–max` });
       }
-      traces.push({ x, y: c.value, yaxis: yname, type: 'scattergl', mode: 'lines', line: { width: 1.2, color: colour },
+      traces.push({ x, y: c.value, yaxis: yname, type: 'scatter', mode: 'lines', line: { width: 1.2, color: colour },
         name: plotText(c.label), legendgroup: c.column, meta: { role: 'channel', column: c.column },
         hovertemplate: `${plotText(c.label)}: %{y:.2f} ${plotText(c.unit)}<extra></extra>` });
       if (k === 0) {

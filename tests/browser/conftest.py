@@ -219,6 +219,24 @@ def plot_traces(page, element_id: str) -> list[dict]:
         element_id)
 
 
+CHARTS = """() => [...document.querySelectorAll('.plot')].map((node) => {
+  const full = node._fullData || [];
+  return {
+    id: node.id, drawn: node.classList.contains('js-plotly-plot'), said: !!node.querySelector(':scope > p'),
+    traces: full.length,
+    points: full.reduce((a, t) => a + (t.visible !== false && Array.isArray(t.y) ? t.y.length : 0), 0),
+    // plotly draws a trace of a type its bundle lacks as a plain scatter, silently: compare with the request
+    substituted: full.filter((t) => (t._input.type || 'scatter') !== t.type).map((t) => `${t._input.type} drawn as ${t.type}`),
+  };
+})"""
+
+
+def charts(page) -> list[dict]:
+    """Every chart placeholder of the page (``.plot``): drawn by plotly or replaced by a message, its traces and
+    points, and any trace drawn as another type than it asked for (one the served plotly bundle lacks)."""
+    return page.evaluate(CHARTS)
+
+
 @pytest.fixture(scope="session")
 def axe_source() -> str:
     """axe-core's axe.min.js: ``npm pack axe-core@AXE_VERSION`` once into tests/browser/.cache/ (gitignored)."""

@@ -17,7 +17,7 @@ import httpx
 import numpy as np
 import pytest
 
-from .conftest import ENGINEER, VIEWER, login, plot_traces, screenshot
+from .conftest import ENGINEER, VIEWER, charts, login, plot_traces, screenshot
 from trackscope.bench.fusion import CAR_FIELDS, RunSpec, bench_line, default_specs, simulate_run
 
 LINE = "BENCH"
@@ -93,6 +93,10 @@ def test_section_page_draws_sigma_band_runs_and_forecast(page, server, fused_lin
     # a viewer cannot record maintenance; the single-run view is still on the page below
     assert page.query_selector("#maintenance-form") is None
     page.wait_for_selector("#versine-plot")
+    page.wait_for_function("document.getElementById('condition-forecast-plot').classList.contains('js-plotly-plot')")
+    fused = {c["id"]: c for c in charts(page) if c["id"].startswith("condition-")}
+    assert fused["condition-forecast-plot"]["points"] > 0  # markers with error bars, trend band
+    assert not any(c["substituted"] for c in fused.values()), fused  # drawn by the served plotly bundle as asked
     screenshot(page, "condition-section")
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from . import scenario
-from .conftest import (BROWSER_ZONE, ENGINEER, VIEWER, axe_violations, login, overlap, plot_traces, rects,
+from .conftest import (BROWSER_ZONE, ENGINEER, VIEWER, axe_violations, charts, login, overlap, plot_traces, rects,
                        screenshot)
 from .scenario import DEFECT_AT_M, HOSTILE_TRAIN, LINE_CODE
 
@@ -628,6 +628,39 @@ def _pages(uploaded_run, other_runs) -> dict[str, str]:
             "run": f"/runs/{uploaded_run['id']}", "run_no_line": f"/runs/{other_runs['unplaced']}",
             "run_failed": f"/runs/{other_runs['failed']}", "runs": "/runs", "runs_filtered": f"/runs?line={LINE_CODE}&status=done",
             "upload": "/upload"}
+
+
+def test_every_chart_is_drawn_by_the_served_plotly_bundle(browser_context, server, uploaded_run, other_runs):
+    """The pages load plotly.js's partial "basic" bundle (frontend/vendor/vendor.json): every chart of every
+    page is drawn with data, with the trace types it asked for (a type outside the bundle would be drawn as
+    a plain scatter or not at all), without a script error, and no page asks for another chart library."""
+    page = browser_context.new_page()
+    errors: list[str] = []
+    vendor: set[str] = set()
+    page.on("pageerror", lambda e: errors.append(f"{page.url}: {e}"))
+    page.on("console", lambda m: errors.append(f"{page.url}: {m.text}") if m.type == "error" and "Failed to load resource" not in m.text else None)
+    page.on("request", lambda r: vendor.add(r.url.split("/static/vendor/")[1]) if "/static/vendor/" in r.url else None)
+    drawn = {}
+    try:
+        login(page, server.base_url, ENGINEER)
+        for name, path in _pages(uploaded_run, other_runs).items():
+            ready(page, path, server.base_url)
+            page.wait_for_load_state("networkidle")
+            for c in charts(page):
+                assert c["drawn"] or c["said"], f"{path}: chart #{c['id']} neither drawn nor replaced by a message"
+                if c["drawn"]:
+                    assert c["traces"] > 0 and c["points"] > 0, f"{path}: chart #{c['id']} drew no data: {c}"
+                    assert not c["substituted"], f"{path}: chart #{c['id']}: {c['substituted']}"
+                    drawn[f"{name}:{c['id']}"] = c["traces"]
+    finally:
+        page.close()
+    assert not errors, errors
+    assert vendor == {"plotly-basic-4.1.1.min.js"}, vendor
+    for chart in ("versine-plot", "profile-plot", "channels-plot", "psd-plot", "history-plot"):
+        assert f"section:{chart}" in drawn, sorted(drawn)
+    for chart in ("versine-plot", "profile-plot", "psd-plot"):
+        assert f"run:{chart}" in drawn, sorted(drawn)
+    assert any(k.startswith("lines:strip-") for k in drawn), sorted(drawn)
 
 
 @pytest.mark.parametrize("width", [1024, 820])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 from importlib import resources
 from pathlib import Path
@@ -139,6 +140,15 @@ def _page_file(frontend: Path, name: str) -> Path:
     return path
 
 
+def vendor_files(frontend: Path) -> dict[str, dict]:
+    """The JavaScript files listed in frontend/vendor/vendor.json, by name (none when it is missing)."""
+    try:
+        files = json.loads((frontend / "vendor" / "vendor.json").read_text(encoding="utf-8"))["files"]
+    except (OSError, ValueError, KeyError):
+        return {}
+    return {name: spec for name, spec in files.items() if name.endswith(".js")}
+
+
 def _add_pages(app: FastAPI, frontend: Path) -> None:
     """HTML pages from frontend/ (redirect to /login without a session) and /static."""
 
@@ -160,13 +170,16 @@ def _add_pages(app: FastAPI, frontend: Path) -> None:
     for route, name in PAGES.items():
         app.get(route, include_in_schema=False)(make_page(name))
 
-    plotly_js = resources.files("plotly") / "package_data" / "plotly.min.js"
+    # Third-party browser files (frontend/vendor/vendor.json: package, version, sha256, licence), the chart
+    # library among them: plotly.js's "basic" partial bundle, 1.2 MB instead of the full 4.6 MB one.
+    vendor = frontend / "vendor"
+    vendor_js = set(vendor_files(frontend))
 
-    @app.get("/static/vendor/plotly.min.js", include_in_schema=False)
-    def plotly_file():
-        if not plotly_js.is_file():
-            raise HTTPException(404, "plotly.min.js not found in the installed plotly package")
-        return FileResponse(str(plotly_js), media_type="application/javascript", headers=_CACHE)
+    @app.get("/static/vendor/{name}", include_in_schema=False)
+    def vendor_file(name: str):
+        if name not in vendor_js or not (vendor / name).is_file():
+            raise HTTPException(404, "not found")
+        return FileResponse(str(vendor / name), media_type="application/javascript", headers=_CACHE)
 
     @app.get("/static/{path:path}", include_in_schema=False)
     def static(path: str):
