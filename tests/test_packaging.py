@@ -28,6 +28,8 @@ def wheel(tmp_path_factory) -> Path:
 def test_wheel_carries_the_data_packages(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for needed in ("trackscope/frontend/lines.html", "trackscope/frontend/js/api.js", "trackscope/frontend/css/app.css",
+                   "trackscope/frontend/vendor/plotly-basic-4.1.1.min.js", "trackscope/frontend/vendor/vendor.json",
+                   "trackscope/frontend/vendor/LICENSE-plotly.js.txt",
                    "trackscope/migrations/env.py", "trackscope/migrations/alembic.ini",
                    "trackscope/migrations/versions/0001_initial_schema.py",
                    "trackscope/migrations/versions/0002_service_profile_arrays.py",
@@ -66,6 +68,7 @@ def test_installed_wheel_serves_from_any_folder(wheel, tmp_path):
         wait_for(up, 60, 0.3, "the installed server")
         assert httpx.get(f"{base}/login").status_code == 200
         assert httpx.get(f"{base}/static/js/api.js").status_code == 200
+        assert httpx.get(f"{base}/static/vendor/plotly-basic-4.1.1.min.js").status_code == 200  # the chart library
         assert httpx.get(f"{base}/api/docs/assets/swagger-ui-bundle.js").status_code == 200
         assert (tmp_path / "data" / "trackscope.db").is_file()
     finally:
