@@ -208,8 +208,8 @@ def test_security_headers_on_pages_api_errors_and_static(client):
         csp = r.headers["content-security-policy"]
         assert "frame-ancestors 'none'" in csp and "script-src 'self'" in csp and "'unsafe-inline'" not in \
             csp.split("script-src", 1)[1].split(";")[0], path
-        # no eval anywhere: the dashboard's plotly bundle has no WebGL traces (frontend/vendor/vendor.json)
-        assert "'unsafe-eval'" not in csp, path
+        # eval only where plotly's WebGL traces need it: the dashboard pages
+        assert ("'unsafe-eval'" in csp) == (path in ("/", "/runs")), path
         assert r.headers["referrer-policy"] == "same-origin"
     # the library-built docs page allows exactly its own inline script by hash
     docs = client.get("/api/docs")

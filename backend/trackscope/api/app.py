@@ -74,10 +74,12 @@ def create_app(db_url: str | None = None) -> FastAPI:
     app.state.db_url = db_url or settings.db_url
     app.state.admission = Admission(settings)
     app.state.csp = build_csp(settings.csp_extra)
-    # The dashboard pages get the strict script policy too: plotly.js's "basic" bundle has no WebGL traces
-    # (whose regl library compiled its draw calls with Function()), so no page needs eval.
+    # The dashboard pages draw with plotly's WebGL traces, whose regl library compiles its draw calls with
+    # Function(): those pages also allow eval (still no inline script and no other origin); everything
+    # else, the login page included, gets the strict policy.
     # The map page may draw tiles from the configured tile server (TRACKSCOPE_MAP_TILE_URL): its origin only.
-    app.state.page_csp = build_csp(settings.csp_extra, img_src=tile_origins(settings.map_tile_url))
+    app.state.page_csp = build_csp(settings.csp_extra, script_src=["'unsafe-eval'"],
+                                   img_src=tile_origins(settings.map_tile_url))
     secure_data_dir(settings)
     accounts.dummy_hash()  # now, so that the first login of an unknown user takes no longer than others
     app.include_router(api_router)
