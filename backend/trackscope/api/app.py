@@ -74,9 +74,10 @@ def create_app(db_url: str | None = None) -> FastAPI:
     app.state.db_url = db_url or settings.db_url
     app.state.admission = Admission(settings)
     app.state.csp = build_csp(settings.csp_extra)
-    # The dashboard pages draw with plotly's WebGL traces, whose regl library compiles its draw calls with
-    # Function(): those pages also allow eval (still no inline script and no other origin); everything
-    # else, the login page included, gets the strict policy.
+    # The dashboard pages also allow eval (still no inline script and no other origin); everything else, the
+    # login page included, gets the strict policy. The pages' own scripts no longer need it (plotly.js's
+    # "basic" bundle has no WebGL traces, whose regl compiled draw calls with Function()), but Playwright's
+    # wait_for_function in the browser tests and the first-render benchmark does: docs/service.md.
     # The map page may draw tiles from the configured tile server (TRACKSCOPE_MAP_TILE_URL): its origin only.
     app.state.page_csp = build_csp(settings.csp_extra, script_src=["'unsafe-eval'"],
                                    img_src=tile_origins(settings.map_tile_url))
