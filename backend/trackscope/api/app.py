@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 from importlib import resources
 from pathlib import Path
@@ -73,9 +74,10 @@ def create_app(db_url: str | None = None) -> FastAPI:
     app.state.db_url = db_url or settings.db_url
     app.state.admission = Admission(settings)
     app.state.csp = build_csp(settings.csp_extra)
-    # The dashboard pages draw with plotly's WebGL traces, whose regl library compiles its draw calls with
-    # Function(): those pages also allow eval (still no inline script and no other origin); everything
-    # else, the login page included, gets the strict policy.
+    # The dashboard pages also allow eval (still no inline script and no other origin); everything else, the
+    # login page included, gets the strict policy. The pages' own scripts no longer need it (plotly.js's
+    # "basic" bundle has no WebGL traces, whose regl compiled draw calls with Function()), but Playwright's
+    # wait_for_function in the browser tests and the first-render benchmark does: docs/service.md.
     # The map page may draw tiles from the configured tile server (TRACKSCOPE_MAP_TILE_URL): its origin only.
     app.state.page_csp = build_csp(settings.csp_extra, script_src=["'unsafe-eval'"],
                                    img_src=tile_origins(settings.map_tile_url))
@@ -139,6 +141,15 @@ def _page_file(frontend: Path, name: str) -> Path:
     return path
 
 
+def vendor_files(frontend: Path) -> dict[str, dict]:
+    """The JavaScript files listed in frontend/vendor/vendor.json, by name (none when it is missing)."""
+    try:
+        files = json.loads((frontend / "vendor" / "vendor.json").read_text(encoding="utf-8"))["files"]
+    except (OSError, ValueError, KeyError):
+        return {}
+    return {name: spec for name, spec in files.items() if name.endswith(".js")}
+
+
 def _add_pages(app: FastAPI, frontend: Path) -> None:
     """HTML pages from frontend/ (redirect to /login without a session) and /static."""
 
@@ -160,13 +171,16 @@ def _add_pages(app: FastAPI, frontend: Path) -> None:
     for route, name in PAGES.items():
         app.get(route, include_in_schema=False)(make_page(name))
 
-    plotly_js = resources.files("plotly") / "package_data" / "plotly.min.js"
+    # Third-party browser files (frontend/vendor/vendor.json: package, version, sha256, licence), the chart
+    # library among them: plotly.js's "basic" partial bundle, 1.2 MB instead of the full 4.6 MB one.
+    vendor = frontend / "vendor"
+    vendor_js = set(vendor_files(frontend))
 
-    @app.get("/static/vendor/plotly.min.js", include_in_schema=False)
-    def plotly_file():
-        if not plotly_js.is_file():
-            raise HTTPException(404, "plotly.min.js not found in the installed plotly package")
-        return FileResponse(str(plotly_js), media_type="application/javascript", headers=_CACHE)
+    @app.get("/static/vendor/{name}", include_in_schema=False)
+    def vendor_file(name: str):
+        if name not in vendor_js or not (vendor / name).is_file():
+            raise HTTPException(404, "not found")
+        return FileResponse(str(vendor / name), media_type="application/javascript", headers=_CACHE)
 
     @app.get("/static/{path:path}", include_in_schema=False)
     def static(path: str):
