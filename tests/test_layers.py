@@ -21,7 +21,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1] / "backend" / "trackscope"
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     # pure numerics of the track (PSD, versines, filters, statistics, tolerances, the line model,
     # the earth, the quasi-static curving model) and the result records; nothing from estimation
-    ("track", ("trackscope", "trackscope.track", "trackscope.results", "trackscope.threads")),
+    ("track", ("trackscope", "trackscope.track", "trackscope.results")),
     # vehicle models, state space, Kalman filter + smoother, profile estimator, calibration
     ("estimation", ("trackscope.estimation",)),
     # forward simulation of vehicles, devices, whole runs over lines

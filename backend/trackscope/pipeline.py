@@ -32,7 +32,6 @@ from trackscope.ingest.placement import Placement, place_run
 from trackscope.ingest.prepare import Piece, prepare_run
 from trackscope.ingest.reference import Reference, align_to_reference, score_against_reference
 from trackscope.results import PROFILE_COLUMNS, Exceedance, SectionResult, profile_to_csv
-from trackscope.threads import map_threads
 from trackscope.track.line import Line
 from trackscope.track.psd import profile_psd
 from trackscope.track.runs import finite_runs
@@ -336,9 +335,13 @@ def estimate_piece(piece: Piece, channels: dict[str, tuple[np.ndarray, np.ndarra
             options=setup.estimator,
         )
 
-    # the channels are independent: side by side on two cores (trackscope.threads)
-    on_done = None if report is None else (lambda k: report(k / len(CHANNELS)))
-    est = dict(zip(CHANNELS, map_threads(one, CHANNELS, on_done)))
+    # One channel after the other. Two threads were measured (2026-12-17, idle machine): the hour took
+    # 0.1 s less of 2.1 s, with a peak memory of ~630 MB instead of ~440 MB; not worth it.
+    est = {}
+    for k, channel in enumerate(CHANNELS):
+        est[channel] = one(channel)
+        if report is not None:
+            report((k + 1) / len(CHANNELS))
     for channel_est in est.values():
         channel_est.profile_mm = trim_edges(channel_est.profile_mm, setup.estimator.grid_m, edge_trim_m)
     return est

@@ -50,7 +50,6 @@ import scipy  # submodules load at first use: scipy.signal alone takes ~1 s to i
 from trackscope.estimation.models import build_model
 from trackscope.estimation.params import VehicleParams
 from trackscope.track.psd import fra_psd
-from trackscope.threads import map_threads
 
 __all__ = [
     "CHANNEL_PARAMETERS", "DEFAULT_KEYS", "PRESET_PRIOR_SD", "NUISANCE", "ALPHA",
@@ -1421,11 +1420,12 @@ def calibrate(spectra: Mapping[str, ChannelSpectra], preset: VehicleParams, *,
     fits: dict[str, ChannelFit] = {}
     used = []
     vehicle = preset
-    todo = [ch for ch in CHANNELS if spectra.get(ch) is not None and spectra[ch].segments]
-    # the channels' fits are independent: side by side (trackscope.threads)
-    fitted = map_threads(lambda ch: fit_channel(spectra[ch], preset, keys, fit_tilt=fit_tilt,
-                                                prior=(priors or {}).get(ch)), todo)
-    for ch, f in zip(todo, fitted):
+    for ch in CHANNELS:
+        sp = spectra.get(ch)
+        if sp is None or not sp.segments:
+            continue
+        prior = (priors or {}).get(ch)
+        f = fit_channel(sp, preset, keys, fit_tilt=fit_tilt, prior=prior)
         fits[ch] = f
         if f.converged and f.lr_statistic > lr_threshold(len(f.keys), f.n_frequencies, alpha):
             used.append(ch)

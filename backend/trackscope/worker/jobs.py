@@ -372,10 +372,8 @@ def execute_in_child(run_id: int, trigger: str, allow_from: tuple[str, ...], env
     return execute(run_id, trigger=trigger, allow_from=allow_from)
 
 
-#: Thread-pool variables of the numerical libraries (BLAS, OpenMP, numba) and of the analysis's own
-#: channel threads (trackscope.threads).
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
-                "TRACKSCOPE_ANALYSIS_THREADS")
+#: Thread-pool variables of the numerical libraries (BLAS, OpenMP, numba).
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 @contextlib.contextmanager
