@@ -215,7 +215,9 @@ def structural_identifiability(vehicle: VehicleParams, model_name: str, sensors:
     Jn = J / np.where(norms > 0, norms, 1.0)
     Jn[:, norms <= 1e-12 * max(float(np.max(norms)), 1e-300)] = 0.0
     rank, excl, sv = _rank_and_exclusion(Jn, rtol)
-    _, _, vt = np.linalg.svd(J, full_matrices=True)
+    # only V is needed: the thin decomposition (V is still complete, k x k, while J has more rows than
+    # columns; the full one would also build the (rows x rows) U, ~80 % of this function's time)
+    _, _, vt = np.linalg.svd(J, full_matrices=J.shape[0] < J.shape[1])
     null = vt[rank:].T
     return IdentifiabilityResult(model_name=model_name, sensors=tuple(s.label for s in sens), keys=tuple(keys),
                                  reference=reference, rank=rank, identifiable=dict(zip(keys, map(bool, excl))),

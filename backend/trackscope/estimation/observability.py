@@ -300,7 +300,7 @@ def analyze(ss: StateSpace, *, method: str = "exact", criterion: str = "column_e
             obs = tuple(_svd_rank(np.delete(O, i, axis=1), rtol) < rank for i in range(N))
         else:
             if O.size:
-                _, _, Vt = np.linalg.svd(O)
+                _, _, Vt = np.linalg.svd(O, full_matrices=False)  # V[:rank] only: no (rows x rows) U
                 V = Vt[:rank].T
                 obs = tuple(bool(np.linalg.norm(V[i]) > 1 - _COLUMN_RTOL) for i in range(N))
             else:
