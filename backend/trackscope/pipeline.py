@@ -320,9 +320,12 @@ def estimate_piece(piece: Piece, channels: dict[str, tuple[np.ndarray, np.ndarra
     report : callable(fraction), optional
         Called after each channel with the fraction of this piece done.
     """
-    def one(channel: str) -> ChannelEstimate:
+    # One channel after the other. Two threads were measured (2026-12-17, idle machine): the hour took
+    # 0.1 s less of 2.1 s, with a peak memory of ~630 MB instead of ~440 MB; not worth it.
+    est = {}
+    for k, channel in enumerate(CHANNELS):
         acc, rate = channels[channel]
-        return estimate_channel(
+        est[channel] = estimate_channel(
             channel,
             piece.t_s,
             acc,
@@ -334,12 +337,6 @@ def estimate_piece(piece: Piece, channels: dict[str, tuple[np.ndarray, np.ndarra
             sensor_x_m=setup.sensor_x_m,
             options=setup.estimator,
         )
-
-    # One channel after the other. Two threads were measured (2026-12-17, idle machine): the hour took
-    # 0.1 s less of 2.1 s, with a peak memory of ~630 MB instead of ~440 MB; not worth it.
-    est = {}
-    for k, channel in enumerate(CHANNELS):
-        est[channel] = one(channel)
         if report is not None:
             report((k + 1) / len(CHANNELS))
     for channel_est in est.values():
